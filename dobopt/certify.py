@@ -1,0 +1,140 @@
+"""Independent check of a design against a specification.
+
+Every reported figure comes from here, not from the optimiser: the maps on a
+dense grid (at least 4000 points up to Nyquist, band edges included), the
+closed-loop poles from python-control's own feedback interconnection, and the
+margins from the exact frequency response with crossings refined by root
+finding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import control
+import numpy as np
+from scipy.optimize import brentq
+
+from .loop import Loop
+from .spec import Spec
+
+__all__ = ["Evaluation", "evaluate", "margins", "DENSE_POINTS", "TOLERANCE_DB"]
+
+DENSE_POINTS = 4000
+TOLERANCE_DB = 1e-6  # float slack on a dB bound; the optimiser keeps 1e-3 dB inside
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Certified figures of one design under one spec (dense grid, python-control).
+
+    ``*_at`` are the frequencies [rad/s] where each worst case occurs.
+    """
+
+    disturbance_db: float
+    disturbance_at: float
+    noise_db: float
+    noise_at: float
+    ms_db: float
+    ms_at: float
+    gain_margin_db: float
+    gain_margin_low_db: float
+    phase_margin_deg: float
+    stable: bool
+    pole_radius: float
+    violations: tuple[str, ...]
+
+    @property
+    def meets_spec(self) -> bool:
+        """Stable and within every constraint of the spec."""
+        return not self.violations
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["violations"] = list(self.violations)
+        d["meets_spec"] = self.meets_spec
+        return d
+
+
+def _dense(lo: float, hi: float, n: int) -> np.ndarray:
+    return np.geomspace(lo, hi, n)
+
+
+def margins(loop: Loop, omega: np.ndarray) -> tuple[float, float, float]:
+    """Upper and lower gain margin [dB] and phase margin [deg] of L.
+
+    Crossings are bracketed on ``omega`` and refined with Brent's method on
+    the exact response. The upper gain margin is the smallest factor > 1 the
+    loop gain may grow by, the lower the largest factor < 1 it may shrink by
+    (``-inf`` if none); the phase margin is the smallest over gain crossings.
+    """
+
+    def ell(w):
+        return loop.response(np.atleast_1d(w)).loop[0]
+
+    resp = loop.response(omega).loop
+    gms = []
+    im = resp.imag
+    for i in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
+        w = brentq(lambda v: ell(v).imag, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
+        value = ell(w)
+        if value.real < 0:
+            gms.append(-20 * math.log10(abs(value.real)))
+    pms = []
+    mag = np.abs(resp) - 1.0
+    for i in np.nonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)[0]:
+        w = brentq(lambda v: abs(ell(v)) - 1.0, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
+        pm = math.degrees(np.angle(ell(w))) + 180.0
+        pms.append(pm - 360.0 if pm > 180.0 else pm)
+    gms = np.array(gms)
+    upper, lower = gms[gms > 0], gms[gms < 0]
+    return (
+        float(upper.min()) if upper.size else math.inf,
+        float(lower.max()) if lower.size else -math.inf,
+        float(min(pms, key=abs)) if pms else math.inf,
+    )
+
+
+def evaluate(loop: Loop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
+    """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
+    impl = loop.problem.implementation
+    spec = spec.resolve(impl)
+    top = impl.nyquist if loop.discrete else 100 * impl.nyquist
+    d_lo, d_hi = spec.disturbance_band
+    n_lo, n_hi = spec.noise_band
+    w_dist = _dense(d_lo, d_hi, points // 2)
+    w_noise = _dense(n_lo, n_hi if loop.discrete else top, points // 2)
+    w_all = np.unique(np.concatenate([_dense(d_lo / 100, top, points), w_dist, w_noise]))
+
+    dist = loop.response(w_dist).db("disturbance")
+    noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
+    noise = loop.response(w_noise).db(noise_map)
+    sens = loop.response(w_all).db("sensitivity")
+    i_d, i_n, i_s = int(np.argmax(dist)), int(np.argmax(noise)), int(np.argmax(sens))
+
+    closed = control.feedback(loop.loop_gain(), 1)
+    poles = np.asarray(closed.poles())
+    radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
+    stable = radius < 1.0 if loop.discrete else radius < 0.0
+    gm, gm_low, pm = margins(loop, w_all)
+
+    v = []
+    if not stable:
+        v.append(f"unstable: pole {'radius' if loop.discrete else 'real part'} {radius:.6g}")
+    if spec.pole_radius is not None and loop.discrete and radius > spec.pole_radius:
+        v.append(f"pole radius {radius:.6g} > {spec.pole_radius:g}")
+    if noise[i_n] > spec.noise_bound_db + TOLERANCE_DB:
+        v.append(f"noise {noise[i_n]:.3f} dB > {spec.noise_bound_db:g} dB at {w_noise[i_n]:.4g} rad/s")
+    if sens[i_s] > spec.ms_db + TOLERANCE_DB:
+        v.append(f"Ms {sens[i_s]:.3f} dB > {spec.ms_db:.3f} dB at {w_all[i_s]:.4g} rad/s")
+    if spec.gain_margin_db is not None and gm < spec.gain_margin_db - TOLERANCE_DB:
+        v.append(f"gain margin {gm:.3f} dB < {spec.gain_margin_db:g} dB")
+    if spec.phase_margin_deg is not None and abs(pm) < spec.phase_margin_deg - 1e-6:
+        v.append(f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg")
+    return Evaluation(
+        float(dist[i_d]), float(w_dist[i_d]),
+        float(noise[i_n]), float(w_noise[i_n]),
+        float(sens[i_s]), float(w_all[i_s]),
+        gm, gm_low, pm, stable, radius, tuple(v),
+    )

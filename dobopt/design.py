@@ -1,0 +1,337 @@
+"""Design every observer family and compare with the paper's baselines.
+
+``design(problem, spec)`` optimises each family (``dobopt.optimize``), certifies
+each optimum (``dobopt.certify``), refines the constraint grid where the dense
+grid shows a violation and re-solves, evaluates the fixed baselines, and returns
+a ``DesignReport``. Nothing here prints or writes files.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import control
+import numpy as np
+
+from .certify import Evaluation, evaluate
+from .loop import Loop
+from .model import Problem
+from .observers import FAMILIES, Family, baselines, get_family
+from .optimize import Nlp, RawSolution, default_grid
+from .spec import Spec
+
+__all__ = [
+    "OPTIMAL",
+    "INFEASIBLE",
+    "SOLVER_FAILURE",
+    "FIXED",
+    "SolverStats",
+    "Design",
+    "DesignReport",
+    "optimise",
+    "design",
+]
+
+OPTIMAL = "optimal"
+INFEASIBLE = "infeasible"
+SOLVER_FAILURE = "solver-failure"
+FIXED = "fixed"
+
+MAX_ROUNDS = 6  # grid refinements after the first solve
+AGREE_DB = 0.01  # starts whose optimum lies within this of the best agree
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """How the optimum was found."""
+
+    starts: int
+    accepted: int
+    agreeing: int
+    rounds: int
+    iterations: int
+    return_status: str
+    grid_points: int
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Design:
+    """One design: parameters, certified figures, status.
+
+    ``evaluation`` holds the certified figures (None when there is no design
+    to evaluate); ``achievable_noise_db`` is set for an infeasible family: the
+    tightest noise bound it reaches under the margin and stability limits.
+    """
+
+    name: str
+    family: str
+    kind: str
+    status: str
+    params: dict[str, float]
+    evaluation: Evaluation | None
+    problem: Problem = field(repr=False)
+    solve_time_s: float = 0.0
+    stats: SolverStats | None = None
+    message: str = ""
+    achievable_noise_db: float | None = None
+
+    @property
+    def meets_spec(self) -> bool:
+        return self.evaluation is not None and self.evaluation.meets_spec
+
+    def loop(self, discrete: bool = True) -> Loop:
+        """The closed loop of this design."""
+        if not self.params:
+            raise ValueError(f"design {self.name!r} has no parameters ({self.status})")
+        return Loop(self.problem, self.family, self.params, discrete)
+
+    def controller(self) -> control.TransferFunction:
+        """Discrete controller K(z) as a python-control system (``u = -K*theta_m``)."""
+        return self.loop().controller()
+
+    def closed_loop(self) -> control.TransferFunction:
+        """Discrete closed loop ``[tau_l, eps] -> [theta, u]`` as a python-control system."""
+        return self.loop().closed_loop()
+
+    def to_dict(self) -> dict:
+        ev = self.evaluation
+        out: dict[str, Any] = {
+            "name": self.name,
+            "family": self.family,
+            "kind": self.kind,
+            "status": self.status,
+            "params": dict(self.params),
+            "disturbance_db": ev.disturbance_db if ev else None,
+            "noise_db": ev.noise_db if ev else None,
+            "ms_db": ev.ms_db if ev else None,
+            "gain_margin_db": ev.gain_margin_db if ev else None,
+            "gain_margin_low_db": ev.gain_margin_low_db if ev else None,
+            "phase_margin_deg": ev.phase_margin_deg if ev else None,
+            "pole_radius": ev.pole_radius if ev else None,
+            "stable": ev.stable if ev else None,
+            "meets_spec": self.meets_spec,
+            "violations": list(ev.violations) if ev else [],
+            "solve_time_s": self.solve_time_s,
+            "message": self.message,
+        }
+        if self.achievable_noise_db is not None:
+            out["achievable_noise_db"] = self.achievable_noise_db
+        if self.stats is not None:
+            out["solver"] = self.stats.to_dict()
+        return out
+
+
+def _bounds(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str, float]) -> dict:
+    box = family.default_bounds(problem.implementation, problem.nominal.jn)
+    box.update({k: v for k, v in spec.bounds.items() if k in family.params})
+    family.check_bounds(box, problem.implementation)
+    return {k: v for k, v in box.items() if k not in fixed}
+
+
+def _certified_best(
+    problem: Problem, family: Family, runs: list[RawSolution]
+) -> tuple[RawSolution | None, int]:
+    """Best accepted run whose loop is stable, and how many runs agree with it."""
+    ok = [r for r in runs if r.success and Loop(problem, family, r.params).is_stable()]
+    if not ok:
+        return None, 0
+    best = min(ok, key=lambda r: r.objective)
+    return best, sum(abs(r.objective - best.objective) <= AGREE_DB for r in ok)
+
+
+def _refine(nlp_args: dict, grid, ev: Evaluation, spec: Spec, objective: str):
+    """Grid with the dense grid's worst frequencies added."""
+    extra = {"sensitivity": [ev.ms_at]}
+    if objective == "disturbance":
+        extra["disturbance"] = [ev.disturbance_at]
+        extra["noise"] = [ev.noise_at]
+    else:
+        extra["noise"] = [ev.noise_at]
+    return grid.refined(**{k: np.asarray(v) * np.array([1.0]) for k, v in extra.items()})
+
+
+def _solve(
+    problem: Problem,
+    family: Family,
+    spec: Spec,
+    fixed: Mapping[str, float],
+    objective: str,
+    warm: Mapping[str, float] | None = None,
+) -> tuple[RawSolution | None, Evaluation | None, SolverStats, list[RawSolution]]:
+    """Multi-start solve, then certify-and-refine until the dense grid agrees."""
+    bounds = _bounds(family, problem, spec, fixed)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective)
+    points = nlp.starts()
+    if warm is not None:
+        points = [{p: warm[p] for p in nlp.free}] + points
+    runs = [nlp.solve(p) for p in points]
+    best, agreeing = _certified_best(problem, family, runs)
+    iterations = sum(r.iterations for r in runs)
+    rounds, ev = 0, None
+    while best is not None:
+        ev = evaluate(Loop(problem, family, best.params), spec)
+        gap = ev.disturbance_db - best.objective if objective == "disturbance" else ev.noise_db - best.objective
+        if (ev.meets_spec or objective == "noise") and gap <= AGREE_DB / 10 and ev.stable:
+            break
+        if rounds == MAX_ROUNDS:
+            break
+        rounds += 1
+        grid = _refine({}, grid, ev, spec, objective)
+        nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective)
+        run = nlp.solve(best.params)
+        iterations += run.iterations
+        runs.append(run)
+        if not (run.success and Loop(problem, family, run.params).is_stable()):
+            break
+        best = run
+    n_grid = len(grid.disturbance) + len(grid.noise) + len(grid.sensitivity)
+    status = best.return_status if best else (runs[0].return_status if runs else "no start")
+    stats = SolverStats(len(points), sum(r.success for r in runs[: len(points)]), agreeing, rounds, iterations,
+                        status, n_grid)
+    return best, ev, stats, runs
+
+
+def optimise(
+    problem: Problem,
+    family: str | Family,
+    spec: Spec,
+    fixed: Mapping[str, float] | None = None,
+    name: str | None = None,
+    kind: str = "optimal",
+) -> Design:
+    """Optimal, certified design of one family (some parameters may be fixed).
+
+    Status ``optimal`` only if IPOPT accepted the solution and the dense-grid
+    certification confirms every constraint; ``infeasible`` if the tightest
+    achievable noise bound (itself certified) is above the requested one;
+    ``solver-failure`` otherwise, with the reason in ``message``.
+    """
+    fam = get_family(family) if isinstance(family, str) else family
+    fixed = dict(fixed or {})
+    spec = spec.resolve(problem.implementation)
+    clock = time.perf_counter()
+    best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance")
+    name = name or fam.name
+    if best is not None and ev is not None and ev.meets_spec:
+        return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
+
+    # No certified optimum: is the specification achievable at all?
+    low, low_ev, _, _ = _solve(problem, fam, spec, fixed, "noise")
+    achievable = low_ev.noise_db if (low is not None and low_ev is not None and low_ev.stable
+                                     and not [v for v in low_ev.violations if not v.startswith("noise")]) else None
+    if achievable is not None and achievable <= spec.noise_bound_db:
+        # Feasible after all: start the design from the least-noisy design.
+        best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", warm=low.params)
+        if best is not None and ev is not None and ev.meets_spec:
+            return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
+    elapsed = time.perf_counter() - clock
+    channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
+    if achievable is None:
+        msg = f"no stable design with |S| <= {spec.effective_ms():.3g} found in the search box"
+        return Design(name, fam.name, kind, INFEASIBLE if best is None else SOLVER_FAILURE, {}, None, problem,
+                      elapsed, stats, msg)
+    if achievable > spec.noise_bound_db:
+        msg = (f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.effective_ms():.3g}: "
+               f"the tightest {channel} bound this family achieves is {achievable:.2f} dB")
+        return Design(name, fam.name, kind, INFEASIBLE, low.params, low_ev, problem, elapsed, stats, msg,
+                      achievable_noise_db=achievable)
+    reason = "; ".join(ev.violations) if ev is not None else stats.return_status
+    msg = f"certification rejected the optimum ({reason})"
+    return Design(name, fam.name, kind, SOLVER_FAILURE, best.params if best else {}, ev, problem, elapsed, stats,
+                  msg, achievable_noise_db=achievable)
+
+
+def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec) -> Design:
+    clock = time.perf_counter()
+    ev = evaluate(Loop(problem, family, params), spec)
+    return Design(name, family, "baseline", FIXED, dict(params), ev, problem, time.perf_counter() - clock)
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """Everything ``dobopt design`` shows: spec, designs, best, comparison."""
+
+    problem: Problem = field(repr=False)
+    spec: Spec
+    designs: tuple[Design, ...]
+
+    @property
+    def best(self) -> Design | None:
+        """The feasible design with the lowest certified disturbance figure."""
+        ok = [d for d in self.designs if d.meets_spec]
+        return min(ok, key=lambda d: d.evaluation.disturbance_db) if ok else None
+
+    def get(self, name: str) -> Design | None:
+        return next((d for d in self.designs if d.name == name), None)
+
+    def advantage_db(self) -> float | None:
+        """How much lower the first-order optimum's disturbance figure is than the conventional one's [dB]."""
+        fo, conv = self.get("first-order"), self.get("conventional")
+        if fo is None or conv is None or not (fo.meets_spec and conv.meets_spec):
+            return None
+        return conv.evaluation.disturbance_db - fo.evaluation.disturbance_db
+
+    def to_dict(self) -> dict:
+        from .problems import problem_to_dict
+
+        best = self.best
+        return {
+            "spec": self.spec.to_dict(),
+            "problem": problem_to_dict(self.problem),
+            "designs": [d.to_dict() for d in self.designs],
+            "best": best.name if best else None,
+            "first_order_advantage_db": self.advantage_db(),
+        }
+
+
+def design(
+    problem: Problem | None = None,
+    spec: Spec | None = None,
+    families: Iterable[str] | None = None,
+    include_baselines: bool = True,
+) -> DesignReport:
+    """Optimise the observer families and compare them with the baselines.
+
+    Parameters
+    ----------
+    problem : Problem, optional
+        Default: the paper's position-control problem.
+    spec : Spec, optional
+        Default: ``Spec()`` (-20 dB noise bound, DESIGN.md defaults).
+    families : iterable of str, optional
+        Families to optimise; default all.
+    include_baselines : bool
+        Also evaluate the paper's fixed settings.
+    """
+    problem = problem or Problem()
+    spec = (spec or Spec()).resolve(problem.implementation)
+    names = list(families) if families is not None else list(FAMILIES)
+    for n in names:
+        get_family(n)
+    for p in spec.bounds:
+        if not any(p in FAMILIES[n].params for n in names):
+            raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
+    designs = [optimise(problem, n, spec) for n in names]
+    if include_baselines:
+        first = next((d for d in designs if d.family == "first-order" and d.status == OPTIMAL), None)
+        for b in baselines():
+            if b.free:
+                if first is None:
+                    continue
+                fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
+                designs.append(optimise(problem, b.family, spec, fixed, name=b.name, kind="baseline"))
+            else:
+                designs.append(_fixed(problem, b.name, b.family, b.params, spec))
+    return DesignReport(problem, spec, tuple(designs))
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None

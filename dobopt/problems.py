@@ -1,0 +1,1 @@
+def problem_to_dict(p): return {}

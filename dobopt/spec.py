@@ -1,0 +1,188 @@
+"""The design specification, and values as users write them.
+
+``parse_db("-20dB")``, ``parse_frequency("50Hz")`` (rad/s returned),
+``parse_ms("2.0")`` or ``parse_ms("6dB")``. Defaults follow the paper's
+position-control problem (``DESIGN.md`` section 4).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+
+from .model import Implementation, check_range
+
+__all__ = ["Spec", "parse_db", "parse_frequency", "parse_band", "parse_ms", "CHANNELS"]
+
+CHANNELS = ("position", "torque")
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_FREQ_UNITS = {"rad/s": 1.0, "krad/s": 1e3, "hz": 2 * math.pi, "khz": 2e3 * math.pi}
+
+
+def _split(text: str, name: str) -> tuple[float, str]:
+    m = re.fullmatch(rf"\s*({_NUMBER})\s*([A-Za-z/]*)\s*", str(text))
+    if not m:
+        raise ValueError(f"{name} = {text!r} is not a value: write e.g. -20dB, 3000rad/s, 50Hz")
+    return float(m.group(1)), m.group(2)
+
+
+def parse_db(text: str | float, name: str = "noise_bound") -> float:
+    """Decibels from ``"-20dB"`` (a bare number is taken as dB)."""
+    if isinstance(text, (int, float)):
+        return check_range(name, text)
+    value, unit = _split(text, name)
+    if unit.lower() not in ("db", ""):
+        raise ValueError(f"{name} = {text!r}: unit must be dB")
+    return check_range(name, value)
+
+
+def parse_frequency(text: str | float, name: str = "frequency") -> float:
+    """Angular frequency [rad/s] from ``"3000rad/s"``, ``"50Hz"``, ``"2kHz"`` or a number (rad/s)."""
+    if isinstance(text, (int, float)):
+        return check_range(name, text, 0, math.inf, lo_open=True, hi_open=True)
+    value, unit = _split(text, name)
+    scale = _FREQ_UNITS.get(unit.lower() if unit else "rad/s")
+    if scale is None:
+        raise ValueError(f"{name} = {text!r}: unit must be one of rad/s, krad/s, Hz, kHz")
+    return check_range(name, value * scale, 0, math.inf, lo_open=True, hi_open=True)
+
+
+def parse_band(text, name: str) -> tuple[float, float | None]:
+    """A band ``"LO:HI"`` [rad/s]; ``HI`` may be ``nyquist`` (returned as None)."""
+    if isinstance(text, (list, tuple)):
+        parts = list(text)
+    else:
+        parts = str(text).split(":")
+    if len(parts) != 2:
+        raise ValueError(f"{name} = {text!r}: write LO:HI, e.g. 1rad/s:100rad/s or 3000rad/s:nyquist")
+    lo = parse_frequency(parts[0], f"{name} lower edge")
+    hi_text = parts[1]
+    hi = None if str(hi_text).strip().lower() == "nyquist" else parse_frequency(hi_text, f"{name} upper edge")
+    return lo, hi
+
+
+def parse_ms(text: str | float, name: str = "ms") -> float:
+    """Sensitivity peak limit as an absolute value > 1, from ``2.0`` or ``"6dB"``."""
+    if isinstance(text, (int, float)):
+        value = float(text)
+    else:
+        value, unit = _split(text, name)
+        if unit.lower() == "db":
+            value = 10 ** (value / 20)
+        elif unit:
+            raise ValueError(f"{name} = {text!r}: write an absolute value (2.0) or dB (6dB)")
+    return check_range(name, value, 1.0, math.inf, lo_open=True, hi_open=True)
+
+
+@dataclass(frozen=True)
+class Spec:
+    """What a design must achieve.
+
+    minimise   max |theta/tau_l| over the disturbance band
+    subject to max |theta/eps| (or |u/eps|) <= noise bound over the noise band,
+               max |S| <= ms over (0, Nyquist], closed loop stable,
+               optional margins and pole radius, parameter bounds.
+
+    Parameters
+    ----------
+    noise_bound_db : float
+        Bound on the noise map over the noise band [dB].
+    disturbance_band : (float, float)
+        [rad/s]; default (1, 100).
+    noise_band : (float, float or None)
+        [rad/s]; None for the upper edge means the Nyquist frequency.
+    noise_channel : str
+        ``"position"`` (theta/eps, dB) or ``"torque"`` (u/eps, dB re 1 Nm/rad).
+    ms : float
+        Limit on the sensitivity peak, absolute (> 1); default 2.0.
+    gain_margin_db, phase_margin_deg : float, optional
+        Lower limits on the classical margins.
+    pole_radius : float, optional
+        Every closed-loop pole |z| <= pole_radius (< 1).
+    bounds : mapping
+        Per-parameter search boxes ``{name: (lo, hi)}`` overriding the defaults.
+    """
+
+    noise_bound_db: float = -20.0
+    disturbance_band: tuple[float, float] = (1.0, 100.0)
+    noise_band: tuple[float, float | None] = (3000.0, None)
+    noise_channel: str = "position"
+    ms: float = 2.0
+    gain_margin_db: float | None = None
+    phase_margin_deg: float | None = None
+    pole_radius: float | None = None
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "noise_bound_db", check_range("noise_bound", self.noise_bound_db, -400, 400))
+        lo, hi = (check_range(f"disturbance_band {e}", v, 0, math.inf, lo_open=True, hi_open=True)
+                  for e, v in zip(("lower edge", "upper edge"), self.disturbance_band))
+        if hi <= lo:
+            raise ValueError(f"disturbance_band = {lo:g}:{hi:g} rad/s: the upper edge must exceed the lower")
+        object.__setattr__(self, "disturbance_band", (lo, hi))
+        nlo = check_range("noise_band lower edge", self.noise_band[0], 0, math.inf, lo_open=True, hi_open=True)
+        nhi = self.noise_band[1]
+        if nhi is not None:
+            nhi = check_range("noise_band upper edge", nhi, nlo, math.inf, lo_open=True, hi_open=True)
+        object.__setattr__(self, "noise_band", (nlo, nhi))
+        if self.noise_channel not in CHANNELS:
+            raise ValueError(f"noise_channel = {self.noise_channel!r} is not allowed: one of {', '.join(CHANNELS)}")
+        object.__setattr__(self, "ms", parse_ms(self.ms))
+        if self.gain_margin_db is not None:
+            object.__setattr__(self, "gain_margin_db", check_range("gain_margin", self.gain_margin_db, 0, 100, lo_open=True))
+        if self.phase_margin_deg is not None:
+            object.__setattr__(self, "phase_margin_deg", check_range("phase_margin", self.phase_margin_deg, 0, 90, lo_open=True, hi_open=True))
+        if self.pole_radius is not None:
+            object.__setattr__(self, "pole_radius", check_range("pole_radius", self.pole_radius, 0, 1, lo_open=True, hi_open=True))
+        object.__setattr__(self, "bounds", {k: (float(v[0]), float(v[1])) for k, v in dict(self.bounds).items()})
+
+    @property
+    def ms_db(self) -> float:
+        """The sensitivity limit in dB."""
+        return 20 * math.log10(self.ms)
+
+    def resolve(self, impl: Implementation) -> Spec:
+        """Check the bands against the Nyquist frequency and fill in its value."""
+        nyq = impl.nyquist
+        lo, hi = self.disturbance_band
+        if hi >= nyq:
+            raise ValueError(f"disturbance_band upper edge {hi:g} rad/s must lie below the Nyquist frequency {nyq:g} rad/s")
+        nlo, nhi = self.noise_band
+        nhi = nyq if nhi is None else nhi
+        if nlo >= nyq or nhi > nyq * (1 + 1e-12):
+            raise ValueError(f"noise_band = {nlo:g}:{nhi:g} rad/s must lie in (0, Nyquist = {nyq:g} rad/s]")
+        return Spec(**{**asdict(self), "noise_band": (nlo, min(nhi, nyq)), "bounds": dict(self.bounds)})
+
+    def effective_ms(self) -> float:
+        """The |S| limit the optimiser enforces.
+
+        Margin limits are imposed through the sensitivity circle: ``|1+L| >= r``
+        guarantees a gain margin of ``1/(1-r)`` and a phase margin of
+        ``2*asin(r/2)``, so a margin limit tightens the Ms limit to ``1/r``.
+        This is sufficient, not necessary; certification checks the margins
+        themselves.
+        """
+        r = 1.0 / self.ms
+        if self.gain_margin_db is not None:
+            r = max(r, 1.0 - 10 ** (-self.gain_margin_db / 20))
+        if self.phase_margin_deg is not None:
+            r = max(r, 2 * math.sin(math.radians(self.phase_margin_deg) / 2))
+        return 1.0 / r
+
+    def to_dict(self) -> dict:
+        """Every value, in rad/s and dB."""
+        return {
+            "noise_bound_db": self.noise_bound_db,
+            "noise_channel": self.noise_channel,
+            "disturbance_band_rad_s": list(self.disturbance_band),
+            "noise_band_rad_s": list(self.noise_band),
+            "ms": self.ms,
+            "ms_db": self.ms_db,
+            "gain_margin_db": self.gain_margin_db,
+            "phase_margin_deg": self.phase_margin_deg,
+            "pole_radius": self.pole_radius,
+            "bounds": {k: list(v) for k, v in self.bounds.items()},
+        }
