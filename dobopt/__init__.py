@@ -1,0 +1,52 @@
+"""dobopt: certified optimal disturbance-observer cut-offs.
+
+Design the cut-offs of a disturbance observer (1st-order, conventional,
+2nd-order, velocity-based) for the discrete-time loop that runs, minimising
+low-frequency disturbance sensitivity under a high-frequency noise bound and a
+stability margin, and compare with the paper's baselines.
+"""
+
+from .certify import Evaluation as Evaluation
+from .certify import evaluate as evaluate
+from .design import Design as Design
+from .design import DesignReport as DesignReport
+from .design import design as design
+from .design import optimise as optimise
+from .loop import Loop as Loop
+from .loop import Maps as Maps
+from .model import Implementation as Implementation
+from .model import Nominal as Nominal
+from .model import Outer as Outer
+from .model import Plant as Plant
+from .model import Problem as Problem
+from .observers import FAMILIES as FAMILIES
+from .observers import Family as Family
+from .observers import baselines as baselines
+from .observers import get_family as get_family
+from .problems import load_problem as load_problem
+from .spec import Spec as Spec
+from .spec import spec_from_settings as spec_from_settings
+
+__all__ = [
+    "Design",
+    "DesignReport",
+    "Evaluation",
+    "FAMILIES",
+    "Family",
+    "Implementation",
+    "Loop",
+    "Maps",
+    "Nominal",
+    "Outer",
+    "Plant",
+    "Problem",
+    "Spec",
+    "baselines",
+    "design",
+    "evaluate",
+    "get_family",
+    "load_problem",
+    "optimise",
+    "spec_from_settings",
+]
+__version__ = "0.1.0"

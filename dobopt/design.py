@@ -8,7 +8,6 @@ a ``DesignReport``. Nothing here prints or writes files.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -272,10 +271,15 @@ class DesignReport:
     def get(self, name: str) -> Design | None:
         return next((d for d in self.designs if d.name == name), None)
 
+    def best_conventional(self) -> Design | None:
+        """The feasible conventional design (g_dis <= g_v) with the lowest disturbance figure."""
+        ok = [d for d in self.designs if d.meets_spec and d.family == "conventional"]
+        return min(ok, key=lambda d: d.evaluation.disturbance_db) if ok else None
+
     def advantage_db(self) -> float | None:
-        """How much lower the first-order optimum's disturbance figure is than the conventional one's [dB]."""
-        fo, conv = self.get("first-order"), self.get("conventional")
-        if fo is None or conv is None or not (fo.meets_spec and conv.meets_spec):
+        """By how much the first-order optimum's low-band figure is below the best conventional one [dB]."""
+        fo, conv = self.get("first-order"), self.best_conventional()
+        if fo is None or conv is None or not fo.meets_spec:
             return None
         return conv.evaluation.disturbance_db - fo.evaluation.disturbance_db
 
@@ -333,5 +337,3 @@ def design(
     return DesignReport(problem, spec, tuple(designs))
 
 
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None

@@ -34,6 +34,8 @@ def check_range(
     ``plant.j = -1 is out of range: allowed (0, inf)``.
     """
     try:
+        if isinstance(value, (bool, str)):
+            raise TypeError
         x = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} = {value!r} is not a number") from None

@@ -1,1 +1,88 @@
-def problem_to_dict(p): return {}
+"""Problem files: TOML describing the plant, controller, implementation and spec.
+
+Sections ``[plant]``, ``[nominal]``, ``[controller]``, ``[implementation]``
+hold the fields of the dataclasses in ``dobopt.model`` (SI units); ``[spec]``
+and ``[bounds]`` hold specification values as users write them ("-20dB",
+"3000rad/s:nyquist"). Unknown sections or keys are errors, so a typo never
+silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .model import Implementation, Nominal, Outer, Plant, Problem
+from .spec import SPEC_KEYS, Spec, spec_from_settings
+
+__all__ = ["ProblemFile", "load_problem", "parse_problem", "problem_to_dict", "DEFAULT_PROBLEM_NAME"]
+
+DEFAULT_PROBLEM_NAME = "paper-position (built in)"
+SECTIONS = {"plant": Plant, "nominal": Nominal, "controller": Outer, "implementation": Implementation}
+
+
+@dataclass(frozen=True)
+class ProblemFile:
+    """A parsed problem file: the problem and the spec settings it carries."""
+
+    problem: Problem
+    settings: dict = field(default_factory=dict)
+    source: str = DEFAULT_PROBLEM_NAME
+
+    def spec(self, **overrides) -> Spec:
+        """The file's spec with command-line values (not None) taking precedence."""
+        merged = {**self.settings, **{k: v for k, v in overrides.items() if v is not None}}
+        return spec_from_settings(merged)
+
+
+def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
+    """Problem and spec settings from a parsed TOML document."""
+    unknown = sorted(set(data) - set(SECTIONS) - {"spec", "bounds"})
+    if unknown:
+        allowed = ", ".join([*SECTIONS, "spec", "bounds"])
+        raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
+    parts = {}
+    for name, cls in SECTIONS.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{source}: {name} must be a table [{name}]")
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(table) - names)
+        if bad:
+            raise ValueError(f"{source}: unknown key {name}.{', '.join(bad)}; allowed: {', '.join(sorted(names))}")
+        parts[name] = cls(**table)
+    settings = dict(data.get("spec", {}))
+    if "bounds" in data:
+        settings["bounds"] = data["bounds"]
+    bad = sorted(set(settings) - set(SPEC_KEYS))
+    if bad:
+        raise ValueError(f"{source}: unknown key spec.{', '.join(bad)}; allowed: {', '.join(SPEC_KEYS)}")
+    spec_from_settings(settings)  # validate now, so errors name the file
+    return ProblemFile(Problem(**parts), settings, source)
+
+
+def load_problem(path: str | Path | None = None) -> ProblemFile:
+    """Read a problem file; ``None`` gives the built-in default (the paper's position control)."""
+    if path is None:
+        return ProblemFile(Problem(), {}, DEFAULT_PROBLEM_NAME)
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"problem file {str(p)!r}: cannot read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"problem file {str(p)!r}: malformed TOML ({exc})") from None
+    try:
+        return parse_problem(data, str(p))
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(str(p)) else f"{p}: {msg}") from None
+
+
+def problem_to_dict(problem: Problem) -> dict:
+    """Every value of the problem, for JSON output."""
+    return {name: dataclasses.asdict(getattr(problem, name)) for name in SECTIONS}

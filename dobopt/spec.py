@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 
 from .model import Implementation, check_range
 
-__all__ = ["Spec", "parse_db", "parse_frequency", "parse_band", "parse_ms", "CHANNELS"]
+__all__ = ["Spec", "spec_from_settings", "parse_db", "parse_frequency", "parse_band", "parse_ms", "CHANNELS", "SPEC_KEYS"]
 
 CHANNELS = ("position", "torque")
 
@@ -186,3 +186,63 @@ class Spec:
             "pole_radius": self.pole_radius,
             "bounds": {k: list(v) for k, v in self.bounds.items()},
         }
+
+
+SPEC_KEYS = (
+    "noise_bound",
+    "disturbance_band",
+    "noise_band",
+    "noise_channel",
+    "ms",
+    "gain_margin",
+    "phase_margin",
+    "pole_radius",
+    "bounds",
+)
+_RATE_PARAMS = ("g_v", "g_dis", "g_disv", "k2")  # in rad/s: units accepted
+
+
+def _parse_bounds(bounds: Mapping) -> dict[str, tuple[float, float]]:
+    out = {}
+    for name, pair in dict(bounds).items():
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+            raise ValueError(f"bounds.{name} = {pair!r}: write [lower, upper]")
+        if name in _RATE_PARAMS:
+            out[name] = tuple(parse_frequency(v, f"bounds.{name}") for v in pair)
+        else:
+            out[name] = tuple(check_range(f"bounds.{name}", v, 0, math.inf, lo_open=True, hi_open=True) for v in pair)
+    return out
+
+
+def spec_from_settings(settings: Mapping) -> Spec:
+    """A Spec from values as users write them (problem file ``[spec]``, CLI).
+
+    Keys: ``noise_bound`` ("-20dB"), ``disturbance_band`` / ``noise_band``
+    ("LO:HI", HI may be "nyquist"), ``noise_channel``, ``ms`` (2.0 or "6dB"),
+    ``gain_margin`` ("6dB"), ``phase_margin`` (degrees), ``pole_radius``,
+    ``bounds`` ({name: [lo, hi]}). Missing keys take the defaults.
+    """
+    unknown = sorted(set(settings) - set(SPEC_KEYS))
+    if unknown:
+        raise ValueError(f"spec: unknown key {', '.join(unknown)}; allowed: {', '.join(SPEC_KEYS)}")
+    kw: dict = {}
+    if settings.get("noise_bound") is not None:
+        kw["noise_bound_db"] = parse_db(settings["noise_bound"], "noise_bound")
+    for key in ("disturbance_band", "noise_band"):
+        if settings.get(key) is not None:
+            kw[key] = parse_band(settings[key], key)
+    if key := settings.get("noise_channel"):
+        kw["noise_channel"] = key
+    if settings.get("ms") is not None:
+        kw["ms"] = parse_ms(settings["ms"])
+    if settings.get("gain_margin") is not None:
+        kw["gain_margin_db"] = parse_db(settings["gain_margin"], "gain_margin")
+    if settings.get("phase_margin") is not None:
+        kw["phase_margin_deg"] = check_range("phase_margin", settings["phase_margin"], 0, 90, lo_open=True, hi_open=True)
+    if settings.get("pole_radius") is not None:
+        kw["pole_radius"] = check_range("pole_radius", settings["pole_radius"], 0, 1, lo_open=True, hi_open=True)
+    if settings.get("bounds") is not None:
+        kw["bounds"] = _parse_bounds(settings["bounds"])
+    if kw.get("disturbance_band") and kw["disturbance_band"][1] is None:
+        raise ValueError("disturbance_band upper edge must be a frequency, not nyquist")
+    return Spec(**kw)
