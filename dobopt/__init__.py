@@ -8,10 +8,10 @@ stability margin, and compare with the paper's baselines.
 
 from .certify import Evaluation as Evaluation
 from .certify import evaluate as evaluate
-from .design import Design as Design
-from .design import DesignReport as DesignReport
-from .design import design as design
-from .design import optimise as optimise
+from .designs import Design as Design
+from .designs import DesignReport as DesignReport
+from .designs import design as design
+from .designs import optimise as optimise
 from .loop import Loop as Loop
 from .loop import Maps as Maps
 from .model import Implementation as Implementation

@@ -19,7 +19,9 @@ from scipy.optimize import brentq
 from .loop import Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "margins", "DENSE_POINTS", "TOLERANCE_DB"]
+__all__ = ["Evaluation", "evaluate", "margins", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+
+KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
 DENSE_POINTS = 4000
 TOLERANCE_DB = 1e-6  # float slack on a dB bound; the optimiser keeps 1e-3 dB inside
@@ -43,15 +45,25 @@ class Evaluation:
     phase_margin_deg: float
     stable: bool
     pole_radius: float
-    violations: tuple[str, ...]
+    violated: tuple[tuple[str, str], ...]  # (kind, message): kind in KINDS
+
+    @property
+    def violations(self) -> tuple[str, ...]:
+        """Messages of the violated constraints."""
+        return tuple(m for _, m in self.violated)
 
     @property
     def meets_spec(self) -> bool:
         """Stable and within every constraint of the spec."""
-        return not self.violations
+        return not self.violated
+
+    def meets_all_but(self, *kinds: str) -> bool:
+        """Within every constraint except those of the given kinds."""
+        return all(k in kinds for k, _ in self.violated)
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        del d["violated"]
         d["violations"] = list(self.violations)
         d["meets_spec"] = self.meets_spec
         return d
@@ -121,20 +133,28 @@ def evaluate(loop: Loop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
 
     v = []
     if not stable:
-        v.append(f"unstable: pole {'radius' if loop.discrete else 'real part'} {radius:.6g}")
+        v.append(("stability", f"unstable: pole {'radius' if loop.discrete else 'real part'} {radius:.6g}"))
     if spec.pole_radius is not None and loop.discrete and radius > spec.pole_radius:
-        v.append(f"pole radius {radius:.6g} > {spec.pole_radius:g}")
+        v.append(("pole_radius", f"pole radius {radius:.6g} > {spec.pole_radius:g}"))
     if noise[i_n] > spec.noise_bound_db + TOLERANCE_DB:
-        v.append(f"noise {noise[i_n]:.3f} dB > {spec.noise_bound_db:g} dB at {w_noise[i_n]:.4g} rad/s")
+        v.append(("noise", f"noise {noise[i_n]:.3f} dB > {spec.noise_bound_db:g} dB at {w_noise[i_n]:.4g} rad/s"))
     if sens[i_s] > spec.ms_db + TOLERANCE_DB:
-        v.append(f"Ms {sens[i_s]:.3f} dB > {spec.ms_db:.3f} dB at {w_all[i_s]:.4g} rad/s")
+        v.append(("ms", f"Ms {sens[i_s]:.3f} dB > {spec.ms_db:.3f} dB at {w_all[i_s]:.4g} rad/s"))
     if spec.gain_margin_db is not None and gm < spec.gain_margin_db - TOLERANCE_DB:
-        v.append(f"gain margin {gm:.3f} dB < {spec.gain_margin_db:g} dB")
+        v.append(("gain_margin", f"gain margin {gm:.3f} dB < {spec.gain_margin_db:g} dB"))
     if spec.phase_margin_deg is not None and abs(pm) < spec.phase_margin_deg - 1e-6:
-        v.append(f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg")
+        v.append(("phase_margin", f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg"))
     return Evaluation(
-        float(dist[i_d]), float(w_dist[i_d]),
-        float(noise[i_n]), float(w_noise[i_n]),
-        float(sens[i_s]), float(w_all[i_s]),
-        gm, gm_low, pm, stable, radius, tuple(v),
+        float(dist[i_d]),
+        float(w_dist[i_d]),
+        float(noise[i_n]),
+        float(w_noise[i_n]),
+        float(sens[i_s]),
+        float(w_all[i_s]),
+        gm,
+        gm_low,
+        pm,
+        stable,
+        radius,
+        tuple(v),
     )

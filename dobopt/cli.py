@@ -61,20 +61,45 @@ def _params(params: dict) -> str:
 
 
 def _table(report) -> str:
-    rows = [("design", "family", "kind", "status", "parameters", "dist dB", "noise dB", "Ms dB",
-             "GM dB", "PM deg", "stable", "meets", "time s")]
+    rows = [
+        (
+            "design",
+            "family",
+            "kind",
+            "status",
+            "parameters",
+            "dist dB",
+            "noise dB",
+            "Ms dB",
+            "GM dB",
+            "PM deg",
+            "stable",
+            "meets",
+            "time s",
+        )
+    ]
     best = report.best
     for d in report.designs:
         ev = d.evaluation
-        rows.append((
-            d.name + (" *" if best is not None and d.name == best.name else ""),
-            d.family, d.kind, d.status, _params(d.params),
-            _fmt(ev and ev.disturbance_db), _fmt(ev and ev.noise_db), _fmt(ev and ev.ms_db),
-            _fmt(ev and ev.gain_margin_db, 1), _fmt(ev and ev.phase_margin_deg, 1),
-            _fmt(ev.stable) if ev else "-", _fmt(d.meets_spec), f"{d.solve_time_s:.3f}",
-        ))
+        rows.append(
+            (
+                d.name + (" *" if best is not None and d.name == best.name else ""),
+                d.family,
+                d.kind,
+                d.status,
+                _params(d.params),
+                _fmt(ev and ev.disturbance_db),
+                _fmt(ev and ev.noise_db),
+                _fmt(ev and ev.ms_db),
+                _fmt(ev and ev.gain_margin_db, 1),
+                _fmt(ev and ev.phase_margin_deg, 1),
+                _fmt(ev.stable) if ev else "-",
+                _fmt(d.meets_spec),
+                f"{d.solve_time_s:.3f}",
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
@@ -109,8 +134,11 @@ def _summary(report) -> str:
         if d.message:
             lines.append(f"{d.name}: {d.status}: {d.message}")
     best = report.best
-    lines.append(f"best feasible design (*): {best.name}, {best.evaluation.disturbance_db:.2f} dB"
-                 if best else "no design meets the spec")
+    lines.append(
+        f"best feasible design (*): {best.name}, {best.evaluation.disturbance_db:.2f} dB"
+        if best
+        else "no design meets the spec"
+    )
     fo = report.get("first-order")
     adv = report.advantage_db()
     if fo is not None and fo.meets_spec:
@@ -119,9 +147,12 @@ def _summary(report) -> str:
         conv = report.best_conventional()
         text = f"first-order optimum: g_dis/g_v = {ratio:.2f} ({relation})"
         if adv is not None:
-            text += f"; {abs(adv):.2f} dB {'better' if adv >= 0 else 'worse'} than the best conventional design ({conv.name})"
+            verdict = "better" if adv >= 0 else "worse"
+            text += f"; {abs(adv):.2f} dB {verdict} than the best conventional design ({conv.name})"
         lines.append(text)
-    lines.append("figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]")
+    lines.append(
+        "figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
+    )
     return "\n".join(lines)
 
 
@@ -154,14 +185,19 @@ def write_atomic(path: str, text: str) -> None:
 
 
 def _design(args) -> int:
-    from .design import design
+    from .designs import design
     from .problems import load_problem
 
     pf = load_problem(args.problem)
     spec = pf.spec(
-        noise_bound=args.noise_bound, noise_band=args.noise_band, disturbance_band=args.disturbance_band,
-        noise_channel=args.noise_channel, ms=args.ms, gain_margin=args.gain_margin,
-        phase_margin=args.phase_margin, pole_radius=args.pole_radius,
+        noise_bound=args.noise_bound,
+        noise_band=args.noise_band,
+        disturbance_band=args.disturbance_band,
+        noise_channel=args.noise_channel,
+        ms=args.ms,
+        gain_margin=args.gain_margin,
+        phase_margin=args.phase_margin,
+        pole_radius=args.pole_radius,
     )
     if args.noise_bound is None and "noise_bound" not in pf.settings:
         raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")

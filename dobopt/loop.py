@@ -31,7 +31,7 @@ import numpy as np
 
 from .model import Problem
 from .observers import Family, get_family
-from .poly import mobius, padd, pmul, psub, pscale
+from .poly import mobius, padd, pmul, pscale, psub
 
 __all__ = ["controller_polys", "plant_polys", "char_poly", "bilinear_char_poly", "Loop", "Maps", "Margins"]
 
@@ -207,12 +207,21 @@ class Loop:
         """L = z^-d*P*K."""
         return self.plant()[0] * self.controller()
 
-    def closed_loop(self) -> control.TransferFunction:
-        """MIMO closed loop from ``[tau_l, eps]`` to ``[theta, u]``."""
-        pu, pd = self.plant()
-        k = self.controller()
-        s = control.feedback(control.tf([1.0], [1.0], self.dt), pu * k)
-        return control.combine_tf([[-pd * s, -pu * k * s], [pd * k * s, -k * s]])
+    def closed_loop(self) -> control.StateSpace:
+        """Closed loop ``[tau_l, eps] -> [theta, u]``, state space (python-control interconnection)."""
+        dt = self.dt
+        plant = self.problem.plant_state_space(self.discrete)
+        plant = control.ss(
+            plant.A, plant.B, plant.C, plant.D, dt, inputs=["u_applied", "tau_l"], outputs=["theta"], name="plant"
+        )
+        d = self.problem.implementation.delay if self.discrete else 0
+        hold = control.tf([1.0], [1.0] + [0.0] * d, dt) if d else control.tf([1.0], [1.0], dt)
+        hold = control.ss(hold, inputs=["u"], outputs=["u_applied"], name="delay")
+        sensor = control.summing_junction(["theta", "eps"], "theta_m", dt=dt, name="encoder")
+        k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
+        return control.interconnect(
+            [plant, hold, sensor, k], inplist=["tau_l", "eps"], outlist=["theta", "u"], dt=dt, name="closed_loop"
+        )
 
     def response(self, omega) -> Maps:
         """All closed-loop maps at ``omega`` [rad/s]."""

@@ -49,7 +49,9 @@ def check_range(
 
 def _positive(obj, *names: str, prefix: str) -> None:
     for n in names:
-        object.__setattr__(obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True))
+        object.__setattr__(
+            obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
+        )
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,12 @@ class Plant:
     def __post_init__(self):
         _positive(self, "j", "kt", prefix="plant")
         object.__setattr__(self, "b", check_range("plant.b", self.b, 0, math.inf, hi_open=True))
+
+    def state_space(self, ktn: float) -> control.StateSpace:
+        """Continuous realisation, state ``[theta, omega]``, inputs ``[u, tau_l]``, output theta."""
+        a = [[0.0, 1.0], [0.0, -self.b / self.j]]
+        b = [[0.0, 0.0], [self.kt / (ktn * self.j), -1.0 / self.j]]
+        return control.ss(a, b, [[1.0, 0.0]], [[0.0, 0.0]], inputs=["u", "tau_l"], outputs=["theta"])
 
     def systems(self, ktn: float) -> tuple[control.TransferFunction, control.TransferFunction]:
         """Continuous plant maps ``(theta/u, theta/(-tau_l))``.
@@ -191,3 +199,10 @@ class Problem:
             return pu, pd
         ts = self.implementation.ts
         return control.c2d(pu, ts, "zoh"), control.c2d(pd, ts, "zoh")
+
+    def plant_state_space(self, discrete: bool = True) -> control.StateSpace:
+        """Plant realisation (inputs ``[u, tau_l]``), exactly ZOH-discretised if ``discrete``."""
+        sys = self.plant.state_space(self.nominal.ktn)
+        if not discrete:
+            return sys
+        return control.c2d(sys, self.implementation.ts, "zoh", inputs=["u", "tau_l"], outputs=["theta"])

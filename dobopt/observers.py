@@ -144,9 +144,7 @@ FAMILIES: dict[str, Family] = {
     f.name: f
     for f in (
         Family("first-order", ("g_v", "g_dis"), _first_order, (), "1st-order DOB, g_dis free (proposed)"),
-        Family(
-            "conventional", ("g_v", "g_dis"), _first_order, (("g_dis", "g_v"),), "1st-order DOB with g_dis <= g_v"
-        ),
+        Family("conventional", ("g_v", "g_dis"), _first_order, (("g_dis", "g_v"),), "1st-order DOB with g_dis <= g_v"),
         Family("second-order", ("g_v", "k1", "k2"), _second_order, (), "2nd-order position-based DOB"),
         Family("velocity-based", ("g_v", "g_disv", "d"), _velocity_based, (), "velocity-based compensator"),
     )

@@ -58,9 +58,12 @@ class Grid:
 
     def refined(self, disturbance=(), noise=(), sensitivity=()) -> Grid:
         """The grid with extra frequencies added (sorted, unique)."""
-        return Grid(*(np.unique(np.concatenate([g, np.asarray(e, float)]))
-                      for g, e in ((self.disturbance, disturbance), (self.noise, noise),
-                                   (self.sensitivity, sensitivity))))
+        return Grid(
+            *(
+                np.unique(np.concatenate([g, np.asarray(e, float)]))
+                for g, e in ((self.disturbance, disturbance), (self.noise, noise), (self.sensitivity, sensitivity))
+            )
+        )
 
 
 def default_grid(spec: Spec, nyquist: float, n_disturbance=16, n_noise=32, n_sensitivity=80) -> Grid:
@@ -203,7 +206,7 @@ class Nlp:
         self._objective_fn = ca.Function("obj", [x], [obj])
         # Largest violation of the constraints other than the epigraph ones.
         gv = ca.vertcat(*g[1:])
-        lo, hi = ca.DM(lbg[g[0].shape[0]:]), ca.DM(ubg[g[0].shape[0]:])
+        lo, hi = ca.DM(lbg[g[0].shape[0] :]), ca.DM(ubg[g[0].shape[0] :])
         hi_part = ca.mmax(ca.fmax(gv - ca.fmin(hi, 1e300), -1e300))
         lo_part = ca.mmax(ca.fmax(ca.fmax(lo, -1e300) - gv, -1e300))
         self._scan_fn = ca.Function("scan", [x], [obj, ca.fmax(hi_part, lo_part)])
@@ -232,6 +235,17 @@ class Nlp:
         q = [pk * w0**k / scale for k, pk in enumerate(p)]
         return ca.vertcat(*routh_column(q))
 
+    def _project(self, params: dict[str, float]) -> dict[str, float]:
+        """Snap a solution onto its box and orderings (IPOPT meets them only to ~1e-8)."""
+        out = {p: min(max(v, self.bounds[p][0]), self.bounds[p][1]) if p in self.free else v for p, v in params.items()}
+        for a, b in self.family.ordering:
+            if out[a] > out[b]:
+                if a in self.free:
+                    out[a] = out[b]
+                else:
+                    out[b] = out[a]
+        return out
+
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One IPOPT run from ``start`` (free parameters, their units)."""
         x0 = [math.log(start[p]) for p in self.free]
@@ -239,10 +253,9 @@ class Nlp:
         out = self._solver(x0=x0 + [t0], lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
         stats = self._solver.stats()
         z = np.asarray(out["x"]).ravel()
-        params = {**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}}
+        params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
         status = stats["return_status"]
         return RawSolution(params, float(z[-1]), status, status in ACCEPTED, int(stats.get("iter_count", -1)))
-
 
     def scan(self, per_axis: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Objective and constraint violation on a log grid of the box.
@@ -267,8 +280,9 @@ class Nlp:
         pts, obj, viol = self.scan(per_axis)
         feasible = viol <= 0
         order = np.argsort(np.where(feasible, obj, np.inf)) if feasible.any() else np.argsort(viol)
-        cell = np.array([(math.log(self.bounds[p][1]) - math.log(self.bounds[p][0])) / (per_axis - 1)
-                         for p in self.free])
+        cell = np.array(
+            [(math.log(self.bounds[p][1]) - math.log(self.bounds[p][0])) / (per_axis - 1) for p in self.free]
+        )
         chosen: list[np.ndarray] = []
         for i in order:
             if feasible.any() and not feasible[i]:

@@ -109,9 +109,7 @@ def routh_column(p: Sequence) -> Poly:
     for _ in range(len(desc) - 2):
         upper, lower = rows[-2], rows[-1]
         pivot = lower[0]
-        new = [
-            (pivot * upper[j + 1] - upper[0] * lower[j + 1]) / pivot for j in range(width - 1)
-        ] + [0]
+        new = [(pivot * upper[j + 1] - upper[0] * lower[j + 1]) / pivot for j in range(width - 1)] + [0]
         rows.append(new)
         column.append(new[0])
     return column

@@ -14,7 +14,16 @@ from dataclasses import asdict, dataclass, field
 
 from .model import Implementation, check_range
 
-__all__ = ["Spec", "spec_from_settings", "parse_db", "parse_frequency", "parse_band", "parse_ms", "CHANNELS", "SPEC_KEYS"]
+__all__ = [
+    "Spec",
+    "spec_from_settings",
+    "parse_db",
+    "parse_frequency",
+    "parse_band",
+    "parse_ms",
+    "CHANNELS",
+    "SPEC_KEYS",
+]
 
 CHANNELS = ("position", "torque")
 
@@ -118,8 +127,10 @@ class Spec:
 
     def __post_init__(self):
         object.__setattr__(self, "noise_bound_db", check_range("noise_bound", self.noise_bound_db, -400, 400))
-        lo, hi = (check_range(f"disturbance_band {e}", v, 0, math.inf, lo_open=True, hi_open=True)
-                  for e, v in zip(("lower edge", "upper edge"), self.disturbance_band))
+        lo, hi = (
+            check_range(f"disturbance_band {e}", v, 0, math.inf, lo_open=True, hi_open=True)
+            for e, v in zip(("lower edge", "upper edge"), self.disturbance_band, strict=True)
+        )
         if hi <= lo:
             raise ValueError(f"disturbance_band = {lo:g}:{hi:g} rad/s: the upper edge must exceed the lower")
         object.__setattr__(self, "disturbance_band", (lo, hi))
@@ -132,11 +143,19 @@ class Spec:
             raise ValueError(f"noise_channel = {self.noise_channel!r} is not allowed: one of {', '.join(CHANNELS)}")
         object.__setattr__(self, "ms", parse_ms(self.ms))
         if self.gain_margin_db is not None:
-            object.__setattr__(self, "gain_margin_db", check_range("gain_margin", self.gain_margin_db, 0, 100, lo_open=True))
+            object.__setattr__(
+                self, "gain_margin_db", check_range("gain_margin", self.gain_margin_db, 0, 100, lo_open=True)
+            )
         if self.phase_margin_deg is not None:
-            object.__setattr__(self, "phase_margin_deg", check_range("phase_margin", self.phase_margin_deg, 0, 90, lo_open=True, hi_open=True))
+            object.__setattr__(
+                self,
+                "phase_margin_deg",
+                check_range("phase_margin", self.phase_margin_deg, 0, 90, lo_open=True, hi_open=True),
+            )
         if self.pole_radius is not None:
-            object.__setattr__(self, "pole_radius", check_range("pole_radius", self.pole_radius, 0, 1, lo_open=True, hi_open=True))
+            object.__setattr__(
+                self, "pole_radius", check_range("pole_radius", self.pole_radius, 0, 1, lo_open=True, hi_open=True)
+            )
         object.__setattr__(self, "bounds", {k: (float(v[0]), float(v[1])) for k, v in dict(self.bounds).items()})
 
     @property
@@ -149,7 +168,9 @@ class Spec:
         nyq = impl.nyquist
         lo, hi = self.disturbance_band
         if hi >= nyq:
-            raise ValueError(f"disturbance_band upper edge {hi:g} rad/s must lie below the Nyquist frequency {nyq:g} rad/s")
+            raise ValueError(
+                f"disturbance_band upper edge {hi:g} rad/s must lie below the Nyquist frequency {nyq:g} rad/s"
+            )
         nlo, nhi = self.noise_band
         nhi = nyq if nhi is None else nhi
         if nlo >= nyq or nhi > nyq * (1 + 1e-12):
@@ -238,7 +259,9 @@ def spec_from_settings(settings: Mapping) -> Spec:
     if settings.get("gain_margin") is not None:
         kw["gain_margin_db"] = parse_db(settings["gain_margin"], "gain_margin")
     if settings.get("phase_margin") is not None:
-        kw["phase_margin_deg"] = check_range("phase_margin", settings["phase_margin"], 0, 90, lo_open=True, hi_open=True)
+        kw["phase_margin_deg"] = check_range(
+            "phase_margin", settings["phase_margin"], 0, 90, lo_open=True, hi_open=True
+        )
     if settings.get("pole_radius") is not None:
         kw["pole_radius"] = check_range("pole_radius", settings["pole_radius"], 0, 1, lo_open=True, hi_open=True)
     if settings.get("bounds") is not None:

@@ -95,7 +95,7 @@ class Design:
         """Discrete controller K(z) as a python-control system (``u = -K*theta_m``)."""
         return self.loop().controller()
 
-    def closed_loop(self) -> control.TransferFunction:
+    def closed_loop(self) -> control.StateSpace:
         """Discrete closed loop ``[tau_l, eps] -> [theta, u]`` as a python-control system."""
         return self.loop().closed_loop()
 
@@ -134,9 +134,7 @@ def _bounds(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str, fl
     return {k: v for k, v in box.items() if k not in fixed}
 
 
-def _certified_best(
-    problem: Problem, family: Family, runs: list[RawSolution]
-) -> tuple[RawSolution | None, int]:
+def _certified_best(problem: Problem, family: Family, runs: list[RawSolution]) -> tuple[RawSolution | None, int]:
     """Best accepted run whose loop is stable, and how many runs agree with it."""
     ok = [r for r in runs if r.success and Loop(problem, family, r.params).is_stable()]
     if not ok:
@@ -178,7 +176,8 @@ def _solve(
     while best is not None:
         ev = evaluate(Loop(problem, family, best.params), spec)
         gap = ev.disturbance_db - best.objective if objective == "disturbance" else ev.noise_db - best.objective
-        if (ev.meets_spec or objective == "noise") and gap <= AGREE_DB / 10 and ev.stable:
+        done = ev.meets_spec if objective == "disturbance" else ev.meets_all_but("noise")
+        if done and gap <= AGREE_DB / 10:
             break
         if rounds == MAX_ROUNDS:
             break
@@ -193,8 +192,9 @@ def _solve(
         best = run
     n_grid = len(grid.disturbance) + len(grid.noise) + len(grid.sensitivity)
     status = best.return_status if best else (runs[0].return_status if runs else "no start")
-    stats = SolverStats(len(points), sum(r.success for r in runs[: len(points)]), agreeing, rounds, iterations,
-                        status, n_grid)
+    stats = SolverStats(
+        len(points), sum(r.success for r in runs[: len(points)]), agreeing, rounds, iterations, status, n_grid
+    )
     return best, ev, stats, runs
 
 
@@ -224,8 +224,8 @@ def optimise(
 
     # No certified optimum: is the specification achievable at all?
     low, low_ev, _, _ = _solve(problem, fam, spec, fixed, "noise")
-    achievable = low_ev.noise_db if (low is not None and low_ev is not None and low_ev.stable
-                                     and not [v for v in low_ev.violations if not v.startswith("noise")]) else None
+    certified_low = low is not None and low_ev is not None and low_ev.meets_all_but("noise")
+    achievable = low_ev.noise_db if certified_low else None
     if achievable is not None and achievable <= spec.noise_bound_db:
         # Feasible after all: start the design from the least-noisy design.
         best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", warm=low.params)
@@ -234,18 +234,56 @@ def optimise(
     elapsed = time.perf_counter() - clock
     channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
     if achievable is None:
-        msg = f"no stable design with |S| <= {spec.effective_ms():.3g} found in the search box"
-        return Design(name, fam.name, kind, INFEASIBLE if best is None else SOLVER_FAILURE, {}, None, problem,
-                      elapsed, stats, msg)
+        limits = [f"|S| <= {spec.effective_ms():.3g}", "stability"]
+        if spec.pole_radius is not None:
+            limits.append(f"pole radius <= {spec.pole_radius:g}")
+        box = ", ".join(f"{p} in [{lo:.4g}, {hi:.4g}]" for p, (lo, hi) in _bounds(fam, problem, spec, fixed).items())
+        held = ", ".join(f"{p}={v:.4g}" for p, v in fixed.items())
+        msg = (
+            f"no design meets {' and '.join(limits)} even without the noise bound "
+            f"(search box {box}{'; fixed ' + held if held else ''})"
+        )
+        return Design(
+            name, fam.name, kind, INFEASIBLE if best is None else SOLVER_FAILURE, {}, None, problem, elapsed, stats, msg
+        )
     if achievable > spec.noise_bound_db:
-        msg = (f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.effective_ms():.3g}: "
-               f"the tightest {channel} bound this family achieves is {achievable:.2f} dB")
-        return Design(name, fam.name, kind, INFEASIBLE, low.params, low_ev, problem, elapsed, stats, msg,
-                      achievable_noise_db=achievable)
+        msg = (
+            f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.effective_ms():.3g}: "
+            f"the tightest {channel} bound this family achieves is {achievable:.2f} dB"
+            f" (at {_params_text(low.params)})"
+        )
+        return Design(
+            name,
+            fam.name,
+            kind,
+            INFEASIBLE,
+            low.params,
+            low_ev,
+            problem,
+            elapsed,
+            stats,
+            msg,
+            achievable_noise_db=achievable,
+        )
     reason = "; ".join(ev.violations) if ev is not None else stats.return_status
     msg = f"certification rejected the optimum ({reason})"
-    return Design(name, fam.name, kind, SOLVER_FAILURE, best.params if best else {}, ev, problem, elapsed, stats,
-                  msg, achievable_noise_db=achievable)
+    return Design(
+        name,
+        fam.name,
+        kind,
+        SOLVER_FAILURE,
+        best.params if best else {},
+        ev,
+        problem,
+        elapsed,
+        stats,
+        msg,
+        achievable_noise_db=achievable,
+    )
+
+
+def _params_text(params: Mapping[str, float]) -> str:
+    return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
 
 
 def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec) -> Design:
@@ -335,5 +373,3 @@ def design(
             else:
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec))
     return DesignReport(problem, spec, tuple(designs))
-
-

@@ -1,0 +1,213 @@
+"""Optimiser and certification: every optimum is checked independently.
+
+Independent checks: python-control's own closed loop (poles, frequency
+response) built from the controller the design hands back, dense-grid
+re-evaluation, perturbation of the optimum, and the paper's claims.
+"""
+
+import itertools
+import json
+
+import control
+import numpy as np
+import pytest
+
+from dobopt import Loop, Problem, Spec, evaluate, get_family, optimise
+from dobopt.designs import INFEASIBLE, OPTIMAL
+from dobopt.optimize import Nlp, default_grid
+
+TOL_DB = 1e-6  # float slack on a certified dB bound
+AGREE_DB = 0.01  # optima from different starts agree to this
+PARAM_RTOL = 1e-3
+
+
+def _pc_closed_loop_db(design, omega):
+    """|theta/tau_l|, |theta/eps| and |S| in dB from python-control's own interconnection."""
+    ts = design.problem.implementation.ts
+    k = design.controller()
+    pu, pd = (control.c2d(s, ts, "zoh") for s in design.problem.plant.systems(design.problem.nominal.ktn))
+    s = control.feedback(control.tf([1], [1], ts), pu * k)
+    z = np.exp(1j * omega * ts)
+    return (20 * np.log10(np.abs(sys(z))) for sys in (pd * s, pu * k * s, s)), control.feedback(pu * k, 1).poles()
+
+
+def test_every_optimum_is_certified_by_python_control(default_report):
+    spec = default_report.spec
+    rng = np.random.default_rng(0)  # an independent grid: random points, not the certifier's
+    w_dist = np.sort(rng.uniform(*spec.disturbance_band, 3000))
+    w_noise = np.sort(rng.uniform(spec.noise_band[0], spec.noise_band[1], 3000))
+    w_all = np.sort(np.exp(rng.uniform(np.log(0.1), np.log(spec.noise_band[1]), 6000)))
+    optimal = [d for d in default_report.designs if d.status == OPTIMAL]
+    assert {d.family for d in optimal} >= {"first-order", "conventional", "second-order"}
+    for d in optimal:
+        (dist, _, _), poles = _pc_closed_loop_db(d, w_dist)
+        (_, noise, _), _ = _pc_closed_loop_db(d, w_noise)
+        (_, _, sens), _ = _pc_closed_loop_db(d, w_all)
+        assert np.max(np.abs(poles)) < 1.0, d.name
+        assert noise.max() <= spec.noise_bound_db + TOL_DB, d.name
+        assert sens.max() <= spec.ms_db + TOL_DB, d.name
+        # the reported figure is the true worst case (to grid resolution)
+        assert dist.max() <= d.evaluation.disturbance_db + 1e-4, d.name
+        assert dist.max() >= d.evaluation.disturbance_db - 1e-2, d.name
+
+
+def test_first_order_optimum_puts_g_dis_above_g_v_and_beats_conventional(default_report):
+    fo = default_report.get("first-order")
+    conv = default_report.get("conventional")
+    assert fo.status == conv.status == OPTIMAL
+    assert fo.params["g_dis"] > 1.1 * fo.params["g_v"]
+    assert conv.params["g_dis"] <= conv.params["g_v"] * (1 + 1e-9)
+    assert default_report.advantage_db() > 0.5
+    # the noise bound is active for both: the advantage is at equal noise
+    assert fo.evaluation.noise_db == pytest.approx(-20.0, abs=0.01)
+    assert conv.evaluation.noise_db == pytest.approx(-20.0, abs=0.01)
+
+
+@pytest.mark.parametrize("family", ["first-order", "conventional"])
+def test_optimum_is_locally_optimal_on_the_dense_grid(default_report, problem, family):
+    """No feasible neighbour (+-0.5% in each parameter) is better: a check independent of the NLP."""
+    d = default_report.get(family)
+    spec = default_report.spec
+    for signs in itertools.product((-1, 0, 1), repeat=2):
+        if signs == (0, 0):
+            continue
+        p = {k: v * (1 + 0.005 * s) for (k, v), s in zip(d.params.items(), signs, strict=True)}
+        if family == "conventional" and p["g_dis"] > p["g_v"]:
+            continue
+        ev = evaluate(Loop(problem, family, p), spec)
+        if ev.meets_spec:
+            assert ev.disturbance_db >= d.evaluation.disturbance_db - 1e-3, (signs, ev.disturbance_db)
+
+
+@pytest.mark.parametrize("family", ["first-order", "conventional", "second-order"])
+def test_same_optimum_from_every_start(problem, family):
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    fam = get_family(family)
+    bounds = fam.default_bounds(problem.implementation, problem.nominal.jn)
+    nlp = Nlp(problem, fam, spec, default_grid(spec, problem.implementation.nyquist), bounds)
+    starts = nlp.starts()
+    assert len(starts) >= 3
+    runs = [nlp.solve(s) for s in starts]
+    best = min((r for r in runs if r.success), key=lambda r: r.objective)
+    agreeing = [r for r in runs if r.success and abs(r.objective - best.objective) <= AGREE_DB]
+    if family == "second-order":
+        # two local optima (g_v at its upper bound is the other); most starts find the better one
+        assert len(agreeing) >= len(runs) - 1
+    else:
+        assert len(agreeing) == len(runs)
+    for r in agreeing:
+        for k in best.params:
+            assert r.params[k] == pytest.approx(best.params[k], rel=PARAM_RTOL)
+
+
+def test_infeasible_spec_reports_the_achievable_bound(problem):
+    d = optimise(problem, "first-order", Spec(noise_bound_db=-60.0))
+    assert d.status == INFEASIBLE and not d.meets_spec
+    achievable = d.achievable_noise_db
+    assert -60.0 < achievable < -50.0
+    assert "tightest" in d.message and f"{achievable:.2f}" in d.message
+    # the achievable design itself: certified within the margin, at that noise level
+    assert d.evaluation.meets_all_but("noise")
+    assert d.evaluation.noise_db == pytest.approx(achievable)
+    # asking for what is achievable (plus a little) succeeds
+    ok = optimise(problem, "first-order", Spec(noise_bound_db=achievable + 0.05))
+    assert ok.status == OPTIMAL and ok.meets_spec
+
+
+def test_infeasible_margin_says_why(problem):
+    d = optimise(problem, "first-order", Spec(noise_bound_db=-20.0, pole_radius=0.99))
+    assert d.status == INFEASIBLE
+    assert "pole radius <= 0.99" in d.message and "even without the noise bound" in d.message
+    # independent check: the slow outer-loop poles (~40 rad/s) sit near exp(-40*Ts) > 0.99
+    assert Loop(problem, "first-order", {"g_v": 767.0, "g_dis": 1034.0}).poles().__abs__().max() > 0.99
+
+
+def test_paper_velocity_based_setting_is_unstable_for_every_d(default_report, problem):
+    """The paper's velocity-based setting (g_v, g_disv of the 1st-order optimum) admits no stable d."""
+    d = default_report.get("paper-velocity-based")
+    assert d.status == INFEASIBLE
+    fo = default_report.get("first-order").params
+    lo, hi = get_family("velocity-based").default_bounds(problem.implementation, problem.nominal.jn)["d"]
+    for dv in np.geomspace(lo, hi, 60):
+        lp = Loop(problem, "velocity-based", {"g_v": fo["g_v"], "g_disv": fo["g_dis"], "d": dv})
+        assert not lp.is_stable()
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        Spec(noise_bound_db=0.0, noise_channel="torque"),
+        Spec(noise_bound_db=-20.0, gain_margin_db=10.0, phase_margin_deg=45.0),
+        Spec(noise_bound_db=-20.0, pole_radius=0.995),
+        Spec(noise_bound_db=-10.0, ms=1.6, noise_band=(2000.0, 8000.0)),
+    ],
+)
+def test_other_specs_are_met_when_reported_optimal(problem, spec):
+    d = optimise(problem, "first-order", spec)
+    assert d.status == OPTIMAL
+    ev = evaluate(Loop(problem, "first-order", d.params), spec)
+    assert ev.meets_spec
+    if spec.gain_margin_db is not None:
+        assert ev.gain_margin_db >= spec.gain_margin_db and abs(ev.phase_margin_deg) >= spec.phase_margin_deg
+    if spec.pole_radius is not None:
+        assert ev.pole_radius <= spec.pole_radius
+
+
+def test_controller_and_closed_loop_are_python_control_systems(default_report):
+    d = default_report.get("first-order")
+    k = d.controller()
+    assert isinstance(k, control.TransferFunction) and k.dt == d.problem.implementation.ts
+    cl = d.closed_loop()
+    assert (cl.ninputs, cl.noutputs) == (2, 2)
+    assert np.max(np.abs(cl.poles())) == pytest.approx(d.evaluation.pole_radius, rel=1e-6)
+    # DC: the observer's integral action rejects a constant load completely
+    assert abs(cl(1.0 + 0j)[0, 0]) < 1e-9
+
+
+def test_report_dict_has_the_documented_fields(default_report):
+    data = json.loads(json.dumps(default_report.to_dict(), default=str))
+    assert data["best"] in {d["name"] for d in data["designs"]}
+    assert {"noise_bound_db", "disturbance_band_rad_s", "noise_band_rad_s", "ms", "ms_db"} <= set(data["spec"])
+    keys = {
+        "name",
+        "family",
+        "kind",
+        "status",
+        "params",
+        "disturbance_db",
+        "noise_db",
+        "ms_db",
+        "gain_margin_db",
+        "phase_margin_deg",
+        "stable",
+        "meets_spec",
+        "solve_time_s",
+    }
+    for d in data["designs"]:
+        assert keys <= set(d)
+        assert d["kind"] in {"optimal", "baseline"}
+    names = {d["name"] for d in data["designs"]}
+    assert {"paper-conventional", "paper-proposed", "paper-butterworth", "paper-velocity-based"} <= names
+
+
+def test_baselines_are_the_papers_settings(default_report):
+    assert default_report.get("paper-conventional").params == {"g_v": 1000.0, "g_dis": 600.0}
+    assert default_report.get("paper-proposed").params == {"g_v": 500.0, "g_dis": 1200.0}
+    bw = default_report.get("paper-butterworth").params
+    assert bw["k1"] == pytest.approx(1e6) and bw["k2"] == pytest.approx(np.sqrt(2) * 1e3)
+    # equal product: the two paper settings have (nearly) equal high-frequency noise, the
+    # proposed one clearly less low-band disturbance
+    conv, prop = default_report.get("paper-conventional").evaluation, default_report.get("paper-proposed").evaluation
+    assert prop.noise_db == pytest.approx(conv.noise_db, abs=0.5)
+    assert conv.disturbance_db - prop.disturbance_db > 3.0
+
+
+def test_backward_euler_and_delay_designs_are_certified():
+    import dataclasses
+
+    from dobopt import Implementation
+
+    for impl in (Implementation(method="backward"), Implementation(delay=1), Implementation(dob_input="previous")):
+        p = dataclasses.replace(Problem(), implementation=impl)
+        d = optimise(p, "first-order", Spec(noise_bound_db=-20.0))
+        assert d.status == OPTIMAL and evaluate(Loop(p, "first-order", d.params), Spec(noise_bound_db=-20.0)).meets_spec
