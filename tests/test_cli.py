@@ -1,0 +1,109 @@
+"""The dobopt command: output, JSON, and one-line errors with exit status 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from dobopt.cli import main
+
+FAST = ["--family", "first-order", "--family", "conventional", "--no-baselines"]
+
+
+def test_design_prints_table_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "result.json"
+    assert main(["design", "--noise-bound", "-20dB", *FAST, "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    for expected in (
+        "minimise max |theta/tau_l| over 1..100 rad/s",
+        "<= -20 dB over 3000..15708.0",
+        "|S| <= 2",
+        "first-order",
+        "conventional",
+        "g_dis > g_v",
+        "better than the best conventional design",
+    ):
+        assert expected in text
+    data = json.loads(out.read_text())
+    assert data["spec"]["noise_bound_db"] == -20.0
+    assert data["spec"]["noise_band_rad_s"][1] == pytest.approx(3.14159265e4 / 2)
+    assert data["best"] == "first-order"
+    assert [d["name"] for d in data["designs"]] == ["first-order", "conventional"]
+    assert all(d["meets_spec"] and d["stable"] for d in data["designs"])
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_options_reach_the_spec(tmp_path):
+    out = tmp_path / "r.json"
+    args = [
+        "design",
+        "--noise-bound",
+        "-15dB",
+        "--noise-band",
+        "2000rad/s:1kHz",
+        "--disturbance-band",
+        "1Hz:10Hz",
+        "--ms",
+        "5dB",
+        "--family",
+        "first-order",
+        "--no-baselines",
+        "--json",
+        str(out),
+    ]
+    assert main(args) == 0
+    spec = json.loads(out.read_text())["spec"]
+    assert spec["noise_band_rad_s"] == pytest.approx([2000.0, 2000 * 3.141592653589793])
+    assert spec["disturbance_band_rad_s"] == pytest.approx([2 * 3.141592653589793, 20 * 3.141592653589793])
+    assert spec["ms_db"] == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (["design", "--noise-bound", "-20dBx"], "noise_bound"),
+        (["design", "--noise-bound", "-20dB", "--family", "third-order"], "family"),
+        (["design", "--noise-bound", "-20dB", "--noise-band", "3000rad/s:30000rad/s"], "noise_band"),
+        (["design", "--noise-bound", "-20dB", "--ms", "0.5"], "ms"),
+        (["design"], "noise_bound"),
+        (["design", "--noise-bound", "-20dB", "--bogus"], "unrecognized"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, field, capsys, tmp_path):
+    out = tmp_path / "r.json"
+    assert main([*args, "--json", str(out)] if args[0] == "design" else args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("dobopt: error:") and field in err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_bad_problem_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant]\nj = -2.72e-5\n")
+    assert main(["design", str(bad), "--noise-bound", "-20dB"]) == 2
+    assert "plant.j" in capsys.readouterr().err
+    bad.write_text("[plant\n")
+    assert main(["design", str(bad), "--noise-bound", "-20dB"]) == 2
+    assert "malformed TOML" in capsys.readouterr().err
+
+
+def test_failed_run_keeps_the_previous_output(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    out.write_text('{"previous": true}\n')
+    assert main(["design", "--noise-bound", "-20dBx", "--json", str(out)]) == 2
+    assert out.read_text() == '{"previous": true}\n'
+    assert main(["design", "--noise-bound", "-20dB", "--json", str(tmp_path / "missing" / "r.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_console_entry_point_has_no_traceback():
+    proc = subprocess.run(
+        [sys.executable, "-m", "dobopt.cli", "design", "--noise-bound", "-20dBx"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1 and not proc.stdout
