@@ -2,24 +2,21 @@
 
 Every reported figure comes from here, not from the optimiser: the maps on a
 dense grid (at least 4000 points up to Nyquist, band edges included), the
-closed-loop poles from python-control's own feedback interconnection, and the
-margins from the exact frequency response with crossings refined by root
-finding.
+closed-loop poles from python-control's state-space interconnection of the
+blocks, and the margins from the exact frequency response with crossings
+refined by root finding.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
-import control
 import numpy as np
-from scipy.optimize import brentq
 
 from .loop import Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "margins", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+__all__ = ["Evaluation", "evaluate", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
@@ -73,41 +70,6 @@ def _dense(lo: float, hi: float, n: int) -> np.ndarray:
     return np.geomspace(lo, hi, n)
 
 
-def margins(loop: Loop, omega: np.ndarray) -> tuple[float, float, float]:
-    """Upper and lower gain margin [dB] and phase margin [deg] of L.
-
-    Crossings are bracketed on ``omega`` and refined with Brent's method on
-    the exact response. The upper gain margin is the smallest factor > 1 the
-    loop gain may grow by, the lower the largest factor < 1 it may shrink by
-    (``-inf`` if none); the phase margin is the smallest over gain crossings.
-    """
-
-    def ell(w):
-        return loop.response(np.atleast_1d(w)).loop[0]
-
-    resp = loop.response(omega).loop
-    gms = []
-    im = resp.imag
-    for i in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
-        w = brentq(lambda v: ell(v).imag, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
-        value = ell(w)
-        if value.real < 0:
-            gms.append(-20 * math.log10(abs(value.real)))
-    pms = []
-    mag = np.abs(resp) - 1.0
-    for i in np.nonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)[0]:
-        w = brentq(lambda v: abs(ell(v)) - 1.0, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
-        pm = math.degrees(np.angle(ell(w))) + 180.0
-        pms.append(pm - 360.0 if pm > 180.0 else pm)
-    gms = np.array(gms)
-    upper, lower = gms[gms > 0], gms[gms < 0]
-    return (
-        float(upper.min()) if upper.size else math.inf,
-        float(lower.max()) if lower.size else -math.inf,
-        float(min(pms, key=abs)) if pms else math.inf,
-    )
-
-
 def evaluate(loop: Loop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
     impl = loop.problem.implementation
@@ -125,11 +87,14 @@ def evaluate(loop: Loop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
     sens = loop.response(w_all).db("sensitivity")
     i_d, i_n, i_s = int(np.argmax(dist)), int(np.argmax(noise)), int(np.argmax(sens))
 
-    closed = control.feedback(loop.loop_gain(), 1)
-    poles = np.asarray(closed.poles())
+    # Poles of the minimal state-space interconnection: the product P*K as one
+    # transfer function has high-order factors near z = 1 whose roots are
+    # ill-conditioned.
+    poles = np.asarray(loop.closed_loop().poles())
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
-    gm, gm_low, pm = margins(loop, w_all)
+    m = loop.margins(w_all)
+    gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 
     v = []
     if not stable:

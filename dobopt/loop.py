@@ -22,12 +22,14 @@ The continuous loop is the paper's ideal one: no hold and no delay.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 
 import control
 import numpy as np
+from scipy.optimize import brentq
 
 from .model import Problem
 from .observers import Family, get_family
@@ -141,7 +143,7 @@ class Maps:
 
 @dataclass(frozen=True)
 class Margins:
-    """Classical margins of the loop gain (python-control).
+    """Classical margins of the loop gain.
 
     ``gain_margin_db`` is the upper gain margin (how much the loop gain may
     grow), ``gain_margin_low_db`` the lower one (how much it may shrink, <= 0;
@@ -251,20 +253,43 @@ class Loop:
         p = self.poles()
         return bool(np.all(np.abs(p) < 1.0)) if self.discrete else bool(np.all(p.real < 0))
 
-    def margins(self) -> Margins:
-        """Gain and phase margins of L by python-control."""
-        gm, pm, _sm, _wpc, wgc, _wms = control.stability_margins(self.loop_gain(), returnall=True)
-        gm, pm, wgc = (np.atleast_1d(np.asarray(v, float)) for v in (gm, pm, wgc))
-        gm_db = 20 * np.log10(gm[np.isfinite(gm) & (gm > 0)])
-        upper = gm_db[gm_db > 0]
-        lower = gm_db[gm_db < 0]
-        ok = np.isfinite(pm)
-        i = int(np.argmin(np.abs(pm[ok]))) if ok.any() else None
+    def margins(self, omega=None) -> Margins:
+        """Gain and phase margins of L from its exact frequency response.
+
+        Crossings are bracketed on ``omega`` (default: 4000 log-spaced points
+        up to Nyquist) and refined with Brent's method. The upper gain margin
+        is the smallest factor > 1 the loop gain may grow by, the lower the
+        largest factor < 1 it may shrink by (``-inf`` if none); the phase
+        margin is the one of smallest magnitude over the gain crossings.
+        """
+        top = self.problem.implementation.nyquist * (1.0 if self.discrete else 100.0)
+        omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float)
+
+        def ell(w):
+            return self.response(np.atleast_1d(w)).loop[0]
+
+        resp = self.response(omega).loop
+        gms, pms, wgs = [], [], []
+        im = resp.imag
+        for i in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
+            w = brentq(lambda v: ell(v).imag, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
+            value = ell(w)
+            if value.real < 0:
+                gms.append(-20 * math.log10(abs(value.real)))
+        mag = np.abs(resp) - 1.0
+        for i in np.nonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)[0]:
+            w = brentq(lambda v: abs(ell(v)) - 1.0, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
+            pm = math.degrees(np.angle(ell(w))) + 180.0
+            pms.append(pm - 360.0 if pm > 180.0 else pm)
+            wgs.append(w)
+        gms = np.array(gms)
+        upper, lower = gms[gms > 0], gms[gms < 0]
+        i = int(np.argmin(np.abs(pms))) if pms else None
         return Margins(
-            float(upper.min()) if upper.size else float("inf"),
-            float(lower.max()) if lower.size else float("-inf"),
-            float(pm[ok][i]) if i is not None else float("inf"),
-            float(wgc[ok][i]) if i is not None else float("nan"),
+            float(upper.min()) if upper.size else math.inf,
+            float(lower.max()) if lower.size else -math.inf,
+            float(pms[i]) if i is not None else math.inf,
+            float(wgs[i]) if i is not None else math.nan,
         )
 
 
