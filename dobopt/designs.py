@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import control
-import numpy as np
 
 from .certify import Evaluation, evaluate
 from .loop import Loop
@@ -143,17 +142,6 @@ def _certified_best(problem: Problem, family: Family, runs: list[RawSolution]) -
     return best, sum(abs(r.objective - best.objective) <= AGREE_DB for r in ok)
 
 
-def _refine(nlp_args: dict, grid, ev: Evaluation, spec: Spec, objective: str):
-    """Grid with the dense grid's worst frequencies added."""
-    extra = {"sensitivity": [ev.ms_at]}
-    if objective == "disturbance":
-        extra["disturbance"] = [ev.disturbance_at]
-        extra["noise"] = [ev.noise_at]
-    else:
-        extra["noise"] = [ev.noise_at]
-    return grid.refined(**{k: np.asarray(v) * np.array([1.0]) for k, v in extra.items()})
-
-
 def _solve(
     problem: Problem,
     family: Family,
@@ -182,15 +170,15 @@ def _solve(
         if rounds == MAX_ROUNDS:
             break
         rounds += 1
-        grid = _refine({}, grid, ev, spec, objective)
-        nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective)
+        grid = grid.refined(disturbance=ev.disturbance_at, noise=ev.noise_at, sensitivity=ev.ms_at)
+        nlp.set_grid(grid)
         run = nlp.solve(best.params)
         iterations += run.iterations
         runs.append(run)
         if not (run.success and Loop(problem, family, run.params).is_stable()):
             break
         best = run
-    n_grid = len(grid.disturbance) + len(grid.noise) + len(grid.sensitivity)
+    n_grid = grid.size
     status = best.return_status if best else (runs[0].return_status if runs else "no start")
     stats = SolverStats(
         len(points), sum(r.success for r in runs[: len(points)]), agreeing, rounds, iterations, status, n_grid

@@ -225,11 +225,16 @@ class Loop:
             [plant, hold, sensor, k], inplist=["tau_l", "eps"], outlist=["theta", "u"], dt=dt, name="closed_loop"
         )
 
+    @cached_property
+    def plant_polys(self) -> tuple[tuple[list, list], tuple[list, list]]:
+        """Plant ``theta/u`` and ``theta/(-tau_l)`` as (num, den) in x."""
+        return plant_polys(self.problem, self.discrete)
+
     def response(self, omega) -> Maps:
         """All closed-loop maps at ``omega`` [rad/s]."""
         x = self._x(omega)
         pv = np.polynomial.polynomial.polyval
-        (n_p, d_p), (n_d, d_d) = plant_polys(self.problem, self.discrete)
+        (n_p, d_p), (n_d, d_d) = self.plant_polys
         delay = x**self.problem.implementation.delay if self.discrete else 1.0
         p = pv(x, n_p) / pv(x, d_p) * delay
         pdist = pv(x, n_d) / pv(x, d_d)

@@ -13,12 +13,16 @@ Variables are the logarithms of the free parameters and an epigraph level t:
 Frequency responses are sums of coefficients times unit-circle points
 ``z^-k`` (well scaled, no powers of w), split into real and imaginary parts;
 magnitudes are taken in dB. The plant enters as numbers, so any plant works.
+
+The grid frequencies and the plant's response there are parameters of the
+NLP, with spare slots in each band: refining the grid (adding the dense
+grid's worst frequencies) re-solves the same NLP instead of building a new one.
+Unused slots have infinite bounds.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -31,11 +35,13 @@ from .observers import Family
 from .poly import routh_column
 from .spec import Spec
 
-__all__ = ["Grid", "Nlp", "RawSolution", "default_grid", "solve_nlp", "starts"]
+__all__ = ["Grid", "Nlp", "RawSolution", "default_grid", "BANDS"]
 
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 BACKOFF_DB = 1e-3  # the NLP keeps this far inside each dB bound
 STABILITY_FLOOR = 1e-9  # Routh entries of the normalised polynomial must exceed this
+SPARE = 8  # free grid slots per band for refinement
+BANDS = ("disturbance", "noise", "sensitivity")
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
 
 IPOPT_OPTIONS = {
@@ -45,7 +51,9 @@ IPOPT_OPTIONS = {
     "ipopt.tol": 1e-9,
     "ipopt.max_iter": 300,
     "ipopt.mu_strategy": "adaptive",
+    "ipopt.warm_start_init_point": "yes",  # a quarter fewer iterations from scan starts
 }
+SCAN_PER_AXIS = 12
 
 
 @dataclass(frozen=True)
@@ -56,14 +64,13 @@ class Grid:
     noise: np.ndarray
     sensitivity: np.ndarray
 
-    def refined(self, disturbance=(), noise=(), sensitivity=()) -> Grid:
-        """The grid with extra frequencies added (sorted, unique)."""
-        return Grid(
-            *(
-                np.unique(np.concatenate([g, np.asarray(e, float)]))
-                for g, e in ((self.disturbance, disturbance), (self.noise, noise), (self.sensitivity, sensitivity))
-            )
-        )
+    def refined(self, **extra) -> Grid:
+        """The grid with extra frequencies per band added (sorted, unique)."""
+        return Grid(*(np.unique(np.concatenate([getattr(self, b), np.atleast_1d(extra.get(b, []))])) for b in BANDS))
+
+    @property
+    def size(self) -> int:
+        return sum(len(getattr(self, b)) for b in BANDS)
 
 
 def default_grid(spec: Spec, nyquist: float, n_disturbance=16, n_noise=32, n_sensitivity=80) -> Grid:
@@ -71,45 +78,11 @@ def default_grid(spec: Spec, nyquist: float, n_disturbance=16, n_noise=32, n_sen
     lo, hi = spec.disturbance_band
     nlo, nhi = spec.noise_band
     nhi = nyquist if nhi is None else nhi
-    ms = np.geomspace(lo / 10, nyquist, n_sensitivity)
-    return Grid(np.geomspace(lo, hi, n_disturbance), np.geomspace(nlo, nhi, n_noise), ms)
-
-
-def starts(bounds: Mapping[str, tuple[float, float]], free: tuple[str, ...]) -> list[dict[str, float]]:
-    """Deterministic multi-start points in log space.
-
-    The centre of the box and, for each parameter, the points a quarter of the
-    log range to either side of it: ``1 + 2n`` starts for ``n`` parameters.
-    """
-    logs = {p: (math.log(bounds[p][0]), math.log(bounds[p][1])) for p in free}
-    centre = {p: 0.5 * (a + b) for p, (a, b) in logs.items()}
-    points = [dict(centre)]
-    for p, (a, b) in logs.items():
-        for side in (-0.25, 0.25):
-            pt = dict(centre)
-            pt[p] = centre[p] + side * (b - a)
-            points.append(pt)
-    return [{p: math.exp(v) for p, v in pt.items()} for pt in points]
-
-
-def _unit_circle(omega: np.ndarray, ts: float, n: int) -> tuple[ca.DM, ca.DM]:
-    """Real and imaginary parts of z^-k = exp(-j*k*w*ts), k = 0..n-1, as matrices."""
-    e = np.exp(-1j * np.outer(omega, np.arange(n)) * ts)
-    return ca.DM(e.real), ca.DM(e.imag)
-
-
-def _evaluate(coeffs: list, omega: np.ndarray, ts: float):
-    re, im = _unit_circle(omega, ts, len(coeffs))
-    c = ca.vertcat(*coeffs)
-    return ca.mtimes(re, c), ca.mtimes(im, c)
-
-
-def _plant_response(problem: Problem, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(z^-d*P, Pd)`` at omega, numeric."""
-    (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
-    x = np.exp(-1j * omega * problem.implementation.ts)
-    pv = np.polynomial.polynomial.polyval
-    return pv(x, n_p) / pv(x, d_p) * x**problem.implementation.delay, pv(x, n_d) / pv(x, d_d)
+    return Grid(
+        np.geomspace(lo, hi, n_disturbance),
+        np.geomspace(nlo, nhi, n_noise),
+        np.geomspace(lo / 10, nyquist, n_sensitivity),
+    )
 
 
 def _abs2(re, im):
@@ -129,14 +102,14 @@ class RawSolution:
 
 @dataclass
 class Nlp:
-    """The casadi NLP of one family on one grid (built once, solved from many starts).
+    """The casadi NLP of one family (built once, solved from many starts and grids).
 
     Parameters
     ----------
     problem, family, spec
         What to design.
     grid : Grid
-        Constraint frequencies.
+        Constraint frequencies; ``set_grid`` changes them.
     bounds : mapping
         Search box of the free parameters.
     fixed : mapping
@@ -156,68 +129,66 @@ class Nlp:
 
     def __post_init__(self):
         self.free = tuple(p for p in self.family.params if p not in self.fixed)
+        self.capacity = {b: len(getattr(self.grid, b)) + SPARE for b in BANDS}
+        self._build()
+        self.set_grid(self.grid)
+
+    # -- construction ---------------------------------------------------------
+
+    def _build(self) -> None:
         x = ca.SX.sym("x", len(self.free))
         t = ca.SX.sym("t")
         params = {**dict(self.fixed), **{p: ca.exp(x[i]) for i, p in enumerate(self.free)}}
         logp = {**{p: math.log(v) for p, v in self.fixed.items()}, **{p: x[i] for i, p in enumerate(self.free)}}
-        ts = self.problem.implementation.ts
         n_k, d_k = controller_polys(self.problem, self.family, params, True)
+        ts = self.problem.implementation.ts
+        k = ca.DM(np.arange(len(n_k))).T
 
-        def maps(omega):
-            nr, ni = _evaluate(n_k, omega, ts)
-            dr, di = _evaluate(d_k, omega, ts)
-            pe, pd = _plant_response(self.problem, omega)
-            fr = dr + pe.real * nr - pe.imag * ni
-            fi = di + pe.real * ni + pe.imag * nr
+        syms, maps = [], {}
+        for band in BANDS:
+            n = self.capacity[band]
+            w, pr, pi, pd = (ca.SX.sym(f"{name}_{band}", n) for name in ("w", "pe_re", "pe_im", "pd_db"))
+            syms += [w, pr, pi, pd]
+            angle = ca.mtimes(w, k) * ts
+            cos, sin = ca.cos(angle), -ca.sin(angle)  # z^-k = cos(k w ts) - j sin(k w ts)
+            nr, ni = ca.mtimes(cos, ca.vertcat(*n_k)), ca.mtimes(sin, ca.vertcat(*n_k))
+            dr, di = ca.mtimes(cos, ca.vertcat(*d_k)), ca.mtimes(sin, ca.vertcat(*d_k))
+            fr = dr + pr * nr - pi * ni  # D + z^-d*P*N
+            fi = di + pr * ni + pi * nr
             log_den = ca.log(_abs2(fr, fi))
             log_d, log_n = ca.log(_abs2(dr, di)), ca.log(_abs2(nr, ni))
-            return {
+            maps[band] = {
                 "sensitivity": _DB * (log_d - log_den),
-                "disturbance": _DB * (log_d - log_den) + 20 * np.log10(np.abs(pd)),
-                "position": _DB * (log_n - log_den) + 20 * np.log10(np.abs(pe)),
+                "disturbance": _DB * (log_d - log_den) + pd,
+                "position": _DB * (log_n - log_den + ca.log(_abs2(pr, pi))),
                 "torque": _DB * (log_n - log_den),
             }
+        p = ca.vertcat(*syms)
 
-        dist = maps(self.grid.disturbance)["disturbance"]
-        noise = maps(self.grid.noise)[self.spec.noise_channel]
-        sens = maps(self.grid.sensitivity)["sensitivity"]
-        ms_db = 20 * math.log10(self.spec.effective_ms()) - BACKOFF_DB
-
-        g, lbg, ubg = [], [], []
-
-        def add(expr, lo, hi):
-            g.append(expr)
-            n = expr.shape[0]
-            lbg.extend([lo] * n)
-            ubg.extend([hi] * n)
-
+        dist = maps["disturbance"]["disturbance"]
+        noise = maps["noise"][self.spec.noise_channel]
+        sens = maps["sensitivity"]["sensitivity"]
+        blocks = [("disturbance", dist - t) if self.objective == "disturbance" else ("noise", noise - t)]
         if self.objective == "disturbance":
-            add(dist - t, -math.inf, 0.0)
-            add(noise, -math.inf, self.spec.noise_bound_db - BACKOFF_DB)
-        else:
-            add(noise - t, -math.inf, 0.0)
-        add(sens, -math.inf, ms_db)
-        for a, b in self.family.ordering:
-            if a in self.free or b in self.free:
-                add(ca.SX(logp[a] - logp[b]), -math.inf, 0.0)
-        add(self._stability(n_k, d_k, x, params), STABILITY_FLOOR, math.inf)
+            blocks.append(("noise", noise))
+        blocks.append(("sensitivity", sens))
+        order = [logp[a] - logp[b] for a, b in self.family.ordering if a in self.free or b in self.free]
+        if order:
+            blocks.append(("ordering", ca.vertcat(*order)))
+        blocks.append(("stability", self._stability(n_k, d_k, x)))
+        self._blocks = [(name, expr.shape[0]) for name, expr in blocks]
+        g = ca.vertcat(*[e for _, e in blocks])
 
         obj = ca.mmax(dist if self.objective == "disturbance" else noise)
-        self._objective_fn = ca.Function("obj", [x], [obj])
-        # Largest violation of the constraints other than the epigraph ones.
-        gv = ca.vertcat(*g[1:])
-        lo, hi = ca.DM(lbg[g[0].shape[0] :]), ca.DM(ubg[g[0].shape[0] :])
-        hi_part = ca.mmax(ca.fmax(gv - ca.fmin(hi, 1e300), -1e300))
-        lo_part = ca.mmax(ca.fmax(ca.fmax(lo, -1e300) - gv, -1e300))
-        self._scan_fn = ca.Function("scan", [x], [obj, ca.fmax(hi_part, lo_part)])
-        nlp = {"x": ca.vertcat(x, t), "f": t, "g": ca.vertcat(*g)}
-        self._solver = ca.nlpsol("dobopt", "ipopt", nlp, IPOPT_OPTIONS)
-        self._lbg, self._ubg = lbg, ubg
-        lb = [math.log(self.bounds[p][0]) for p in self.free]
-        ub = [math.log(self.bounds[p][1]) for p in self.free]
+        self._objective_fn = ca.Function("obj", [x, p], [obj])
+        scan = ca.Function("scan", [x, t, p], [obj, g])
+        self._scan_map = scan.map(SCAN_PER_AXIS ** len(self.free))
+        self._solver = ca.nlpsol("dobopt", "ipopt", {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}, IPOPT_OPTIONS)
+        lb = [math.log(self.bounds[q][0]) for q in self.free]
+        ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
 
-    def _stability(self, n_k, d_k, x, params) -> ca.SX:
+    def _stability(self, n_k, d_k, x) -> ca.SX:
         """Routh column of the bilinear image, frequency- and gain-normalised."""
         c = char_poly(self.problem, (n_k, d_k), True)
         radius = self.spec.pole_radius
@@ -232,8 +203,45 @@ class Nlp:
         n = len(p) - 1
         w0 = (p0[0] / p0[n]) ** (1.0 / n) if p0[0] > 0 and p0[n] > 0 else 1.0
         scale = p0[n] * w0**n if p0[n] > 0 else 1.0
-        q = [pk * w0**k / scale for k, pk in enumerate(p)]
-        return ca.vertcat(*routh_column(q))
+        return ca.vertcat(*routh_column([pk * w0**k / scale for k, pk in enumerate(p)]))
+
+    # -- grid -----------------------------------------------------------------
+
+    def set_grid(self, grid: Grid) -> None:
+        """Use ``grid``; rebuilds the NLP only if a band outgrows its slots."""
+        if any(len(getattr(grid, b)) > self.capacity[b] for b in BANDS):
+            self.grid = grid
+            self.capacity = {b: len(getattr(grid, b)) + SPARE for b in BANDS}
+            self._build()
+        self.grid = grid
+        (n_p, d_p), (n_d, d_d) = plant_polys(self.problem, True)
+        pv = np.polynomial.polynomial.polyval
+        values, used = [], {}
+        for band in BANDS:
+            w = np.asarray(getattr(grid, band), float)
+            used[band] = len(w)
+            w = np.concatenate([w, np.full(self.capacity[band] - len(w), w[0])])  # spare slots: copies, unbounded
+            xz = np.exp(-1j * w * self.problem.implementation.ts)
+            pe = pv(xz, n_p) / pv(xz, d_p) * xz**self.problem.implementation.delay
+            pd_db = 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))
+            values += [w, pe.real, pe.imag, pd_db]
+        self._p = np.concatenate(values)
+        bounds = {
+            "disturbance": (-math.inf, 0.0),
+            "noise": (-math.inf, 0.0 if self.objective == "noise" else self.spec.noise_bound_db - BACKOFF_DB),
+            "sensitivity": (-math.inf, 20 * math.log10(self.spec.effective_ms()) - BACKOFF_DB),
+            "ordering": (-math.inf, 0.0),
+            "stability": (STABILITY_FLOOR, math.inf),
+        }
+        lbg, ubg = [], []
+        for name, n in self._blocks:
+            lo, hi = bounds[name]
+            k = used.get(name, n)
+            lbg += [lo] * k + [-math.inf] * (n - k)
+            ubg += [hi] * k + [math.inf] * (n - k)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+
+    # -- solving --------------------------------------------------------------
 
     def _project(self, params: dict[str, float]) -> dict[str, float]:
         """Snap a solution onto its box and orderings (IPOPT meets them only to ~1e-8)."""
@@ -249,35 +257,43 @@ class Nlp:
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One IPOPT run from ``start`` (free parameters, their units)."""
         x0 = [math.log(start[p]) for p in self.free]
-        t0 = float(self._objective_fn(x0)) + 1.0
-        out = self._solver(x0=x0 + [t0], lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        t0 = float(self._objective_fn(x0, self._p)) + 1.0
+        out = self._solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
         stats = self._solver.stats()
         z = np.asarray(out["x"]).ravel()
         params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
         status = stats["return_status"]
         return RawSolution(params, float(z[-1]), status, status in ACCEPTED, int(stats.get("iter_count", -1)))
 
-    def scan(self, per_axis: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Objective and constraint violation on a log grid of the box.
+    def scan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Objective and constraint violation on a log grid of the box (``SCAN_PER_AXIS`` points a side).
 
         Returns ``(points, objective, violation)``; ``points`` are in log
         space, one row each; NaN (an undefined Routh entry) counts as violated.
+        The epigraph rows are left out of the violation.
         """
+        per_axis = SCAN_PER_AXIS
         axes = [np.linspace(math.log(self.bounds[p][0]), math.log(self.bounds[p][1]), per_axis) for p in self.free]
         pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(self.free), -1)
-        obj, viol = self._scan_fn.map(pts.shape[1])(pts)
-        obj, viol = np.asarray(obj).ravel(), np.asarray(viol).ravel()
+        n = pts.shape[1]
+        obj, g = self._scan_map(pts, np.zeros((1, n)), np.tile(self._p[:, None], (1, n)))
+        obj, g = np.asarray(obj).ravel(), np.asarray(g)
+        skip = self._blocks[0][1]
+        lo, hi = self._lbg[skip:, None], self._ubg[skip:, None]
+        with np.errstate(invalid="ignore"):
+            viol = np.max(np.maximum(g[skip:] - hi, lo - g[skip:]), axis=0)
         viol = np.where(np.isfinite(viol) & np.isfinite(obj), viol, np.inf)
         return pts.T, obj, viol
 
-    def starts(self, per_axis: int = 12, count: int = 4) -> list[dict[str, float]]:
+    def starts(self, count: int = 4) -> list[dict[str, float]]:
         """Deterministic starts from a coarse scan of the box.
 
         The best feasible scan points that lie at least two grid cells apart
         (in every direction), up to ``count``; where no scan point is
         feasible, the least violating ones.
         """
-        pts, obj, viol = self.scan(per_axis)
+        pts, obj, viol = self.scan()
+        per_axis = SCAN_PER_AXIS
         feasible = viol <= 0
         order = np.argsort(np.where(feasible, obj, np.inf)) if feasible.any() else np.argsort(viol)
         cell = np.array(
@@ -292,12 +308,3 @@ class Nlp:
             if len(chosen) == count:
                 break
         return [{p: math.exp(c[k]) for k, p in enumerate(self.free)} for c in chosen]
-
-
-def solve_nlp(nlp: Nlp, points: list[Mapping[str, float]]) -> list[RawSolution]:
-    """Solve from each start point, in order."""
-    return [nlp.solve(p) for p in points]
-
-
-def _clock() -> float:
-    return time.perf_counter()

@@ -91,8 +91,13 @@ def test_same_optimum_from_every_start(problem, family):
     best = min((r for r in runs if r.success), key=lambda r: r.objective)
     agreeing = [r for r in runs if r.success and abs(r.objective - best.objective) <= AGREE_DB]
     if family == "second-order":
-        # two local optima (g_v at its upper bound is the other); most starts find the better one
-        assert len(agreeing) >= len(runs) - 1
+        # Two local optima: the better one, and one with g_v at its upper bound.
+        # Multi-start exists for this; the better one must be found more than once.
+        assert len(agreeing) >= 2
+        for r in runs:
+            if r not in agreeing:
+                assert r.success and r.params["g_v"] == pytest.approx(bounds["g_v"][1], rel=1e-6)
+                assert r.objective > best.objective + 0.1
     else:
         assert len(agreeing) == len(runs)
     for r in agreeing:
