@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .loop import Loop
+from .loop import ControllerLoop, Loop
 from .spec import Spec
 
 __all__ = ["Evaluation", "evaluate", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
@@ -70,7 +70,7 @@ def _dense(lo: float, hi: float, n: int) -> np.ndarray:
     return np.geomspace(lo, hi, n)
 
 
-def evaluate(loop: Loop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
+def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
     impl = loop.problem.implementation
     spec = spec.resolve(impl)

@@ -35,7 +35,18 @@ from .model import Problem
 from .observers import Family, get_family
 from .poly import mobius, padd, pmul, pscale, psub
 
-__all__ = ["controller_polys", "plant_polys", "char_poly", "bilinear_char_poly", "Loop", "Maps", "Margins"]
+__all__ = [
+    "controller_polys",
+    "discrete_blocks",
+    "DiscreteBlocks",
+    "plant_polys",
+    "char_poly",
+    "bilinear_char_poly",
+    "Loop",
+    "ControllerLoop",
+    "Maps",
+    "Margins",
+]
 
 
 def _substitution(problem: Problem, discrete: bool) -> tuple[float, float, float, float]:
@@ -46,6 +57,35 @@ def _substitution(problem: Problem, discrete: bool) -> tuple[float, float, float
     if problem.implementation.method == "tustin":
         return -2.0 / ts, 2.0 / ts, 1.0, 1.0
     return -1.0 / ts, 1.0 / ts, 0.0, 1.0
+
+
+@dataclass(frozen=True)
+class DiscreteBlocks:
+    """The observer's blocks after discretisation, polynomials in x (z^-1 or s).
+
+    ``w_hat = v_num/v_den * theta_m`` and
+    ``tau_hat = (a_num*u - bt_num*theta_m - bw_num*w_hat)/q_den``; with
+    ``dob_input="previous"`` ``a_num`` already carries the ``z^-1``.
+    """
+
+    v_num: list
+    v_den: list
+    q_den: list
+    a_num: list
+    bt_num: list
+    bw_num: list
+
+
+def discrete_blocks(problem: Problem, family: Family, params: Mapping, discrete: bool = True) -> DiscreteBlocks:
+    """Discretise the family's blocks by the implementation's method (floats or casadi)."""
+    b = family.build(params, problem.nominal.jn)
+    m = _substitution(problem, discrete)
+    nv, nq = len(b.v_den) - 1, len(b.q_den) - 1
+    v_num, v_den = (mobius(p, *m, n=nv) for p in (b.v_num, b.v_den))
+    q_den, a_num, bt_num, bw_num = (mobius(p, *m, n=nq) for p in (b.q_den, b.a_num, b.btheta_num, b.bw_num))
+    if discrete and problem.implementation.dob_input == "previous":
+        a_num = pmul(a_num, [0.0, 1.0])
+    return DiscreteBlocks(v_num, v_den, q_den, a_num, bt_num, bw_num)
 
 
 def controller_polys(problem: Problem, family: Family, params: Mapping, discrete: bool = True) -> tuple[list, list]:
@@ -63,17 +103,11 @@ def controller_polys(problem: Problem, family: Family, params: Mapping, discrete
     discrete : bool
         Discrete (``x = z^-1``) or continuous (``x = s``).
     """
-    jn, outer = problem.nominal.jn, problem.controller
-    b = family.build(params, jn)
-    m = _substitution(problem, discrete)
-    nv, nq = len(b.v_den) - 1, len(b.q_den) - 1
-    v_num, v_den = (mobius(p, *m, n=nv) for p in (b.v_num, b.v_den))
-    q_den, a_num, bt_num, bw_num = (mobius(p, *m, n=nq) for p in (b.q_den, b.a_num, b.btheta_num, b.bw_num))
-    if discrete and problem.implementation.dob_input == "previous":
-        a_num = pmul(a_num, [0.0, 1.0])
-    pd_part = pmul(pscale(padd(pscale(v_den, outer.kp), pscale(v_num, outer.kv)), jn), q_den)
-    num = padd(padd(pd_part, pmul(bt_num, v_den)), pmul(bw_num, v_num))
-    den = pmul(v_den, psub(q_den, a_num))
+    outer, jn = problem.controller, problem.nominal.jn
+    b = discrete_blocks(problem, family, params, discrete)
+    pd_part = pmul(pscale(padd(pscale(b.v_den, outer.kp), pscale(b.v_num, outer.kv)), jn), b.q_den)
+    num = padd(padd(pd_part, pmul(b.bt_num, b.v_den)), pmul(b.bw_num, b.v_num))
+    den = pmul(b.v_den, psub(b.q_den, b.a_num))
     n = max(len(num), len(den))
     num, den = num + [0.0] * (n - len(num)), den + [0.0] * (n - len(den))
     if discrete:
@@ -156,39 +190,13 @@ class Margins:
     crossover_rad_s: float
 
 
-@dataclass(frozen=True)
-class Loop:
-    """The closed loop of one design on one problem.
-
-    Parameters
-    ----------
-    problem : Problem
-    family : str or Family
-    params : mapping of str to float
-        The family's parameters [rad/s, rad^2/s^2, Nm s/rad].
-    discrete : bool
-        The discrete loop that runs (default), or the paper's continuous one.
-    """
-
-    problem: Problem
-    family: Family | str
-    params: Mapping[str, float]
-    discrete: bool = True
-
-    def __post_init__(self):
-        fam = get_family(self.family) if isinstance(self.family, str) else self.family
-        object.__setattr__(self, "family", fam)
-        object.__setattr__(self, "params", fam.check_params(self.params, self.problem.implementation))
+class _ClosedLoop:
+    """Analysis shared by every closed loop: needs ``problem``, ``discrete`` and ``k_polys``."""
 
     @property
     def dt(self):
         """Sampling period for python-control (``0`` for continuous)."""
         return self.problem.implementation.ts if self.discrete else 0
-
-    @cached_property
-    def k_polys(self) -> tuple[list, list]:
-        """(num, den) of K in x."""
-        return controller_polys(self.problem, self.family, self.params, self.discrete)
 
     def _x(self, omega: np.ndarray) -> np.ndarray:
         omega = np.asarray(omega, dtype=float)
@@ -296,6 +304,72 @@ class Loop:
             float(pms[i]) if i is not None else math.inf,
             float(wgs[i]) if i is not None else math.nan,
         )
+
+
+@dataclass(frozen=True)
+class Loop(_ClosedLoop):
+    """The closed loop of one observer design on one problem.
+
+    Parameters
+    ----------
+    problem : Problem
+    family : str or Family
+    params : mapping of str to float
+        The family's parameters [rad/s, rad^2/s^2, Nm s/rad].
+    discrete : bool
+        The discrete loop that runs (default), or the paper's continuous one.
+    """
+
+    problem: Problem
+    family: Family | str
+    params: Mapping[str, float]
+    discrete: bool = True
+
+    def __post_init__(self):
+        fam = get_family(self.family) if isinstance(self.family, str) else self.family
+        object.__setattr__(self, "family", fam)
+        object.__setattr__(self, "params", fam.check_params(self.params, self.problem.implementation))
+
+    @cached_property
+    def k_polys(self) -> tuple[list, list]:
+        """(num, den) of K in x."""
+        return controller_polys(self.problem, self.family, self.params, self.discrete)
+
+    @cached_property
+    def blocks(self) -> DiscreteBlocks:
+        """The observer's discretised blocks (the simulator runs these)."""
+        return discrete_blocks(self.problem, self.family, self.params, self.discrete)
+
+
+@dataclass(frozen=True)
+class ControllerLoop(_ClosedLoop):
+    """The closed loop of any controller ``u = -K*theta_m`` on a problem.
+
+    Parameters
+    ----------
+    problem : Problem
+    num, den : sequence of float
+        K's numerator and denominator, ascending in x (z^-1, or s if not
+        ``discrete``).
+    discrete : bool
+    """
+
+    problem: Problem
+    num: tuple
+    den: tuple
+    discrete: bool = True
+
+    def __post_init__(self):
+        num, den = (tuple(float(c) for c in p) for p in (self.num, self.den))
+        if not all(np.isfinite(num + den)) or not any(den):
+            raise ValueError("controller: coefficients must be finite and the denominator nonzero")
+        n = max(len(num), len(den))
+        object.__setattr__(self, "num", num + (0.0,) * (n - len(num)))
+        object.__setattr__(self, "den", den + (0.0,) * (n - len(den)))
+
+    @property
+    def k_polys(self) -> tuple[list, list]:
+        return list(self.num), list(self.den)
 
 
 def _to_tf(num: list, den: list, dt) -> control.TransferFunction:
