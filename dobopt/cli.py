@@ -42,7 +42,18 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--pole-radius", type=float, help="every closed-loop pole |z| <= this (< 1)")
     d.add_argument("--family", action="append", help="optimise only this family (repeatable)")
     d.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
+    d.add_argument("--no-simulation", action="store_true", help="skip the validation in the position scenario")
     d.add_argument("--json", help="also write the full result to this file")
+
+    m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
+    m.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    m.add_argument(
+        "--design", action="append", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000"
+    )
+    m.add_argument("--scenario", default="position", help="position (default), sine or step")
+    m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
+    m.add_argument("--json", help="write the runs to this file")
+    m.add_argument("--save-series", help="write the time series to this .npz file")
     return parser
 
 
@@ -60,24 +71,45 @@ def _params(params: dict) -> str:
     return " ".join(f"{k}={v:.4g}" for k, v in params.items()) or "-"
 
 
+def _align(rows: list[tuple[str, ...]]) -> str:
+    """Rows as left-aligned columns with a rule under the header."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _sim_cells(sim) -> tuple[str, ...]:
+    """Peak error, RMS error [mrad], chatter [mNm] of a simulation."""
+    if sim is None:
+        return "-", "-", "-"
+    if sim.diverged:
+        return f"diverged at {sim.diverged_at_s:.4f} s", "-", "-"
+    return _fmt(1e3 * sim.peak_error_rad, 3), _fmt(1e3 * sim.rms_error_rad, 3), _fmt(1e3 * sim.chatter_nm, 3)
+
+
+_DESIGN_COLUMNS = (
+    "design",
+    "family",
+    "kind",
+    "status",
+    "parameters",
+    "dist dB",
+    "noise dB",
+    "Ms dB",
+    "GM dB",
+    "PM deg",
+    "stable",
+    "meets",
+    "time s",
+    "sim peak mrad",
+    "sim rms mrad",
+    "chatter mNm",
+)
+
+
 def _table(report) -> str:
-    rows = [
-        (
-            "design",
-            "family",
-            "kind",
-            "status",
-            "parameters",
-            "dist dB",
-            "noise dB",
-            "Ms dB",
-            "GM dB",
-            "PM deg",
-            "stable",
-            "meets",
-            "time s",
-        )
-    ]
+    rows = [_DESIGN_COLUMNS]
     best = report.best
     for d in report.designs:
         ev = d.evaluation
@@ -96,12 +128,10 @@ def _table(report) -> str:
                 _fmt(ev.stable) if ev else "-",
                 _fmt(d.meets_spec),
                 f"{d.solve_time_s:.3f}",
+                *_sim_cells(d.simulation),
             )
         )
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+    return _align(rows)
 
 
 def _header(pf, spec) -> str:
@@ -153,6 +183,13 @@ def _summary(report) -> str:
     lines.append(
         "figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
     )
+    if report.validation is not None:
+        v = report.validation
+        lines.append(
+            f"sim: quantised discrete-time position control, {v.load:g} Nm load for {v.load_start:g} <= t < "
+            f"{v.load_end:g} s; peak/RMS error of the true angle over {v.error_window[0]:g}-{v.error_window[1]:g} s;"
+            f" chatter = RMS torque noise over {v.chatter_window[0]:g}-{v.chatter_window[1]:g} s"
+        )
     return "\n".join(lines)
 
 
@@ -167,21 +204,41 @@ def _clean(obj):
     return obj
 
 
-def write_atomic(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
+def _check_target(path: str | None, option: str) -> None:
+    """Refuse an output path before the work: a directory, or in a missing directory."""
+    if path is None:
+        return
     target = Path(path)
     if target.is_dir():
-        raise ValueError(f"--json {path!r} is a directory")
+        raise ValueError(f"{option} {path!r} is a directory")
     if not target.resolve().parent.is_dir():
-        raise ValueError(f"--json {path!r}: directory {str(target.parent)!r} does not exist")
+        raise ValueError(f"{option} {path!r}: directory {str(target.parent)!r} does not exist")
+
+
+def write_atomic(path: str, write, mode: str = "w", option: str = "--json") -> None:
+    """Write through a temporary file in the same directory and a rename.
+
+    ``write(fh)`` writes the content; a failure leaves no file behind and an
+    existing one untouched.
+    """
+    _check_target(path, option)
+    target = Path(path)
     fd, tmp = tempfile.mkstemp(dir=target.resolve().parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as fh:
+            write(fh)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a user expects the usual mode
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _write_json(path: str, data: dict) -> None:
+    text = json.dumps(_clean(data), indent=2) + "\n"
+    write_atomic(path, lambda fh: fh.write(text))
 
 
 def _design(args) -> int:
@@ -202,11 +259,11 @@ def _design(args) -> int:
     if args.noise_bound is None and "noise_bound" not in pf.settings:
         raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
     spec = spec.resolve(pf.problem.implementation)
-    if args.json:  # check the destination before the work, not after
-        write_target = Path(args.json)
-        if write_target.is_dir() or not write_target.resolve().parent.is_dir():
-            write_atomic(args.json, "")
-    report = design(pf.problem, spec, families=args.family, include_baselines=not args.no_baselines)
+    _check_target(args.json, "--json")
+    validation = None if args.no_simulation else pf.scenarios.position
+    report = design(
+        pf.problem, spec, families=args.family, include_baselines=not args.no_baselines, validation=validation
+    )
     print(_header(pf, report.spec))
     print()
     print(_table(report))
@@ -215,7 +272,87 @@ def _design(args) -> int:
     if args.json:
         data = report.to_dict()
         data["problem_source"] = pf.source
-        write_atomic(args.json, json.dumps(_clean(data), indent=2) + "\n")
+        _write_json(args.json, data)
+    return 0
+
+
+def _parse_design(text: str, problem):
+    """A Loop from ``family:g_v=500,g_dis=80Hz`` (rates accept units)."""
+    from .loop import Loop
+    from .observers import get_family
+    from .spec import parse_frequency
+
+    family, _, rest = text.partition(":")
+    fam = get_family(family.strip())
+    params = {}
+    for item in filter(None, (p.strip() for p in rest.split(","))):
+        name, eq, value = (x.strip() for x in item.partition("="))
+        if not eq:
+            raise ValueError(f"--design {text!r}: write NAME=VALUE, e.g. g_v=500")
+        if name in ("g_v", "g_dis", "g_disv", "k2"):
+            params[name] = parse_frequency(value, f"--design {name}")
+        else:
+            try:
+                params[name] = float(value)
+            except ValueError:
+                raise ValueError(f"--design {name} = {value!r} is not a number") from None
+    return Loop(problem, fam, params)
+
+
+def _progress(done: int, total: int) -> None:
+    width = 30
+    filled = width * done // total
+    sys.stderr.write(f"\rsimulating [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _simulate(args) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from .problems import load_problem
+    from .scenarios import scenario_batch
+    from .simulate import simulate
+
+    pf = load_problem(args.problem)
+    kind = pf.scenarios.get(args.scenario)
+    loops = [_parse_design(d, pf.problem) for d in args.design]
+    _check_target(args.json, "--json")
+    _check_target(args.save_series, "--save-series")
+    keys, batch = scenario_batch(kind, loops, quantise=not args.no_quantise)
+    progress = _progress if sys.stdout.isatty() and len(batch) > 8 else None
+    results, series = simulate(batch, range(len(batch)) if args.save_series else (), progress=progress)
+
+    labels = sorted({k for _, lab in keys for k in lab})
+    rows = [("design", *labels, "peak err mrad", "rms err mrad", "chatter mNm", "steady err mrad", "diverged")]
+    runs = []
+    for (i, lab), r in zip(keys, results, strict=True):
+        loop = loops[i]
+        name = f"{loop.family.name}:" + ",".join(f"{k}={v:g}" for k, v in loop.params.items())
+        if r.diverged:
+            cells = ("-", "-", "-", "-", f"yes, at {r.diverged_at_s:.4f} s")
+        else:
+            cells = (
+                *(_fmt(1e3 * v, 3) for v in (r.peak_error_rad, r.rms_error_rad, r.chatter_nm, r.steady_error_rad)),
+                "no",
+            )
+        rows.append((name, *(f"{lab[k]:g}" if k in lab else "-" for k in labels), *cells))
+        runs.append({"design": {"family": loop.family.name, "params": dict(loop.params)}, **lab, **r.to_dict()})
+    impl = pf.problem.implementation
+    sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
+    print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
+    print(_align(rows))
+    if args.save_series:
+        arrays = {"time": series[0].time, "family": np.array([r["design"]["family"] for r in runs])}
+        for f in ("theta", "theta_m", "theta_cmd", "u", "tau_l"):
+            arrays[f] = np.stack([getattr(series[i], f) for i in range(len(batch))])
+        write_atomic(args.save_series, lambda fh: np.savez(fh, **arrays), mode="wb", option="--save-series")
+    if args.json:
+        scenario = {"name": kind.name, **dataclasses.asdict(kind), "quantise": not args.no_quantise}
+        _write_json(args.json, {"scenario": scenario, "runs": runs})
     return 0
 
 
@@ -241,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))
-        return {"design": _design}[args.command](args)
+        return {"design": _design, "simulate": _simulate}[args.command](args)
     except (UsageError, ValueError) as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)
         return 2

@@ -8,6 +8,7 @@ a ``DesignReport``. Nothing here prints or writes files.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from .loop import Loop
 from .model import Problem
 from .observers import FAMILIES, Family, baselines, get_family
 from .optimize import Nlp, RawSolution, default_grid
+from .simulate import SimResult, simulate
 from .spec import Spec
 
 __all__ = [
@@ -32,6 +34,7 @@ __all__ = [
     "DesignReport",
     "optimise",
     "design",
+    "validate",
 ]
 
 OPTIMAL = "optimal"
@@ -79,6 +82,7 @@ class Design:
     stats: SolverStats | None = None
     message: str = ""
     achievable_noise_db: float | None = None
+    simulation: SimResult | None = None
 
     @property
     def meets_spec(self) -> bool:
@@ -119,6 +123,16 @@ class Design:
             "solve_time_s": self.solve_time_s,
             "message": self.message,
         }
+        sim = self.simulation
+        out.update(
+            {
+                "sim_peak_error_rad": sim.peak_error_rad if sim else None,
+                "sim_rms_error_rad": sim.rms_error_rad if sim else None,
+                "sim_chatter_nm": sim.chatter_nm if sim else None,
+                "sim_diverged": sim.diverged if sim else None,
+                "sim_diverged_at_s": sim.diverged_at_s if sim else None,
+            }
+        )
         if self.achievable_noise_db is not None:
             out["achievable_noise_db"] = self.achievable_noise_db
         if self.stats is not None:
@@ -287,6 +301,7 @@ class DesignReport:
     problem: Problem = field(repr=False)
     spec: Spec
     designs: tuple[Design, ...]
+    validation: Any = None  # the scenario the designs were simulated in
 
     @property
     def best(self) -> Design | None:
@@ -319,7 +334,33 @@ class DesignReport:
             "designs": [d.to_dict() for d in self.designs],
             "best": best.name if best else None,
             "first_order_advantage_db": self.advantage_db(),
+            "validation": (
+                {"scenario": self.validation.name, **dataclasses.asdict(self.validation)}
+                if self.validation is not None
+                else None
+            ),
         }
+
+
+def validate(designs: Iterable[Design], scenario, quantise: bool = True) -> tuple[Design, ...]:
+    """Simulate every design that has parameters in ``scenario`` (one batch).
+
+    ``scenario`` is a scenario of ``dobopt.scenarios`` yielding one run per
+    loop (e.g. ``PositionScenario``); the figures go into ``Design.simulation``.
+    """
+    designs = tuple(designs)
+    with_params = [i for i, d in enumerate(designs) if d.params]
+    batch = []
+    for i in with_params:
+        runs = scenario.scenarios(designs[i].loop(), quantise)
+        if len(runs) != 1:
+            raise ValueError(f"validate: scenario {scenario.name!r} gives {len(runs)} runs per design; need one")
+        batch.append(runs[0][1])
+    results, _ = simulate(batch)
+    out = list(designs)
+    for i, r in zip(with_params, results, strict=True):
+        out[i] = dataclasses.replace(out[i], simulation=r)
+    return tuple(out)
 
 
 def design(
@@ -327,6 +368,7 @@ def design(
     spec: Spec | None = None,
     families: Iterable[str] | None = None,
     include_baselines: bool = True,
+    validation=None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -340,6 +382,9 @@ def design(
         Families to optimise; default all.
     include_baselines : bool
         Also evaluate the paper's fixed settings.
+    validation : scenario, optional
+        Simulate every design in it (``dobopt.scenarios.PositionScenario()``
+        for the paper's position control); None: no simulation.
     """
     problem = problem or Problem()
     spec = (spec or Spec()).resolve(problem.implementation)
@@ -360,4 +405,6 @@ def design(
                 designs.append(optimise(problem, b.family, spec, fixed, name=b.name, kind="baseline"))
             else:
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec))
-    return DesignReport(problem, spec, tuple(designs))
+    if validation is not None:
+        designs = validate(designs, validation)
+    return DesignReport(problem, spec, tuple(designs), validation)

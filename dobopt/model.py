@@ -142,6 +142,9 @@ class Implementation:
     dob_input : str
         ``"current"``: the observer sees this step's u (the algebraic loop is
         solved exactly); ``"previous"``: it sees the previous step's u.
+    torque_limit : float
+        Saturation of the torque reference [Nm], > 0 (``inf``: none). Used by
+        the simulator; the frequency analysis is linear.
     """
 
     ts: float = 2e-4
@@ -149,9 +152,15 @@ class Implementation:
     delay: int = 0
     counts_per_rev: int = 2000
     dob_input: str = "current"
+    torque_limit: float = math.inf
 
     def __post_init__(self):
         _positive(self, "ts", prefix="implementation")
+        object.__setattr__(
+            self,
+            "torque_limit",
+            check_range("implementation.torque_limit", self.torque_limit, 0, math.inf, lo_open=True),
+        )
         for name, lo in (("delay", 0), ("counts_per_rev", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:

@@ -3,8 +3,10 @@
 Sections ``[plant]``, ``[nominal]``, ``[controller]``, ``[implementation]``
 hold the fields of the dataclasses in ``dobopt.model`` (SI units); ``[spec]``
 and ``[bounds]`` hold specification values as users write them ("-20dB",
-"3000rad/s:nyquist"). Unknown sections or keys are errors, so a typo never
-silently falls back to a default.
+"3000rad/s:nyquist"); ``[scenario.position]``, ``[scenario.sine]`` and
+``[scenario.step]`` the validation scenarios (``dobopt.scenarios``).
+Unknown sections or keys are errors, so a typo never silently falls back to a
+default.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .model import Implementation, Nominal, Outer, Plant, Problem
+from .scenarios import ScenarioSet, parse_scenarios
 from .spec import SPEC_KEYS, Spec, spec_from_settings
 
 __all__ = ["ProblemFile", "load_problem", "parse_problem", "problem_to_dict", "DEFAULT_PROBLEM_NAME"]
@@ -30,6 +33,7 @@ class ProblemFile:
     problem: Problem
     settings: dict = field(default_factory=dict)
     source: str = DEFAULT_PROBLEM_NAME
+    scenarios: ScenarioSet = field(default_factory=ScenarioSet)
 
     def spec(self, **overrides) -> Spec:
         """The file's spec with command-line values (not None) taking precedence."""
@@ -39,9 +43,9 @@ class ProblemFile:
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
-    unknown = sorted(set(data) - set(SECTIONS) - {"spec", "bounds"})
+    unknown = sorted(set(data) - set(SECTIONS) - {"spec", "bounds", "scenario"})
     if unknown:
-        allowed = ", ".join([*SECTIONS, "spec", "bounds"])
+        allowed = ", ".join([*SECTIONS, "spec", "bounds", "scenario"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
     parts = {}
     for name, cls in SECTIONS.items():
@@ -60,7 +64,8 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     if bad:
         raise ValueError(f"{source}: unknown key spec.{', '.join(bad)}; allowed: {', '.join(SPEC_KEYS)}")
     spec_from_settings(settings)  # validate now, so errors name the file
-    return ProblemFile(Problem(**parts), settings, source)
+    scenarios = parse_scenarios(data.get("scenario", {}), source)
+    return ProblemFile(Problem(**parts), settings, source, scenarios)
 
 
 def load_problem(path: str | Path | None = None) -> ProblemFile:

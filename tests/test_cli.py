@@ -107,3 +107,70 @@ def test_console_entry_point_has_no_traceback():
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1 and not proc.stdout
+
+
+def test_design_json_has_simulation_figures(tmp_path):
+    out = tmp_path / "r.json"
+    assert (
+        main(["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--json", str(out)]) == 0
+    )
+    (d,) = json.loads(out.read_text())["designs"]
+    assert d["sim_diverged"] is False
+    assert 0 < d["sim_rms_error_rad"] <= d["sim_peak_error_rad"] < 0.1
+    assert d["sim_chatter_nm"] > 0
+
+
+def test_simulate_command(tmp_path, capsys):
+    import numpy as np
+
+    out, npz = tmp_path / "sim.json", tmp_path / "series.npz"
+    args = [
+        "simulate",
+        "--design",
+        "first-order:g_v=500,g_dis=1000",
+        "--design",
+        "first-order:g_v=50,g_dis=1000",
+        "--scenario",
+        "position",
+        "--json",
+        str(out),
+        "--save-series",
+        str(npz),
+    ]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "first-order:g_v=500,g_dis=1000" in text and "yes, at" in text
+    data = json.loads(out.read_text())
+    assert data["scenario"]["name"] == "position" and data["scenario"]["load"] == 0.05
+    ok, bad = data["runs"]
+    assert ok["design"] == {"family": "first-order", "params": {"g_v": 500.0, "g_dis": 1000.0}}
+    assert not ok["diverged"] and ok["peak_error_rad"] > ok["rms_error_rad"] > 0
+    assert bad["diverged"] and bad["peak_error_rad"] is None
+    series = np.load(npz)
+    assert series["theta"].shape == (2, 50000) and series["time"][1] == pytest.approx(2e-4)
+
+
+def test_simulate_sine_rows_per_frequency(tmp_path):
+    out = tmp_path / "sim.json"
+    assert (
+        main(["simulate", "--design", "conventional:g_v=1000,g_dis=600", "--scenario", "sine", "--json", str(out)]) == 0
+    )
+    runs = json.loads(out.read_text())["runs"]
+    assert [r["frequency_hz"] for r in runs] == [10.0, 20.0, 30.0, 50.0, 70.0, 100.0]
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (["--design", "first-order:g_v=500"], "missing g_dis"),
+        (["--design", "first-order:g_v=500,g_dis=abc"], "g_dis"),
+        (["--design", "fifth-order:g_v=500"], "family"),
+        (["--design", "first-order:g_v=500,g_dis=1000", "--scenario", "circle"], "scenario"),
+    ],
+)
+def test_simulate_bad_input(args, field, capsys, tmp_path):
+    out = tmp_path / "s.json"
+    assert main(["simulate", *args, "--json", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and field in err
+    assert not list(tmp_path.iterdir())

@@ -53,3 +53,19 @@ def test_problem_to_dict_has_every_field():
     d = problem_to_dict(Problem())
     assert d["implementation"]["method"] == "tustin"
     assert Problem(**{k: type(getattr(Problem(), k))(**v) for k, v in d.items()}) == Problem()
+
+
+def test_builtin_scenarios_equal_the_file():
+    from dobopt.scenarios import ScenarioSet
+
+    assert load_problem(ROOT / "problems" / "paper-position.toml").scenarios == ScenarioSet()
+    p = ScenarioSet().position
+    assert (p.offset, p.amplitude, p.omega, p.load, p.load_start, p.load_end, p.duration) == (
+        -0.5,
+        0.5,
+        2.0,
+        0.05,
+        7.0,
+        7.5,
+        10.0,
+    )

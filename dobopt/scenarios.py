@@ -1,0 +1,190 @@
+"""The paper's validation scenarios, and their metrics.
+
+- ``position`` (paper section V-B): ``theta_cmd = offset + amplitude*cos(omega*t)``
+  with acceleration feedforward, a load pulse ``load`` Nm for
+  ``load_start <= t < load_end``; peak and RMS error in the disturbance window,
+  chatter (RMS torque noise) before the pulse.
+- ``sine`` (paper Fig. 11): a sinusoidal load at each of ``frequencies_hz``;
+  peak and RMS error after ``settle`` seconds.
+- ``step``: a load step; peak error after it, steady-state error at the end.
+
+Times are given in seconds and turned into integer step indices once
+(``round(t/ts)``), so float time cannot move a window's edge.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from .loop import Loop
+from .model import check_range
+from .simulate import Disturbance, Reference, Scenario, Windows
+
+__all__ = ["PositionScenario", "SineScenario", "StepScenario", "ScenarioSet", "SCENARIOS", "parse_scenarios"]
+
+
+def _steps(t: float, ts: float) -> int:
+    return int(round(t / ts))
+
+
+def _positive(obj, *names, prefix):
+    for n in names:
+        check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
+
+
+@dataclass(frozen=True)
+class PositionScenario:
+    """Position control with a load pulse (paper section V-B) [rad, rad/s, Nm, s]."""
+
+    offset: float = -0.5
+    amplitude: float = 0.5
+    omega: float = 2.0
+    load: float = 0.05
+    load_start: float = 7.0
+    load_end: float = 7.5
+    error_window: tuple[float, float] = (7.0, 8.0)
+    chatter_window: tuple[float, float] = (1.0, 7.0)
+    duration: float = 10.0
+
+    name = "position"
+
+    def __post_init__(self):
+        _positive(self, "duration", prefix="scenario.position")
+        for f in ("offset", "amplitude", "omega", "load"):
+            check_range(f"scenario.position.{f}", getattr(self, f), -math.inf, math.inf, lo_open=True, hi_open=True)
+        if not 0 <= self.load_start <= self.load_end <= self.duration:
+            raise ValueError("scenario.position: need 0 <= load_start <= load_end <= duration")
+        for w in ("error_window", "chatter_window"):
+            a, b = getattr(self, w)
+            if not 0 <= a < b <= self.duration:
+                raise ValueError(f"scenario.position.{w} = [{a}, {b}] must satisfy 0 <= start < end <= duration")
+
+    def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
+        ts = loop.problem.implementation.ts
+        n = _steps(self.duration, ts)
+        win = Windows(
+            tuple(_steps(t, ts) for t in self.error_window),
+            tuple(_steps(t, ts) for t in self.chatter_window),
+            (max(n - _steps(0.5, ts), 0), n),
+        )
+        load = Disturbance(pulse=(self.load, _steps(self.load_start, ts), _steps(self.load_end, ts)))
+        ref = Reference(self.offset, self.amplitude, self.omega)
+        return [({}, Scenario(loop, n, ref, load, win, quantise, theta0=self.offset + self.amplitude))]
+
+
+@dataclass(frozen=True)
+class SineScenario:
+    """Sinusoidal load torque at several frequencies (paper Fig. 11) [Nm, Hz, s]."""
+
+    load: float = 0.05
+    frequencies_hz: tuple[float, ...] = (10.0, 20.0, 30.0, 50.0, 70.0, 100.0)
+    settle: float = 1.0
+    duration: float = 2.0
+
+    name = "sine"
+
+    def __post_init__(self):
+        _positive(self, "duration", "load", prefix="scenario.sine")
+        if not self.frequencies_hz:
+            raise ValueError("scenario.sine.frequencies_hz must list at least one frequency")
+        for f in self.frequencies_hz:
+            check_range("scenario.sine.frequencies_hz", f, 0, math.inf, lo_open=True, hi_open=True)
+        if not 0 <= self.settle < self.duration:
+            raise ValueError("scenario.sine: need 0 <= settle < duration")
+
+    def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
+        ts = loop.problem.implementation.ts
+        n = _steps(self.duration, ts)
+        nyq_hz = loop.problem.implementation.nyquist / (2 * math.pi)
+        out = []
+        for f in self.frequencies_hz:
+            if f >= nyq_hz:
+                raise ValueError(
+                    f"scenario.sine.frequencies_hz: {f:g} Hz is not below the Nyquist frequency {nyq_hz:g} Hz"
+                )
+            k0 = _steps(self.settle, ts)
+            win = Windows((k0, n), (k0, n), (k0, n))
+            dist = Disturbance(sine=(self.load, 2 * math.pi * f, 0.0))
+            out.append(({"frequency_hz": f}, Scenario(loop, n, Reference(), dist, win, quantise)))
+        return out
+
+
+@dataclass(frozen=True)
+class StepScenario:
+    """A load-torque step [Nm, s]; steady state over the last ``steady`` seconds."""
+
+    load: float = 0.05
+    start: float = 0.5
+    steady: float = 0.5
+    duration: float = 2.0
+
+    name = "step"
+
+    def __post_init__(self):
+        _positive(self, "duration", "steady", prefix="scenario.step")
+        check_range("scenario.step.load", self.load, -math.inf, math.inf, lo_open=True, hi_open=True)
+        if not 0 <= self.start < self.duration - self.steady:
+            raise ValueError("scenario.step: need 0 <= start < duration - steady")
+
+    def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
+        ts = loop.problem.implementation.ts
+        n = _steps(self.duration, ts)
+        k0 = _steps(self.start, ts)
+        win = Windows((k0, n), (0, k0) if k0 > 1 else (0, n), (n - _steps(self.steady, ts), n))
+        return [({}, Scenario(loop, n, Reference(), Disturbance(step=(self.load, k0)), win, quantise))]
+
+
+SCENARIOS = {"position": PositionScenario, "sine": SineScenario, "step": StepScenario}
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """The scenarios of a problem (defaults: the paper's)."""
+
+    position: PositionScenario = field(default_factory=PositionScenario)
+    sine: SineScenario = field(default_factory=SineScenario)
+    step: StepScenario = field(default_factory=StepScenario)
+
+    def get(self, name: str):
+        if name not in SCENARIOS:
+            raise ValueError(f"scenario {name!r} is unknown: one of {', '.join(SCENARIOS)}")
+        return getattr(self, name)
+
+    def to_dict(self) -> dict:
+        return {n: dataclasses.asdict(getattr(self, n)) for n in SCENARIOS}
+
+
+def parse_scenarios(table: Mapping, source: str = "<dict>") -> ScenarioSet:
+    """ScenarioSet from a problem file's ``[scenario.*]`` tables."""
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{source}: scenario must be a table of [scenario.NAME] tables")
+    unknown = sorted(set(table) - set(SCENARIOS))
+    if unknown:
+        raise ValueError(f"{source}: unknown scenario [{', '.join(unknown)}]; allowed: {', '.join(SCENARIOS)}")
+    parts = {}
+    for name, cls in SCENARIOS.items():
+        values = dict(table.get(name, {}))
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = sorted(set(values) - names)
+        if bad:
+            raise ValueError(
+                f"{source}: unknown key scenario.{name}.{', '.join(bad)}; allowed: {', '.join(sorted(names))}"
+            )
+        for k, v in values.items():
+            if isinstance(v, list):
+                values[k] = tuple(v)
+        parts[name] = cls(**values)
+    return ScenarioSet(**parts)
+
+
+def scenario_batch(kind, loops: Sequence[Loop], quantise: bool = True) -> tuple[list[tuple[int, dict]], list[Scenario]]:
+    """Scenarios of one kind for several loops: ``(index of loop, labels)`` and the scenarios."""
+    keys, batch = [], []
+    for i, loop in enumerate(loops):
+        for labels, sc in kind.scenarios(loop, quantise):
+            keys.append((i, labels))
+            batch.append(sc)
+    return keys, batch

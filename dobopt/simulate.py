@@ -1,0 +1,428 @@
+"""Discrete-time quantised simulation of the closed loop, batched over scenarios.
+
+The controller runs the same discretised blocks as the frequency analysis
+(``Loop.blocks``): one linear system from ``[theta_m, theta_cmd, theta_cmd',
+theta_cmd'', u_dob]`` to the torque reference over the common denominator
+``v_den*q_den``, realised in transposed direct form II. The observer's
+algebraic loop (Tustin gives its low-pass a direct feed-through) is solved
+exactly each step; with ``dob_input="previous"`` the ``z^-1`` is in the block
+and there is no loop to solve. Between samples the plant is updated exactly
+(its ZOH discretisation); the torque reference is held, saturated at the
+torque limit and applied after the computation delay; the encoder is a floor
+quantiser. The load torque is sampled and held, as in the frequency analysis.
+
+Many scenarios (designs x disturbances x plants) run as one call of a compiled
+kernel (numba); a diverging scenario is stopped and reported with its time, so
+NaN or overflow never reaches a result.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from .loop import Loop
+from .model import check_range
+from .poly import padd, pmul, pscale
+
+__all__ = [
+    "Reference",
+    "Disturbance",
+    "Windows",
+    "Scenario",
+    "SimResult",
+    "Series",
+    "controller_realisation",
+    "simulate",
+    "DIVERGENCE_RAD",
+]
+
+DIVERGENCE_RAD = 1e3  # |theta - theta_cmd| beyond this, or non-finite, is divergence
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Position command ``theta_cmd = offset + amplitude*cos(omega*t)`` [rad, rad/s].
+
+    Its velocity and acceleration are fed forward exactly (acceleration
+    feedforward and the velocity reference of the PD).
+    """
+
+    offset: float = 0.0
+    amplitude: float = 0.0
+    omega: float = 0.0
+
+    def __post_init__(self):
+        for name in ("offset", "amplitude", "omega"):
+            check_range(f"reference.{name}", getattr(self, name), -math.inf, math.inf, lo_open=True, hi_open=True)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """Load torque tau_l [Nm]: a pulse, a step and a sinusoid, summed.
+
+    ``pulse`` is ``(amplitude, first_step, end_step)`` (on for
+    ``first <= k < end``), ``step`` is ``(amplitude, first_step)``, ``sine``
+    is ``(amplitude, omega [rad/s], phase [rad])``. Steps are sample indices.
+    """
+
+    pulse: tuple[float, int, int] = (0.0, 0, 0)
+    step: tuple[float, int] = (0.0, 0)
+    sine: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        if len(self.pulse) != 3 or len(self.step) != 2 or len(self.sine) != 3:
+            raise ValueError("disturbance: pulse = (amp, first, end), step = (amp, first), sine = (amp, omega, phase)")
+        for name, part in (("pulse", self.pulse), ("step", self.step), ("sine", self.sine)):
+            for v in part:
+                check_range(f"disturbance.{name}", v, -math.inf, math.inf, lo_open=True, hi_open=True)
+        if self.pulse[1] < 0 or self.pulse[2] < self.pulse[1] or self.step[1] < 0:
+            raise ValueError(f"disturbance: step indices must satisfy 0 <= first <= end; got {self.pulse}, {self.step}")
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Metric windows as half-open step ranges ``(first, end)``.
+
+    ``error``: peak and RMS position error; ``chatter``: RMS torque noise;
+    ``steady``: steady-state error.
+    """
+
+    error: tuple[int, int]
+    chatter: tuple[int, int]
+    steady: tuple[int, int]
+
+    def check(self, steps: int) -> None:
+        for name in ("error", "chatter", "steady"):
+            a, b = getattr(self, name)
+            if not (isinstance(a, (int, np.integer)) and isinstance(b, (int, np.integer)) and 0 <= a < b <= steps):
+                raise ValueError(f"windows.{name} = ({a}, {b}) must be integer steps with 0 <= first < end <= {steps}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One simulation: a design's loop, a command, a load, windows.
+
+    Parameters
+    ----------
+    loop : Loop
+        The design (its problem gives plant, Ts, delay, encoder, torque limit).
+    steps : int
+        Number of samples, >= 1.
+    reference, disturbance : Reference, Disturbance
+    windows : Windows
+    quantise : bool
+        Floor-quantise the encoder (False: ideal sensing).
+    theta0 : float
+        Initial angle [rad] (the plant starts at rest there).
+    """
+
+    loop: Loop
+    steps: int
+    reference: Reference = field(default_factory=Reference)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    windows: Windows | None = None
+    quantise: bool = True
+    theta0: float = 0.0
+
+    def __post_init__(self):
+        if not isinstance(self.loop, Loop) or not self.loop.discrete:
+            raise ValueError("scenario.loop must be a discrete dobopt.Loop")
+        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
+            raise ValueError(f"scenario.steps = {self.steps!r} must be an integer >= 1")
+        if self.windows is None:
+            object.__setattr__(self, "windows", Windows((0, self.steps), (0, self.steps), (0, self.steps)))
+        self.windows.check(self.steps)
+        check_range("scenario.theta0", self.theta0, -math.inf, math.inf, lo_open=True, hi_open=True)
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Metrics of one scenario, on the true angle theta (not the quantised one).
+
+    ``peak_error_rad`` and ``rms_error_rad``: |theta - theta_cmd| in the error
+    window; ``chatter_nm``: RMS of the sample-to-sample change of the torque
+    reference in the chatter window, divided by sqrt(2) (for white noise, its
+    RMS); ``steady_error_rad``: mean of theta - theta_cmd in the steady
+    window; ``diverged`` and ``diverged_at_s``: whether and when
+    |theta - theta_cmd| exceeded ``DIVERGENCE_RAD`` or stopped being finite
+    (metrics are then None).
+    """
+
+    peak_error_rad: float | None
+    rms_error_rad: float | None
+    chatter_nm: float | None
+    steady_error_rad: float | None
+    diverged: bool
+    diverged_at_s: float | None
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Series:
+    """Time series of a scenario [s, rad, rad, Nm, Nm]; rows after a divergence are NaN."""
+
+    time: np.ndarray
+    theta: np.ndarray
+    theta_m: np.ndarray
+    theta_cmd: np.ndarray
+    u: np.ndarray
+    tau_l: np.ndarray
+
+
+def controller_realisation(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State-space ``(A, B, C, D)`` of the controller, from the loop's discrete blocks.
+
+    Inputs ``[theta_m, theta_cmd, theta_cmd', theta_cmd'', u_dob]``, output the
+    torque reference before the observer's algebraic loop is closed; the
+    transposed direct form II of the multi-input transfer function over
+    ``v_den*q_den``. Closing ``u_dob = u`` gives exactly ``u = -K*theta_m``
+    plus feedforward, K as in ``Loop.k_polys``.
+    """
+    b = loop.blocks
+    outer, jn = loop.problem.controller, loop.problem.nominal.jn
+    den = pmul(b.v_den, b.q_den)
+    theta = pscale(
+        padd(
+            padd(
+                pmul(pscale(padd(pscale(b.v_den, outer.kp), pscale(b.v_num, outer.kv)), jn), b.q_den),
+                pmul(b.bt_num, b.v_den),
+            ),
+            pmul(b.bw_num, b.v_num),
+        ),
+        -1.0,
+    )
+    nums = [theta, pscale(den, jn * outer.kp), pscale(den, jn * outer.kv), pscale(den, jn), pmul(b.a_num, b.v_den)]
+    n = max(len(den), *(len(p) for p in nums)) - 1
+    d0 = den[0]
+    q = np.zeros(n + 1)
+    q[: len(den)] = np.asarray(den, float) / d0
+    bn = np.zeros((len(nums), n + 1))
+    for i, p in enumerate(nums):
+        bn[i, : len(p)] = np.asarray(p, float) / d0
+    a = np.zeros((n, n))
+    a[:, 0] = -q[1:]
+    a[: n - 1, 1:] = np.eye(n - 1)
+    bmat = (bn[:, 1:] - np.outer(bn[:, 0], q[1:])).T
+    c = np.zeros(n)
+    c[0] = 1.0
+    return a, bmat, c, bn[:, 0].copy()
+
+
+@numba.njit(cache=True)
+def _kernel(
+    ac,
+    bc,
+    cc,
+    dc,
+    ap,
+    bp,
+    cp,
+    delay,
+    quantum,
+    limit,
+    ref,
+    dist,
+    steps,
+    ts,
+    windows,
+    theta0,
+    div_limit,
+    metrics,
+    series,
+    series_index,
+):  # pragma: no cover - compiled
+    n_scen = ac.shape[0]
+    nc = ac.shape[1]
+    npl = ap.shape[1]
+    for s in range(n_scen):
+        xc = np.zeros(nc)
+        xc_new = np.zeros(nc)
+        xp = np.zeros(npl)
+        xp_new = np.zeros(npl)
+        xp[0] = theta0[s]
+        d = delay[s]
+        buf = np.zeros(d + 1)
+        r0, r1, wr = ref[s, 0], ref[s, 1], ref[s, 2]
+        p_amp, p_k0, p_k1 = dist[s, 0], dist[s, 1], dist[s, 2]
+        s_amp, s_k0 = dist[s, 3], dist[s, 4]
+        n_amp, n_w, n_ph = dist[s, 5], dist[s, 6], dist[s, 7]
+        e0, e1, c0, c1, t0, t1 = (
+            windows[s, 0],
+            windows[s, 1],
+            windows[s, 2],
+            windows[s, 3],
+            windows[s, 4],
+            windows[s, 5],
+        )
+        du = dc[s, 4]
+        peak = 0.0
+        sq = 0.0
+        chat = 0.0
+        steady = 0.0
+        u_prev = 0.0
+        diverged_at = -1
+        row = series_index[s]
+        q = quantum[s]
+        for k in range(steps):
+            t = k * ts
+            theta = 0.0
+            for i in range(npl):
+                theta += cp[s, i] * xp[i]
+            cmd = r0 + r1 * math.cos(wr * t)
+            err = theta - cmd
+            if not (abs(err) < div_limit):  # also catches NaN
+                diverged_at = k
+                break
+            theta_m = math.floor(theta / q) * q if q > 0.0 else theta
+            vel = -r1 * wr * math.sin(wr * t)
+            acc = -r1 * wr * wr * math.cos(wr * t)
+            y = dc[s, 0] * theta_m + dc[s, 1] * cmd + dc[s, 2] * vel + dc[s, 3] * acc
+            for i in range(nc):
+                y += cc[s, i] * xc[i]
+            u = y / (1.0 - du)  # the observer's algebraic loop, exact
+            if u > limit[s]:
+                u = limit[s]
+            elif u < -limit[s]:
+                u = -limit[s]
+            for i in range(nc):
+                acc_i = bc[s, i, 0] * theta_m + bc[s, i, 1] * cmd + bc[s, i, 2] * vel + bc[s, i, 3] * acc
+                acc_i += bc[s, i, 4] * u
+                for j in range(nc):
+                    acc_i += ac[s, i, j] * xc[j]
+                xc_new[i] = acc_i
+            for i in range(nc):
+                xc[i] = xc_new[i]
+            # computation delay: u computed now is applied d samples later
+            for i in range(d, 0, -1):
+                buf[i] = buf[i - 1]
+            buf[0] = u
+            u_applied = buf[d]
+            tau = 0.0
+            if p_k0 <= k < p_k1:
+                tau += p_amp
+            if k >= s_k0:
+                tau += s_amp
+            if n_amp != 0.0:
+                tau += n_amp * math.sin(n_w * t + n_ph)
+            for i in range(npl):
+                acc_i = bp[s, i, 0] * u_applied + bp[s, i, 1] * tau
+                for j in range(npl):
+                    acc_i += ap[s, i, j] * xp[j]
+                xp_new[i] = acc_i
+            for i in range(npl):
+                xp[i] = xp_new[i]
+            if e0 <= k < e1:
+                a_err = abs(err)
+                if a_err > peak:
+                    peak = a_err
+                sq += err * err
+            if c0 < k < c1:
+                chat += (u - u_prev) * (u - u_prev)
+            if t0 <= k < t1:
+                steady += err
+            u_prev = u
+            if row >= 0:
+                series[row, 0, k] = theta
+                series[row, 1, k] = theta_m
+                series[row, 2, k] = cmd
+                series[row, 3, k] = u
+                series[row, 4, k] = tau
+        metrics[s, 0] = peak
+        metrics[s, 1] = math.sqrt(sq / (e1 - e0))
+        metrics[s, 2] = math.sqrt(chat / max(c1 - c0 - 1, 1) / 2.0)
+        metrics[s, 3] = steady / (t1 - t0)
+        metrics[s, 4] = diverged_at
+
+
+def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+    out = np.zeros((len(mats), *shape))
+    for i, m in enumerate(mats):
+        out[(i, *tuple(slice(0, k) for k in m.shape))] = m
+    return out
+
+
+def simulate(
+    scenarios: Sequence[Scenario], series: Sequence[int] = (), progress=None, chunk: int = 256
+) -> tuple[list[SimResult], dict[int, Series]]:
+    """Run scenarios in one compiled batch.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        All with the same number of steps and sampling period.
+    series : sequence of int
+        Indices of scenarios whose time series to return.
+    progress : callable, optional
+        ``progress(done, total)`` after each chunk of ``chunk`` scenarios;
+        without it the batch is one call of the kernel.
+
+    Returns
+    -------
+    results : list of SimResult
+        One per scenario, in order.
+    series : dict
+        ``{index: Series}`` for the requested indices.
+    """
+    scenarios = list(scenarios)
+    if not scenarios:
+        return [], {}
+    steps, ts = scenarios[0].steps, scenarios[0].loop.problem.implementation.ts
+    for sc in scenarios:
+        if sc.steps != steps or sc.loop.problem.implementation.ts != ts:
+            raise ValueError("simulate: every scenario of a batch needs the same steps and sampling period")
+    wanted = sorted(set(int(i) for i in series))
+    if any(i < 0 or i >= len(scenarios) for i in wanted):
+        raise ValueError(f"simulate: series indices must lie in [0, {len(scenarios) - 1}]")
+
+    real = [controller_realisation(sc.loop) for sc in scenarios]
+    plants = [sc.loop.problem.plant_state_space(True) for sc in scenarios]
+    nc = max(r[0].shape[0] for r in real)
+    npl = max(p.A.shape[0] for p in plants)
+    ac = _stack([r[0] for r in real], (nc, nc))
+    bc = _stack([r[1] for r in real], (nc, 5))
+    cc = _stack([r[2] for r in real], (nc,))
+    dc = np.array([r[3] for r in real])
+    ap = _stack([np.asarray(p.A) for p in plants], (npl, npl))
+    bp = _stack([np.asarray(p.B) for p in plants], (npl, 2))
+    cp = _stack([np.asarray(p.C).ravel() for p in plants], (npl,))
+    impl = [sc.loop.problem.implementation for sc in scenarios]
+    delay = np.array([i.delay for i in impl], dtype=np.int64)
+    quantum = np.array([i.quantum if sc.quantise else 0.0 for i, sc in zip(impl, scenarios, strict=True)])
+    limit = np.array([i.torque_limit for i in impl])
+    ref = np.array([[sc.reference.offset + 0.0, sc.reference.amplitude, sc.reference.omega] for sc in scenarios])
+    dist = np.array([[*sc.disturbance.pulse, *sc.disturbance.step, *sc.disturbance.sine] for sc in scenarios], float)
+    win = np.array([[*sc.windows.error, *sc.windows.chatter, *sc.windows.steady] for sc in scenarios], np.int64)
+    theta0 = np.array([sc.theta0 for sc in scenarios])
+    metrics = np.zeros((len(scenarios), 5))
+    index = np.full(len(scenarios), -1, dtype=np.int64)
+    for row, i in enumerate(wanted):
+        index[i] = row
+    buf = np.full((len(wanted), 5, steps), np.nan)
+    arrays = (ac, bc, cc, dc, ap, bp, cp, delay, quantum, limit, ref, dist)
+    step = len(scenarios) if progress is None else max(int(chunk), 1)
+    for first in range(0, len(scenarios), step):
+        part = slice(first, min(first + step, len(scenarios)))
+        # fmt: off
+        _kernel(*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
+                metrics[part], buf, index[part])
+        # fmt: on
+        if progress is not None:
+            progress(part.stop, len(scenarios))
+
+    results = []
+    for m in metrics:
+        k = int(m[4])
+        if k >= 0:
+            results.append(SimResult(None, None, None, None, True, k * ts))
+        else:
+            results.append(SimResult(float(m[0]), float(m[1]), float(m[2]), float(m[3]), False, None))
+    t = np.arange(steps) * ts
+    out = {i: Series(t, *buf[row]) for row, i in enumerate(wanted)}
+    return results, out

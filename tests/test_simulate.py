@@ -1,0 +1,159 @@
+"""The quantised discrete-time simulator against the frequency analysis and algebra."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from dobopt import Implementation, Loop, Problem
+from dobopt.scenarios import PositionScenario, SineScenario, StepScenario, parse_scenarios, scenario_batch
+from dobopt.simulate import Disturbance, Reference, Scenario, Windows, controller_realisation, simulate
+
+GAIN_RTOL = 5e-3  # the issue's 0.5 %
+PHASE_ATOL_DEG = 1.0
+EXACT_RTOL = 1e-9
+
+DESIGNS = {
+    "first-order": {"g_v": 767.2, "g_dis": 1034.0},
+    "conventional": {"g_v": 1000.0, "g_dis": 600.0},
+    "second-order": {"g_v": 500.0, "k1": 1e6, "k2": 1414.2},
+    "velocity-based": {"g_v": 7854.0, "g_disv": 30.0, "d": 0.049},
+}
+IMPLEMENTATIONS = {
+    "tustin": Implementation(),
+    "backward": Implementation(method="backward"),
+    "delay2": Implementation(delay=2),
+    "previous": Implementation(dob_input="previous"),
+}
+
+
+def _problem(impl):
+    return dataclasses.replace(Problem(), implementation=impl)
+
+
+def _fit(t, y, omega):
+    """Complex amplitude A of y = Im(A*exp(j*omega*t)) + c, least squares."""
+    basis = np.column_stack([np.sin(omega * t), np.cos(omega * t), np.ones_like(t)])
+    (a, b, _), *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return a + 1j * b
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+@pytest.mark.parametrize("family", DESIGNS)
+def test_steady_sine_response_matches_the_frequency_analysis(family, impl):
+    loop = Loop(_problem(IMPLEMENTATIONS[impl]), family, DESIGNS[family])
+    assert loop.is_stable()
+    freqs = 2 * np.pi * np.array([10.0, 40.0, 100.0])
+    batch = [Scenario(loop, 25000, disturbance=Disturbance(sine=(0.01, w, 0.0)), quantise=False) for w in freqs]
+    _, series = simulate(batch, range(len(batch)))
+    expected = loop.response(freqs).disturbance
+    for i, w in enumerate(freqs):
+        s = series[i]
+        late = s.time >= 3.0
+        measured = _fit(s.time[late], s.theta[late], w) / 0.01
+        assert abs(measured) == pytest.approx(abs(expected[i]), rel=GAIN_RTOL)
+        assert abs(np.degrees(np.angle(measured / expected[i]))) < PHASE_ATOL_DEG
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_controller_realisation_is_k(impl):
+    """Closing the observer's algebraic loop in the realisation gives exactly K(z)."""
+    loop = Loop(_problem(IMPLEMENTATIONS[impl]), "second-order", DESIGNS["second-order"])
+    a, b, c, d = controller_realisation(loop)
+    omega = np.geomspace(1.0, 0.99 * loop.problem.implementation.nyquist, 50)
+    z = np.exp(1j * omega * loop.problem.implementation.ts)
+    eye = np.eye(a.shape[0])
+    resolvent = np.array([c @ np.linalg.solve(zz * eye - a, b) for zz in z]) + d  # (n_omega, 5) transfer to u
+    k_theta, k_udob = resolvent[:, 0], resolvent[:, 4]
+    assert_allclose(-k_theta / (1.0 - k_udob), loop.response(omega).controller, rtol=1e-8)
+
+
+def test_quantised_measurement_is_within_one_count():
+    loop = Loop(Problem(), "first-order", DESIGNS["first-order"])
+    (sc,) = [s for _, s in PositionScenario().scenarios(loop)]
+    _, series = simulate([sc], [0])
+    s = series[0]
+    q = loop.problem.implementation.quantum
+    assert np.all(s.theta - s.theta_m >= 0.0) and np.all(s.theta - s.theta_m < q)
+    assert np.ptp(s.theta - s.theta_m) > 0.9 * q  # the quantiser is really active
+    assert np.allclose(s.theta_m / q, np.round(s.theta_m / q), atol=1e-9)
+
+
+def test_unstable_design_diverges_and_stable_does_not():
+    problem = Problem()
+    unstable = Loop(problem, "first-order", {"g_v": 50.0, "g_dis": 1000.0})  # too little damping from w_hat
+    stable = Loop(problem, "first-order", DESIGNS["first-order"])
+    assert not unstable.is_stable() and stable.is_stable()
+    kind = PositionScenario()
+    results, series = simulate([kind.scenarios(unstable)[0][1], kind.scenarios(stable)[0][1]], [0])
+    assert results[0].diverged and results[0].diverged_at_s > 0
+    assert results[0].peak_error_rad is None
+    assert not results[1].diverged and np.isfinite(results[1].peak_error_rad)
+    k = int(round(results[0].diverged_at_s / problem.implementation.ts))
+    assert np.all(np.isnan(series[0].theta[k:])) and np.all(np.isfinite(series[0].theta[:k]))
+
+
+def test_batch_equals_one_by_one():
+    problem = _problem(Implementation(delay=1))
+    loops = [Loop(problem, f, p) for f, p in DESIGNS.items()]
+    keys, batch = scenario_batch(SineScenario(frequencies_hz=(10.0, 50.0), duration=0.5, settle=0.2), loops)
+    together, _ = simulate(batch)
+    for sc, r in zip(batch, together, strict=True):
+        (alone,), _ = simulate([sc])
+        assert alone == r
+    assert len(keys) == 2 * len(loops) and keys[1] == (0, {"frequency_hz": 50.0})
+
+
+def test_load_step_is_rejected_at_steady_state():
+    """Observer integral action: a constant load leaves no steady error but the quantiser's half count."""
+    loop = Loop(Problem(), "first-order", DESIGNS["first-order"])
+    (ideal,), _ = simulate([StepScenario().scenarios(loop, quantise=False)[0][1]])
+    (quant,), _ = simulate([StepScenario().scenarios(loop, quantise=True)[0][1]])
+    assert abs(ideal.steady_error_rad) < 1e-7
+    assert ideal.peak_error_rad > 1e-3  # the step did disturb
+    q = loop.problem.implementation.quantum
+    assert abs(quant.steady_error_rad) < q
+
+
+def test_torque_limit_saturates():
+    problem = _problem(Implementation(torque_limit=0.02))
+    loop = Loop(problem, "first-order", DESIGNS["first-order"])
+    (sc,) = [s for _, s in PositionScenario().scenarios(loop)]
+    _, series = simulate([sc], [0])
+    u = series[0].u
+    assert np.max(np.abs(u)) == pytest.approx(0.02)
+
+
+def test_position_scenario_matches_the_papers_figures_12_and_13():
+    """Fig. 12: same g_dis, lower g_v -> about the same error; Fig. 13: higher g_dis -> much smaller error."""
+    problem = Problem()
+    loops = [
+        Loop(problem, "first-order", p)
+        for p in ({"g_v": 500.0, "g_dis": 400.0}, {"g_v": 300.0, "g_dis": 400.0}, {"g_v": 500.0, "g_dis": 1000.0})
+    ]
+    _, batch = scenario_batch(PositionScenario(), loops)
+    a, b, c = (r.peak_error_rad for r in simulate(batch)[0])
+    assert b == pytest.approx(a, rel=0.1)
+    assert c < 0.6 * a
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda loop: Scenario(loop, 0), "steps"),
+        (lambda loop: Scenario(loop, 100, windows=Windows((0, 200), (0, 10), (0, 10))), "windows.error"),
+        (lambda loop: Scenario(loop, 100, windows=Windows((0, 10), (5, 5), (0, 10))), "windows.chatter"),
+        (lambda loop: Scenario(loop, 100, disturbance=Disturbance(pulse=(1.0, 50, 10))), "disturbance"),
+        (lambda loop: Scenario(loop, 100, reference=Reference(amplitude=float("nan"))), "reference.amplitude"),
+        (lambda loop: Scenario(Loop(loop.problem, loop.family, loop.params, discrete=False), 100), "discrete"),
+        (lambda loop: SineScenario(frequencies_hz=(10.0, 9000.0)).scenarios(loop), "Nyquist"),
+        (lambda loop: PositionScenario(load_start=8.0, load_end=7.0), "load_start"),
+        (lambda loop: parse_scenarios({"position": {"lod": 1.0}}), "scenario.position.lod"),
+        (lambda loop: parse_scenarios({"circle": {}}), "circle"),
+    ],
+)
+def test_bad_scenario_input(make, message):
+    loop = Loop(Problem(), "first-order", DESIGNS["first-order"])
+    with pytest.raises(ValueError, match=message):
+        make(loop)
