@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument(
         "--design", action="append", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000"
     )
-    m.add_argument("--scenario", default="position", help="position (default), sine or step")
+    m.add_argument("--scenario", default="position", help="position (default), sine, step or bilateral")
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
     m.add_argument("--json", help="write the runs to this file")
     m.add_argument("--save-series", help="write the time series to this .npz file")
@@ -184,12 +184,7 @@ def _summary(report) -> str:
         "figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
     )
     if report.validation is not None:
-        v = report.validation
-        lines.append(
-            f"sim: quantised discrete-time position control, {v.load:g} Nm load for {v.load_start:g} <= t < "
-            f"{v.load_end:g} s; peak/RMS error of the true angle over {v.error_window[0]:g}-{v.error_window[1]:g} s;"
-            f" chatter = RMS torque noise over {v.chatter_window[0]:g}-{v.chatter_window[1]:g} s"
-        )
+        lines.append(f"sim: {report.validation.describe()}")
     return "\n".join(lines)
 
 
@@ -260,7 +255,7 @@ def _design(args) -> int:
         raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
     spec = spec.resolve(pf.problem.implementation)
     _check_target(args.json, "--json")
-    validation = None if args.no_simulation else pf.scenarios.position
+    validation = None if args.no_simulation else pf.scenarios.validation
     report = design(
         pf.problem, spec, families=args.family, include_baselines=not args.no_baselines, validation=validation
     )
@@ -308,51 +303,52 @@ def _progress(done: int, total: int) -> None:
     sys.stderr.flush()
 
 
+def _column(key: str, value) -> tuple[str, str]:
+    """Header and cell of one metric, in mrad / mNm for readability."""
+    for suffix, unit, scale in (("_rad", "mrad", 1e3), ("_nm", "mNm", 1e3), ("_s", "s", 1.0)):
+        if key.endswith(suffix):
+            name = key[: -len(suffix)].replace("_", " ")
+            return f"{name} {unit}", "-" if value is None else f"{scale * value:.4g}"
+    return key.replace("_", " "), _fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
+
+
 def _simulate(args) -> int:
     import dataclasses
 
     import numpy as np
 
     from .problems import load_problem
-    from .scenarios import scenario_batch
-    from .simulate import simulate
 
     pf = load_problem(args.problem)
     kind = pf.scenarios.get(args.scenario)
     loops = [_parse_design(d, pf.problem) for d in args.design]
     _check_target(args.json, "--json")
     _check_target(args.save_series, "--save-series")
-    keys, batch = scenario_batch(kind, loops, quantise=not args.no_quantise)
-    progress = _progress if sys.stdout.isatty() and len(batch) > 8 else None
-    results, series = simulate(batch, range(len(batch)) if args.save_series else (), progress=progress)
+    runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
 
-    labels = sorted({k for _, lab in keys for k in lab})
-    rows = [("design", *labels, "peak err mrad", "rms err mrad", "chatter mNm", "steady err mrad", "diverged")]
-    runs = []
-    for (i, lab), r in zip(keys, results, strict=True):
+    rows, out = [], []
+    for i, labels, r in runs:
         loop = loops[i]
         name = f"{loop.family.name}:" + ",".join(f"{k}={v:g}" for k, v in loop.params.items())
-        if r.diverged:
-            cells = ("-", "-", "-", "-", f"yes, at {r.diverged_at_s:.4f} s")
-        else:
-            cells = (
-                *(_fmt(1e3 * v, 3) for v in (r.peak_error_rad, r.rms_error_rad, r.chatter_nm, r.steady_error_rad)),
-                "no",
-            )
-        rows.append((name, *(f"{lab[k]:g}" if k in lab else "-" for k in labels), *cells))
-        runs.append({"design": {"family": loop.family.name, "params": dict(loop.params)}, **lab, **r.to_dict()})
+        cells = [_column(k, v) for k, v in {**labels, **r.to_dict()}.items()]
+        if not rows:
+            rows.append(("design", *(h for h, _ in cells)))
+        rows.append((name, *(c for _, c in cells)))
+        out.append({"design": {"family": loop.family.name, "params": dict(loop.params)}, **labels, **r.to_dict()})
     impl = pf.problem.implementation
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
     print(_align(rows))
+    print(f"sim: {kind.describe()}")
     if args.save_series:
-        arrays = {"time": series[0].time, "family": np.array([r["design"]["family"] for r in runs])}
-        for f in ("theta", "theta_m", "theta_cmd", "u", "tau_l"):
-            arrays[f] = np.stack([getattr(series[i], f) for i in range(len(batch))])
+        first = series[0]
+        arrays = {"time": first.time, "family": np.array([r["design"]["family"] for r in out])}
+        for f in (f.name for f in dataclasses.fields(first) if f.name != "time"):
+            arrays[f] = np.stack([getattr(series[j], f) for j in range(len(runs))])
         write_atomic(args.save_series, lambda fh: np.savez(fh, **arrays), mode="wb", option="--save-series")
     if args.json:
         scenario = {"name": kind.name, **dataclasses.asdict(kind), "quantise": not args.no_quantise}
-        _write_json(args.json, {"scenario": scenario, "runs": runs})
+        _write_json(args.json, {"scenario": scenario, "runs": out})
     return 0
 
 

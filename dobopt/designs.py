@@ -21,7 +21,6 @@ from .loop import Loop
 from .model import Problem
 from .observers import FAMILIES, Family, baselines, get_family
 from .optimize import Nlp, RawSolution, default_grid
-from .simulate import SimResult, simulate
 from .spec import Spec
 
 __all__ = [
@@ -82,7 +81,7 @@ class Design:
     stats: SolverStats | None = None
     message: str = ""
     achievable_noise_db: float | None = None
-    simulation: SimResult | None = None
+    simulation: Any = None  # SimResult or BilateralResult
 
     @property
     def meets_spec(self) -> bool:
@@ -345,21 +344,18 @@ class DesignReport:
 def validate(designs: Iterable[Design], scenario, quantise: bool = True) -> tuple[Design, ...]:
     """Simulate every design that has parameters in ``scenario`` (one batch).
 
-    ``scenario`` is a scenario of ``dobopt.scenarios`` yielding one run per
-    loop (e.g. ``PositionScenario``); the figures go into ``Design.simulation``.
+    ``scenario`` is one of ``dobopt.scenarios.SCENARIOS`` that gives one run
+    per design (position, step, bilateral); the figures go into
+    ``Design.simulation``.
     """
     designs = tuple(designs)
     with_params = [i for i, d in enumerate(designs) if d.params]
-    batch = []
-    for i in with_params:
-        runs = scenario.scenarios(designs[i].loop(), quantise)
-        if len(runs) != 1:
-            raise ValueError(f"validate: scenario {scenario.name!r} gives {len(runs)} runs per design; need one")
-        batch.append(runs[0][1])
-    results, _ = simulate(batch)
+    runs, _ = scenario.run([designs[i].loop() for i in with_params], quantise)
+    if len(runs) != len(with_params):
+        raise ValueError(f"validate: scenario {scenario.name!r} gives several runs per design; need one")
     out = list(designs)
-    for i, r in zip(with_params, results, strict=True):
-        out[i] = dataclasses.replace(out[i], simulation=r)
+    for i, (_, _, result) in zip(with_params, runs, strict=True):
+        out[i] = dataclasses.replace(out[i], simulation=result)
     return tuple(out)
 
 

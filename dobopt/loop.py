@@ -37,6 +37,7 @@ from .poly import mobius, padd, pmul, pscale, psub
 
 __all__ = [
     "controller_polys",
+    "feedback_numerator",
     "discrete_blocks",
     "DiscreteBlocks",
     "plant_polys",
@@ -88,6 +89,17 @@ def discrete_blocks(problem: Problem, family: Family, params: Mapping, discrete:
     return DiscreteBlocks(v_num, v_den, q_den, a_num, bt_num, bw_num)
 
 
+def feedback_numerator(problem: Problem, b: DiscreteBlocks) -> list:
+    """Numerator of the theta_m path: ``jn*(kp*v_den + kv*v_num)*q_den + bt*v_den + bw*v_num``.
+
+    Over ``v_den*q_den`` it is the map from theta_m to ``-u`` with the
+    observer's u input left open.
+    """
+    outer, jn = problem.controller, problem.nominal.jn
+    pd_part = pmul(pscale(padd(pscale(b.v_den, outer.kp), pscale(b.v_num, outer.kv)), jn), b.q_den)
+    return padd(padd(pd_part, pmul(b.bt_num, b.v_den)), pmul(b.bw_num, b.v_num))
+
+
 def controller_polys(problem: Problem, family: Family, params: Mapping, discrete: bool = True) -> tuple[list, list]:
     """Numerator and denominator of K (``u = -K*theta_m``) in ``x``.
 
@@ -103,10 +115,8 @@ def controller_polys(problem: Problem, family: Family, params: Mapping, discrete
     discrete : bool
         Discrete (``x = z^-1``) or continuous (``x = s``).
     """
-    outer, jn = problem.controller, problem.nominal.jn
     b = discrete_blocks(problem, family, params, discrete)
-    pd_part = pmul(pscale(padd(pscale(b.v_den, outer.kp), pscale(b.v_num, outer.kv)), jn), b.q_den)
-    num = padd(padd(pd_part, pmul(b.bt_num, b.v_den)), pmul(b.bw_num, b.v_num))
+    num = feedback_numerator(problem, b)
     den = pmul(b.v_den, psub(b.q_den, b.a_num))
     n = max(len(num), len(den))
     num, den = num + [0.0] * (n - len(num)), den + [0.0] * (n - len(den))

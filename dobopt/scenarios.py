@@ -7,6 +7,7 @@
 - ``sine`` (paper Fig. 11): a sinusoidal load at each of ``frequencies_hz``;
   peak and RMS error after ``settle`` seconds.
 - ``step``: a load step; peak error after it, steady-state error at the end.
+- ``bilateral`` (paper section V-C): master and slave, ``dobopt.bilateral``.
 
 Times are given in seconds and turned into integer step indices once
 (``round(t/ts)``), so float time cannot move a window's edge.
@@ -19,9 +20,10 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+from .bilateral import BilateralScenario
 from .loop import Loop
 from .model import check_range
-from .simulate import Disturbance, Reference, Scenario, Windows
+from .simulate import Disturbance, Reference, Scenario, Windows, simulate
 
 __all__ = ["PositionScenario", "SineScenario", "StepScenario", "ScenarioSet", "SCENARIOS", "parse_scenarios"]
 
@@ -62,6 +64,18 @@ class PositionScenario:
             if not 0 <= a < b <= self.duration:
                 raise ValueError(f"scenario.position.{w} = [{a}, {b}] must satisfy 0 <= start < end <= duration")
 
+    def describe(self) -> str:
+        """One line saying what the figures of a run mean."""
+        return (
+            f"quantised position control, {self.load:g} Nm load for {self.load_start:g} <= t < {self.load_end:g} s;"
+            f" peak/RMS error of the true angle over {self.error_window[0]:g}-{self.error_window[1]:g} s;"
+            f" chatter = RMS torque noise over {self.chatter_window[0]:g}-{self.chatter_window[1]:g} s"
+        )
+
+    def run(self, loops: Sequence[Loop], quantise: bool = True, series: bool = False):
+        """Simulate each loop; ``([(loop index, labels, SimResult)], {run: Series})``."""
+        return _run(self, loops, quantise, series)
+
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
         n = _steps(self.duration, ts)
@@ -94,6 +108,17 @@ class SineScenario:
             check_range("scenario.sine.frequencies_hz", f, 0, math.inf, lo_open=True, hi_open=True)
         if not 0 <= self.settle < self.duration:
             raise ValueError("scenario.sine: need 0 <= settle < duration")
+
+    def describe(self) -> str:
+        """One line saying what the figures of a run mean."""
+        return (
+            f"sinusoidal load {self.load:g} Nm at {', '.join(f'{f:g}' for f in self.frequencies_hz)} Hz;"
+            f" peak/RMS error after {self.settle:g} s"
+        )
+
+    def run(self, loops: Sequence[Loop], quantise: bool = True, series: bool = False):
+        """Simulate each loop; ``([(loop index, labels, SimResult)], {run: Series})``."""
+        return _run(self, loops, quantise, series)
 
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
@@ -129,6 +154,17 @@ class StepScenario:
         if not 0 <= self.start < self.duration - self.steady:
             raise ValueError("scenario.step: need 0 <= start < duration - steady")
 
+    def describe(self) -> str:
+        """One line saying what the figures of a run mean."""
+        return (
+            f"load step {self.load:g} Nm at {self.start:g} s; peak/RMS error after it;"
+            f" steady-state error over the last {self.steady:g} s"
+        )
+
+    def run(self, loops: Sequence[Loop], quantise: bool = True, series: bool = False):
+        """Simulate each loop; ``([(loop index, labels, SimResult)], {run: Series})``."""
+        return _run(self, loops, quantise, series)
+
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
         n = _steps(self.duration, ts)
@@ -137,30 +173,49 @@ class StepScenario:
         return [({}, Scenario(loop, n, Reference(), Disturbance(step=(self.load, k0)), win, quantise))]
 
 
-SCENARIOS = {"position": PositionScenario, "sine": SineScenario, "step": StepScenario}
+SCENARIOS = {
+    "position": PositionScenario,
+    "sine": SineScenario,
+    "step": StepScenario,
+    "bilateral": BilateralScenario,
+}
 
 
 @dataclass(frozen=True)
 class ScenarioSet:
-    """The scenarios of a problem (defaults: the paper's)."""
+    """The scenarios of a problem (defaults: the paper's); ``validate`` names the one `design` uses."""
 
     position: PositionScenario = field(default_factory=PositionScenario)
     sine: SineScenario = field(default_factory=SineScenario)
     step: StepScenario = field(default_factory=StepScenario)
+    bilateral: BilateralScenario = field(default_factory=BilateralScenario)
+    validate: str = "position"
+
+    def __post_init__(self):
+        self.get(self.validate)
 
     def get(self, name: str):
         if name not in SCENARIOS:
             raise ValueError(f"scenario {name!r} is unknown: one of {', '.join(SCENARIOS)}")
         return getattr(self, name)
 
+    @property
+    def validation(self):
+        """The scenario ``dobopt design`` validates its designs in."""
+        return self.get(self.validate)
+
     def to_dict(self) -> dict:
-        return {n: dataclasses.asdict(getattr(self, n)) for n in SCENARIOS}
+        return {"validate": self.validate, **{n: dataclasses.asdict(getattr(self, n)) for n in SCENARIOS}}
 
 
 def parse_scenarios(table: Mapping, source: str = "<dict>") -> ScenarioSet:
     """ScenarioSet from a problem file's ``[scenario.*]`` tables."""
     if not isinstance(table, Mapping):
         raise ValueError(f"{source}: scenario must be a table of [scenario.NAME] tables")
+    table = dict(table)
+    validate = table.pop("validate", "position")
+    if validate not in SCENARIOS:
+        raise ValueError(f"{source}: scenario.validate = {validate!r} is unknown: one of {', '.join(SCENARIOS)}")
     unknown = sorted(set(table) - set(SCENARIOS))
     if unknown:
         raise ValueError(f"{source}: unknown scenario [{', '.join(unknown)}]; allowed: {', '.join(SCENARIOS)}")
@@ -177,7 +232,13 @@ def parse_scenarios(table: Mapping, source: str = "<dict>") -> ScenarioSet:
             if isinstance(v, list):
                 values[k] = tuple(v)
         parts[name] = cls(**values)
-    return ScenarioSet(**parts)
+    return ScenarioSet(**parts, validate=validate)
+
+
+def _run(kind, loops: Sequence[Loop], quantise: bool, series: bool):
+    keys, batch = scenario_batch(kind, loops, quantise)
+    results, ser = simulate(batch, range(len(batch)) if series else ())
+    return [(i, labels, r) for (i, labels), r in zip(keys, results, strict=True)], ser
 
 
 def scenario_batch(kind, loops: Sequence[Loop], quantise: bool = True) -> tuple[list[tuple[int, dict]], list[Scenario]]:

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from .loop import Loop
+from .loop import Loop, feedback_numerator
 from .model import check_range
-from .poly import padd, pmul, pscale
+from .poly import pmul, pscale
 
 __all__ = [
     "Reference",
@@ -37,6 +37,7 @@ __all__ = [
     "SimResult",
     "Series",
     "controller_realisation",
+    "tdf2",
     "simulate",
     "DIVERGENCE_RAD",
 ]
@@ -176,31 +177,15 @@ class Series:
     tau_l: np.ndarray
 
 
-def controller_realisation(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """State-space ``(A, B, C, D)`` of the controller, from the loop's discrete blocks.
+def tdf2(den: Sequence[float], nums: Sequence[Sequence[float]]) -> tuple[np.ndarray, ...]:
+    """State-space ``(A, B, C, D)`` of ``y = sum_i nums[i](x)/den(x) * u_i``, x = z^-1.
 
-    Inputs ``[theta_m, theta_cmd, theta_cmd', theta_cmd'', u_dob]``, output the
-    torque reference before the observer's algebraic loop is closed; the
-    transposed direct form II of the multi-input transfer function over
-    ``v_den*q_den``. Closing ``u_dob = u`` gives exactly ``u = -K*theta_m``
-    plus feedforward, K as in ``Loop.k_polys``.
+    Transposed direct form II: ``y = D u + C s``,
+    ``s_j' = s_{j+1} + (b_ij - q_j*b_i0) u_i - q_j*(C s)``. Numerators may be
+    longer than the denominator (extra delays).
     """
-    b = loop.blocks
-    outer, jn = loop.problem.controller, loop.problem.nominal.jn
-    den = pmul(b.v_den, b.q_den)
-    theta = pscale(
-        padd(
-            padd(
-                pmul(pscale(padd(pscale(b.v_den, outer.kp), pscale(b.v_num, outer.kv)), jn), b.q_den),
-                pmul(b.bt_num, b.v_den),
-            ),
-            pmul(b.bw_num, b.v_num),
-        ),
-        -1.0,
-    )
-    nums = [theta, pscale(den, jn * outer.kp), pscale(den, jn * outer.kv), pscale(den, jn), pmul(b.a_num, b.v_den)]
     n = max(len(den), *(len(p) for p in nums)) - 1
-    d0 = den[0]
+    d0 = float(den[0])
     q = np.zeros(n + 1)
     q[: len(den)] = np.asarray(den, float) / d0
     bn = np.zeros((len(nums), n + 1))
@@ -209,10 +194,27 @@ def controller_realisation(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarr
     a = np.zeros((n, n))
     a[:, 0] = -q[1:]
     a[: n - 1, 1:] = np.eye(n - 1)
-    bmat = (bn[:, 1:] - np.outer(bn[:, 0], q[1:])).T
-    c = np.zeros(n)
-    c[0] = 1.0
-    return a, bmat, c, bn[:, 0].copy()
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    return a, (bn[:, 1:] - np.outer(bn[:, 0], q[1:])).T, c, bn[:, 0][None, :].copy()
+
+
+def controller_realisation(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State-space ``(A, B, C, D)`` of the controller, from the loop's discrete blocks.
+
+    Inputs ``[theta_m, theta_cmd, theta_cmd', theta_cmd'', u_dob]``, output the
+    torque reference before the observer's algebraic loop is closed: the
+    multi-input transfer function over ``v_den*q_den`` (``tdf2``). Closing
+    ``u_dob = u`` gives exactly ``u = -K*theta_m`` plus feedforward, K as in
+    ``Loop.k_polys``.
+    """
+    b = loop.blocks
+    outer, jn = loop.problem.controller, loop.problem.nominal.jn
+    den = pmul(b.v_den, b.q_den)
+    theta = pscale(feedback_numerator(loop.problem, b), -1.0)
+    nums = [theta, pscale(den, jn * outer.kp), pscale(den, jn * outer.kv), pscale(den, jn), pmul(b.a_num, b.v_den)]
+    a, bmat, c, d = tdf2(den, nums)
+    return a, bmat, c[0], d[0]
 
 
 @numba.njit(cache=True)

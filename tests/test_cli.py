@@ -139,7 +139,9 @@ def test_simulate_command(tmp_path, capsys):
     ]
     assert main(args) == 0
     text = capsys.readouterr().out
-    assert "first-order:g_v=500,g_dis=1000" in text and "yes, at" in text
+    rows = {line.split()[0]: line.split() for line in text.splitlines() if line.startswith("first-order:")}
+    assert rows["first-order:g_v=500,g_dis=1000"][-2:] == ["no", "-"]
+    assert rows["first-order:g_v=50,g_dis=1000"][-2] == "yes"
     data = json.loads(out.read_text())
     assert data["scenario"]["name"] == "position" and data["scenario"]["load"] == 0.05
     ok, bad = data["runs"]
