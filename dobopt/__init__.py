@@ -23,6 +23,8 @@ from .observers import FAMILIES as FAMILIES
 from .observers import Family as Family
 from .observers import baselines as baselines
 from .observers import get_family as get_family
+from .plants import LtiPlant as LtiPlant
+from .plants import TwoInertiaPlant as TwoInertiaPlant
 from .problems import load_problem as load_problem
 from .spec import Spec as Spec
 from .spec import spec_from_settings as spec_from_settings
@@ -35,12 +37,14 @@ __all__ = [
     "Family",
     "Implementation",
     "Loop",
+    "LtiPlant",
     "Maps",
     "Nominal",
     "Outer",
     "Plant",
     "Problem",
     "Spec",
+    "TwoInertiaPlant",
     "baselines",
     "design",
     "evaluate",

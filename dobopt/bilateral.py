@@ -373,7 +373,7 @@ def _matrices(loops: Sequence[Loop], scenario: BilateralScenario) -> tuple[np.nd
     for i, (a, b, c, d) in enumerate(real):
         n = a.shape[0]
         ac[i, :n, :n], bc[i, :n], cc[i, :, :n], dc[i] = a, b, c, d
-    plant = control.c2d(problem.plant.state_space(problem.nominal.ktn), ts / scenario.substeps, "zoh")
+    plant = problem.plant_state_space(True, ts / scenario.substeps)
     ap, bp, cp = (np.repeat(np.asarray(m, float)[None], len(loops), axis=0) for m in (plant.A, plant.B, plant.C))
     return ac, bc, cc, dc, ap, bp, cp
 

@@ -140,7 +140,7 @@ def _header(pf, spec) -> str:
     chan = "|theta/eps|" if spec.noise_channel == "position" else "|u/eps| (dB re 1 Nm/rad)"
     lines = [
         f"problem: {pf.source}",
-        f"  plant J={p.plant.j:g} kg m^2, Kt={p.plant.kt:g}, B={p.plant.b:g}; nominal Jn={p.nominal.jn:g}, "
+        f"  plant: {p.plant.describe()}; nominal Jn={p.nominal.jn:g}, "
         f"Ktn={p.nominal.ktn:g}; PD Kp={p.controller.kp:g} 1/s^2, Kv={p.controller.kv:g} 1/s",
         f"  Ts={im.ts * 1e3:g} ms ({im.method}), delay {im.delay} samples, DOB sees {im.dob_input} u, "
         f"encoder {im.counts_per_rev} counts/rev; Nyquist {im.nyquist:.1f} rad/s",

@@ -365,6 +365,7 @@ def design(
     families: Iterable[str] | None = None,
     include_baselines: bool = True,
     validation=None,
+    plant=None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -381,8 +382,13 @@ def design(
     validation : scenario, optional
         Simulate every design in it (``dobopt.scenarios.PositionScenario()``
         for the paper's position control); None: no simulation.
+    plant : python-control system or dobopt plant, optional
+        The actual plant, replacing the problem's (u -> theta; a single input
+        takes the load at its input).
     """
     problem = problem or Problem()
+    if plant is not None:
+        problem = dataclasses.replace(problem, plant=plant)
     spec = (spec or Spec()).resolve(problem.implementation)
     names = list(families) if families is not None else list(FAMILIES)
     for n in names:

@@ -13,38 +13,13 @@ from dataclasses import dataclass, field, fields
 import control
 import numpy as np
 
-__all__ = ["Plant", "Nominal", "Outer", "Implementation", "Problem", "check_range"]
+from .checks import check_range
+from .plants import LtiPlant, Plant, TwoInertiaPlant, as_plant
+
+__all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "Nominal", "Outer", "Implementation", "Problem", "check_range"]
 
 METHODS = ("tustin", "backward")
 DOB_INPUTS = ("current", "previous")
-
-
-def check_range(
-    name: str,
-    value: float,
-    lo: float = -math.inf,
-    hi: float = math.inf,
-    *,
-    lo_open: bool = False,
-    hi_open: bool = False,
-) -> float:
-    """Return ``value`` as float if it lies in the range, else raise ValueError.
-
-    The message names the field and the allowed range, e.g.
-    ``plant.j = -1 is out of range: allowed (0, inf)``.
-    """
-    try:
-        if isinstance(value, (bool, str)):
-            raise TypeError
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number") from None
-    below = x <= lo if lo_open else x < lo
-    above = x >= hi if hi_open else x > hi
-    if math.isnan(x) or below or above:
-        left, right = "(" if lo_open else "[", ")" if hi_open else "]"
-        raise ValueError(f"{name} = {value!r} is out of range: allowed {left}{lo:g}, {hi:g}{right}")
-    return x
 
 
 def _positive(obj, *names: str, prefix: str) -> None:
@@ -52,44 +27,6 @@ def _positive(obj, *names: str, prefix: str) -> None:
         object.__setattr__(
             obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
         )
-
-
-@dataclass(frozen=True)
-class Plant:
-    """Actual plant: ``J*theta'' = (Kt/Ktn)*u - tau_l - B*theta'``.
-
-    Parameters
-    ----------
-    j : float
-        Inertia J [kg m^2], > 0.
-    kt : float
-        Torque constant Kt [Nm/A], > 0.
-    b : float
-        Viscous friction B [Nm s/rad], >= 0.
-    """
-
-    j: float = 2.72e-5
-    kt: float = 1.0
-    b: float = 0.0
-
-    def __post_init__(self):
-        _positive(self, "j", "kt", prefix="plant")
-        object.__setattr__(self, "b", check_range("plant.b", self.b, 0, math.inf, hi_open=True))
-
-    def state_space(self, ktn: float) -> control.StateSpace:
-        """Continuous realisation, state ``[theta, omega]``, inputs ``[u, tau_l]``, output theta."""
-        a = [[0.0, 1.0], [0.0, -self.b / self.j]]
-        b = [[0.0, 0.0], [self.kt / (ktn * self.j), -1.0 / self.j]]
-        return control.ss(a, b, [[1.0, 0.0]], [[0.0, 0.0]], inputs=["u", "tau_l"], outputs=["theta"])
-
-    def systems(self, ktn: float) -> tuple[control.TransferFunction, control.TransferFunction]:
-        """Continuous plant maps ``(theta/u, theta/(-tau_l))``.
-
-        ``u`` is the torque reference in Nm of the nominal torque constant
-        ``ktn``; the second map is the paper's Pd(s).
-        """
-        den = [self.j, self.b, 0.0]
-        return control.tf([self.kt / ktn], den), control.tf([1.0], den)
 
 
 @dataclass(frozen=True)
@@ -193,25 +130,47 @@ class Problem:
     implementation: Implementation = field(default_factory=Implementation)
 
     def __post_init__(self):
+        object.__setattr__(self, "plant", as_plant(self.plant))
         for f in fields(self):
-            if not isinstance(getattr(self, f.name), f.default_factory):
+            if f.name != "plant" and not isinstance(getattr(self, f.name), f.default_factory):
                 raise ValueError(f"problem.{f.name} must be a {f.default_factory.__name__}")
+        dt = self.plant.state_space(self.nominal.ktn).dt
+        if dt and abs(dt - self.implementation.ts) > 1e-9 * self.implementation.ts:
+            raise ValueError(
+                f"plant: a discrete plant needs dt = implementation.ts = {self.implementation.ts:g} s; got {dt:g} s"
+            )
+
+    @property
+    def discrete_plant(self) -> bool:
+        """The plant was given in discrete time (no continuous analysis then)."""
+        return bool(self.plant.state_space(self.nominal.ktn).dt)
+
+    def plant_state_space(self, discrete: bool = True, dt: float | None = None) -> control.StateSpace:
+        """Plant realisation (inputs ``[u, tau_l]``, output theta), exactly ZOH-discretised at ``dt``.
+
+        ``dt`` defaults to the sampling period; a discrete plant is returned as
+        given (and cannot be resampled).
+        """
+        sys = self.plant.state_space(self.nominal.ktn)
+        if sys.dt:
+            if not discrete:
+                raise ValueError("plant: a discrete plant has no continuous-time analysis")
+            if dt is not None and abs(dt - sys.dt) > 1e-9 * sys.dt:
+                raise ValueError("plant: a discrete plant cannot be resampled (use substeps = 1)")
+            return sys
+        if not discrete:
+            return sys
+        return control.c2d(
+            sys, self.implementation.ts if dt is None else dt, "zoh", inputs=["u", "tau_l"], outputs=["theta"]
+        )
 
     def plant_systems(self, discrete: bool = True) -> tuple[control.TransferFunction, control.TransferFunction]:
-        """Plant maps ``(theta/u, theta/(-tau_l))``, ZOH-discretised at ts if ``discrete``.
+        """Plant maps ``(theta/u including Kt/Ktn, theta/(-tau_l))``, ZOH-discretised if ``discrete``.
 
         The load torque is taken as held over each sample in discrete time,
         as in the simulator.
         """
-        pu, pd = self.plant.systems(self.nominal.ktn)
-        if not discrete:
-            return pu, pd
-        ts = self.implementation.ts
-        return control.c2d(pu, ts, "zoh"), control.c2d(pd, ts, "zoh")
-
-    def plant_state_space(self, discrete: bool = True) -> control.StateSpace:
-        """Plant realisation (inputs ``[u, tau_l]``), exactly ZOH-discretised if ``discrete``."""
-        sys = self.plant.state_space(self.nominal.ktn)
-        if not discrete:
-            return sys
-        return control.c2d(sys, self.implementation.ts, "zoh", inputs=["u", "tau_l"], outputs=["theta"])
+        sys = self.plant_state_space(discrete)
+        pu = control.ss2tf(control.ss(sys.A, sys.B[:, :1], sys.C, sys.D[:, :1], sys.dt))
+        pd = control.ss2tf(control.ss(sys.A, -sys.B[:, 1:], sys.C, -sys.D[:, 1:], sys.dt))
+        return pu, pd

@@ -16,14 +16,15 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .model import Implementation, Nominal, Outer, Plant, Problem
+from .model import Implementation, Nominal, Outer, Problem
+from .plants import plant_from_table
 from .scenarios import ScenarioSet, parse_scenarios
 from .spec import SPEC_KEYS, Spec, spec_from_settings
 
 __all__ = ["ProblemFile", "load_problem", "parse_problem", "problem_to_dict", "DEFAULT_PROBLEM_NAME"]
 
 DEFAULT_PROBLEM_NAME = "paper-position (built in)"
-SECTIONS = {"plant": Plant, "nominal": Nominal, "controller": Outer, "implementation": Implementation}
+SECTIONS = {"nominal": Nominal, "controller": Outer, "implementation": Implementation}
 
 
 @dataclass(frozen=True)
@@ -43,11 +44,13 @@ class ProblemFile:
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
-    unknown = sorted(set(data) - set(SECTIONS) - {"spec", "bounds", "scenario"})
+    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario"})
     if unknown:
-        allowed = ", ".join([*SECTIONS, "spec", "bounds", "scenario"])
+        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
-    parts = {}
+    if not isinstance(data.get("plant", {}), dict):
+        raise ValueError(f"{source}: plant must be a table [plant]")
+    parts = {"plant": plant_from_table(data.get("plant", {}), source)}
     for name, cls in SECTIONS.items():
         table = data.get(name, {})
         if not isinstance(table, dict):
@@ -90,4 +93,4 @@ def load_problem(path: str | Path | None = None) -> ProblemFile:
 
 def problem_to_dict(problem: Problem) -> dict:
     """Every value of the problem, for JSON output."""
-    return {name: dataclasses.asdict(getattr(problem, name)) for name in SECTIONS}
+    return {"plant": problem.plant.to_dict(), **{name: dataclasses.asdict(getattr(problem, name)) for name in SECTIONS}}

@@ -25,7 +25,9 @@ def _pc_closed_loop_db(design, omega):
     """|theta/tau_l|, |theta/eps| and |S| in dB from python-control's own interconnection."""
     ts = design.problem.implementation.ts
     k = design.controller()
-    pu, pd = (control.c2d(s, ts, "zoh") for s in design.problem.plant.systems(design.problem.nominal.ktn))
+    plant, ktn = design.problem.plant, design.problem.nominal.ktn
+    den = [plant.j, plant.b, 0.0]  # J s^2 + B s, written here, not taken from dobopt
+    pu, pd = (control.c2d(control.tf([g], den), ts, "zoh") for g in (plant.kt / ktn, 1.0))
     s = control.feedback(control.tf([1], [1], ts), pu * k)
     z = np.exp(1j * omega * ts)
     return (20 * np.log10(np.abs(sys(z))) for sys in (pd * s, pu * k * s, s)), control.feedback(pu * k, 1).poles()

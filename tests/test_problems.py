@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from dobopt import Problem, Spec, load_problem
-from dobopt.problems import problem_to_dict
+from dobopt.problems import parse_problem, problem_to_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,7 +52,8 @@ def test_malformed_toml_and_missing_file(tmp_path):
 def test_problem_to_dict_has_every_field():
     d = problem_to_dict(Problem())
     assert d["implementation"]["method"] == "tustin"
-    assert Problem(**{k: type(getattr(Problem(), k))(**v) for k, v in d.items()}) == Problem()
+    assert d["plant"] == {"model": "inertia", "j": 2.72e-5, "kt": 1.0, "b": 0.0, "current_lag": 0.0}
+    assert parse_problem(d).problem == Problem()
 
 
 def test_builtin_scenarios_equal_the_file():
