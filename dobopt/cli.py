@@ -43,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--family", action="append", help="optimise only this family (repeatable)")
     d.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
     d.add_argument("--no-simulation", action="store_true", help="skip the validation in the position scenario")
+    d.add_argument(
+        "--robustness", action="store_true", help="the best design's J/Jn interval (always with a [robust] set)"
+    )
     d.add_argument("--json", help="also write the full result to this file")
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
@@ -185,6 +188,20 @@ def _summary(report) -> str:
     )
     if report.validation is not None:
         lines.append(f"sim: {report.validation.describe()}")
+    if report.robust is not None:
+        r = report.robust
+        lines.append(
+            f"robust: every figure is the worst over the nominal plant and {len(r.members(report.problem))}"
+            f" more (J/Jn in [{r.j_ratio[0]:g}, {r.j_ratio[1]:g}], Kt/Ktn in [{r.kt_ratio[0]:g},"
+            f" {r.kt_ratio[1]:g}], {r.samples} per axis)"
+            if not r.plants
+            else f"robust: every figure is the worst over the nominal plant and {len(r.plants)} more"
+        )
+    if report.robust_j_ratio_interval is not None and best is not None:
+        lo, hi = report.robust_j_ratio_interval
+        lines.append(
+            f"robustness of {best.name}: stable with |S| <= {report.spec.ms:g} for J/Jn in [{lo:.4g}, {hi:.4g}]"
+        )
     return "\n".join(lines)
 
 
@@ -257,7 +274,13 @@ def _design(args) -> int:
     _check_target(args.json, "--json")
     validation = None if args.no_simulation else pf.scenarios.validation
     report = design(
-        pf.problem, spec, families=args.family, include_baselines=not args.no_baselines, validation=validation
+        pf.problem,
+        spec,
+        families=args.family,
+        include_baselines=not args.no_baselines,
+        validation=validation,
+        robust=pf.robust,
+        robustness=True if args.robustness else None,
     )
     print(_header(pf, report.spec))
     print()

@@ -18,9 +18,10 @@ import control
 
 from .certify import Evaluation, evaluate
 from .loop import Loop
-from .model import Problem
+from .model import Plant, Problem
 from .observers import FAMILIES, Family, baselines, get_family
 from .optimize import Nlp, RawSolution, default_grid
+from .robust import RobustSet, j_ratio_interval, worst_case
 from .spec import Spec
 
 __all__ = [
@@ -146,9 +147,20 @@ def _bounds(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str, fl
     return {k: v for k, v in box.items() if k not in fixed}
 
 
-def _certified_best(problem: Problem, family: Family, runs: list[RawSolution]) -> tuple[RawSolution | None, int]:
-    """Best accepted run whose loop is stable, and how many runs agree with it."""
-    ok = [r for r in runs if r.success and Loop(problem, family, r.params).is_stable()]
+def _stable(problems: tuple[Problem, ...], family: Family, params: Mapping[str, float]) -> bool:
+    return all(Loop(p, family, params).is_stable() for p in problems)
+
+
+def _evaluate(problems: tuple[Problem, ...], family: Family, params: Mapping[str, float], spec: Spec) -> Evaluation:
+    """Certified figures, the worst over the plants of a robust set."""
+    return worst_case([evaluate(Loop(p, family, params), spec) for p in problems])
+
+
+def _certified_best(
+    problems: tuple[Problem, ...], family: Family, runs: list[RawSolution]
+) -> tuple[RawSolution | None, int]:
+    """Best accepted run whose loop is stable (at every plant), and how many runs agree with it."""
+    ok = [r for r in runs if r.success and _stable(problems, family, r.params)]
     if not ok:
         return None, 0
     best = min(ok, key=lambda r: r.objective)
@@ -162,20 +174,22 @@ def _solve(
     fixed: Mapping[str, float],
     objective: str,
     warm: Mapping[str, float] | None = None,
+    plants: tuple = (),
 ) -> tuple[RawSolution | None, Evaluation | None, SolverStats, list[RawSolution]]:
     """Multi-start solve, then certify-and-refine until the dense grid agrees."""
     bounds = _bounds(family, problem, spec, fixed)
     grid = default_grid(spec, problem.implementation.nyquist)
-    nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective)
+    nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective, plants)
+    problems = nlp.problems
     points = nlp.starts()
     if warm is not None:
         points = [{p: warm[p] for p in nlp.free}] + points
     runs = [nlp.solve(p) for p in points]
-    best, agreeing = _certified_best(problem, family, runs)
+    best, agreeing = _certified_best(problems, family, runs)
     iterations = sum(r.iterations for r in runs)
     rounds, ev = 0, None
     while best is not None:
-        ev = evaluate(Loop(problem, family, best.params), spec)
+        ev = _evaluate(problems, family, best.params, spec)
         gap = ev.disturbance_db - best.objective if objective == "disturbance" else ev.noise_db - best.objective
         done = ev.meets_spec if objective == "disturbance" else ev.meets_all_but("noise")
         if done and gap <= AGREE_DB / 10:
@@ -188,7 +202,7 @@ def _solve(
         run = nlp.solve(best.params)
         iterations += run.iterations
         runs.append(run)
-        if not (run.success and Loop(problem, family, run.params).is_stable()):
+        if not (run.success and _stable(problems, family, run.params)):
             break
         best = run
     n_grid = grid.size
@@ -206,30 +220,34 @@ def optimise(
     fixed: Mapping[str, float] | None = None,
     name: str | None = None,
     kind: str = "optimal",
+    robust: RobustSet | None = None,
 ) -> Design:
     """Optimal, certified design of one family (some parameters may be fixed).
 
     Status ``optimal`` only if IPOPT accepted the solution and the dense-grid
     certification confirms every constraint; ``infeasible`` if the tightest
     achievable noise bound (itself certified) is above the requested one;
-    ``solver-failure`` otherwise, with the reason in ``message``.
+    ``solver-failure`` otherwise, with the reason in ``message``. With a
+    ``robust`` set every constraint must hold at every plant of it, the worst
+    disturbance figure is minimised, and the figures are the worst case.
     """
     fam = get_family(family) if isinstance(family, str) else family
     fixed = dict(fixed or {})
     spec = spec.resolve(problem.implementation)
+    plants = robust.members(problem) if robust is not None else ()
     clock = time.perf_counter()
-    best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance")
+    best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", plants=plants)
     name = name or fam.name
     if best is not None and ev is not None and ev.meets_spec:
         return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
 
     # No certified optimum: is the specification achievable at all?
-    low, low_ev, _, _ = _solve(problem, fam, spec, fixed, "noise")
+    low, low_ev, _, _ = _solve(problem, fam, spec, fixed, "noise", plants=plants)
     certified_low = low is not None and low_ev is not None and low_ev.meets_all_but("noise")
     achievable = low_ev.noise_db if certified_low else None
     if achievable is not None and achievable <= spec.noise_bound_db:
         # Feasible after all: start the design from the least-noisy design.
-        best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", warm=low.params)
+        best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", warm=low.params, plants=plants)
         if best is not None and ev is not None and ev.meets_spec:
             return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
     elapsed = time.perf_counter() - clock
@@ -287,9 +305,10 @@ def _params_text(params: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
 
 
-def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec) -> Design:
+def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec, plants: tuple = ()) -> Design:
     clock = time.perf_counter()
-    ev = evaluate(Loop(problem, family, params), spec)
+    problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
+    ev = _evaluate(problems, get_family(family), params, spec)
     return Design(name, family, "baseline", FIXED, dict(params), ev, problem, time.perf_counter() - clock)
 
 
@@ -301,6 +320,8 @@ class DesignReport:
     spec: Spec
     designs: tuple[Design, ...]
     validation: Any = None  # the scenario the designs were simulated in
+    robust: RobustSet | None = None
+    robust_j_ratio_interval: tuple[float, float] | None = None  # of the best design
 
     @property
     def best(self) -> Design | None:
@@ -333,6 +354,8 @@ class DesignReport:
             "designs": [d.to_dict() for d in self.designs],
             "best": best.name if best else None,
             "first_order_advantage_db": self.advantage_db(),
+            "robust": self.robust.to_dict() if self.robust is not None else None,
+            "robust_j_ratio_interval": list(self.robust_j_ratio_interval) if self.robust_j_ratio_interval else None,
             "validation": (
                 {"scenario": self.validation.name, **dataclasses.asdict(self.validation)}
                 if self.validation is not None
@@ -366,6 +389,8 @@ def design(
     include_baselines: bool = True,
     validation=None,
     plant=None,
+    robust: RobustSet | None = None,
+    robustness: bool | None = None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -385,6 +410,11 @@ def design(
     plant : python-control system or dobopt plant, optional
         The actual plant, replacing the problem's (u -> theta; a single input
         takes the load at its input).
+    robust : RobustSet, optional
+        Design every family for all its plants (worst case).
+    robustness : bool, optional
+        Compute the best design's J/Jn robustness interval (inertia plants);
+        default: when ``robust`` is given.
     """
     problem = problem or Problem()
     if plant is not None:
@@ -396,7 +426,7 @@ def design(
     for p in spec.bounds:
         if not any(p in FAMILIES[n].params for n in names):
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
-    designs = [optimise(problem, n, spec) for n in names]
+    designs = [optimise(problem, n, spec, robust=robust) for n in names]
     if include_baselines:
         first = next((d for d in designs if d.family == "first-order" and d.status == OPTIMAL), None)
         for b in baselines():
@@ -404,9 +434,16 @@ def design(
                 if first is None:
                     continue
                 fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
-                designs.append(optimise(problem, b.family, spec, fixed, name=b.name, kind="baseline"))
+                designs.append(optimise(problem, b.family, spec, fixed, name=b.name, kind="baseline", robust=robust))
             else:
-                designs.append(_fixed(problem, b.name, b.family, b.params, spec))
+                plants = robust.members(problem) if robust is not None else ()
+                designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
     if validation is not None:
         designs = validate(designs, validation)
-    return DesignReport(problem, spec, tuple(designs), validation)
+    interval = None
+    report = DesignReport(problem, spec, tuple(designs), validation, robust)
+    if robustness is None:
+        robustness = robust is not None
+    if robustness and report.best is not None and isinstance(problem.plant, Plant):
+        interval = j_ratio_interval(report.best.loop(), spec)
+    return dataclasses.replace(report, robust_j_ratio_interval=interval)

@@ -22,6 +22,7 @@ Unused slots have infinite bounds.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -117,6 +118,9 @@ class Nlp:
     objective : str
         ``"disturbance"`` (the design problem) or ``"noise"`` (the tightest
         noise bound achievable under the margin; no noise constraint then).
+    plants : tuple of plants
+        A robust set: every constraint must hold for the problem's plant and
+        each of these, and the worst objective is minimised.
     """
 
     problem: Problem
@@ -126,6 +130,7 @@ class Nlp:
     bounds: Mapping[str, tuple[float, float]]
     fixed: Mapping[str, float] = field(default_factory=dict)
     objective: str = "disturbance"
+    plants: tuple = ()
 
     def __post_init__(self):
         self.free = tuple(p for p in self.family.params if p not in self.fixed)
@@ -134,6 +139,12 @@ class Nlp:
         self.set_grid(self.grid)
 
     # -- construction ---------------------------------------------------------
+
+    @property
+    def problems(self) -> tuple[Problem, ...]:
+        """The problem with each plant of the robust set (the nominal plant first)."""
+        extra = tuple(dataclasses.replace(self.problem, plant=p) for p in self.plants)
+        return (self.problem, *extra)
 
     def _build(self) -> None:
         x = ca.SX.sym("x", len(self.free))
@@ -144,42 +155,55 @@ class Nlp:
         ts = self.problem.implementation.ts
         k = ca.DM(np.arange(len(n_k))).T
 
-        syms, maps = [], {}
-        for band in BANDS:
-            n = self.capacity[band]
-            w, pr, pi, pd = (ca.SX.sym(f"{name}_{band}", n) for name in ("w", "pe_re", "pe_im", "pd_db"))
-            syms += [w, pr, pi, pd]
+        syms, units = [], {}
+        for band in BANDS:  # the controller on each band's unit-circle points, shared by all plants
+            w = ca.SX.sym(f"w_{band}", self.capacity[band])
+            syms.append(w)
             angle = ca.mtimes(w, k) * ts
             cos, sin = ca.cos(angle), -ca.sin(angle)  # z^-k = cos(k w ts) - j sin(k w ts)
-            nr, ni = ca.mtimes(cos, ca.vertcat(*n_k)), ca.mtimes(sin, ca.vertcat(*n_k))
-            dr, di = ca.mtimes(cos, ca.vertcat(*d_k)), ca.mtimes(sin, ca.vertcat(*d_k))
-            fr = dr + pr * nr - pi * ni  # D + z^-d*P*N
-            fi = di + pr * ni + pi * nr
-            log_den = ca.log(_abs2(fr, fi))
-            log_d, log_n = ca.log(_abs2(dr, di)), ca.log(_abs2(nr, ni))
-            maps[band] = {
-                "sensitivity": _DB * (log_d - log_den),
-                "disturbance": _DB * (log_d - log_den) + pd,
-                "position": _DB * (log_n - log_den + ca.log(_abs2(pr, pi))),
-                "torque": _DB * (log_n - log_den),
-            }
-        p = ca.vertcat(*syms)
+            units[band] = (
+                ca.mtimes(cos, ca.vertcat(*n_k)),
+                ca.mtimes(sin, ca.vertcat(*n_k)),
+                ca.mtimes(cos, ca.vertcat(*d_k)),
+                ca.mtimes(sin, ca.vertcat(*d_k)),
+            )
 
-        dist = maps["disturbance"]["disturbance"]
-        noise = maps["noise"][self.spec.noise_channel]
-        sens = maps["sensitivity"]["sensitivity"]
-        blocks = [("disturbance", dist - t) if self.objective == "disturbance" else ("noise", noise - t)]
-        if self.objective == "disturbance":
-            blocks.append(("noise", noise))
-        blocks.append(("sensitivity", sens))
+        blocks, objectives = [], []  # (name, expression, epigraph?)
+        for i, problem in enumerate(self.problems):
+            maps = {}
+            for band in BANDS:
+                n = self.capacity[band]
+                pr, pi, pd = (ca.SX.sym(f"{name}_{band}_{i}", n) for name in ("pe_re", "pe_im", "pd_db"))
+                syms += [pr, pi, pd]
+                nr, ni, dr, di = units[band]
+                fr = dr + pr * nr - pi * ni  # D + z^-d*P*N
+                fi = di + pr * ni + pi * nr
+                log_den = ca.log(_abs2(fr, fi))
+                log_d, log_n = ca.log(_abs2(dr, di)), ca.log(_abs2(nr, ni))
+                maps[band] = {
+                    "sensitivity": _DB * (log_d - log_den),
+                    "disturbance": _DB * (log_d - log_den) + pd,
+                    "position": _DB * (log_n - log_den + ca.log(_abs2(pr, pi))),
+                    "torque": _DB * (log_n - log_den),
+                }
+            dist = maps["disturbance"]["disturbance"]
+            noise = maps["noise"][self.spec.noise_channel]
+            if self.objective == "disturbance":
+                blocks += [("disturbance", dist - t, True), ("noise", noise, False)]
+                objectives.append(dist)
+            else:
+                blocks.append(("noise", noise - t, True))
+                objectives.append(noise)
+            blocks.append(("sensitivity", maps["sensitivity"]["sensitivity"], False))
+            blocks.append(("stability", self._stability(problem, n_k, d_k, x), False))
         order = [logp[a] - logp[b] for a, b in self.family.ordering if a in self.free or b in self.free]
         if order:
-            blocks.append(("ordering", ca.vertcat(*order)))
-        blocks.append(("stability", self._stability(n_k, d_k, x)))
-        self._blocks = [(name, expr.shape[0]) for name, expr in blocks]
-        g = ca.vertcat(*[e for _, e in blocks])
+            blocks.append(("ordering", ca.vertcat(*order), False))
+        self._blocks = [(name, expr.shape[0], epi) for name, expr, epi in blocks]
+        g = ca.vertcat(*[e for _, e, _ in blocks])
+        p = ca.vertcat(*syms)
 
-        obj = ca.mmax(dist if self.objective == "disturbance" else noise)
+        obj = ca.mmax(ca.vertcat(*objectives))
         self._objective_fn = ca.Function("obj", [x, p], [obj])
         scan = ca.Function("scan", [x, t, p], [obj, g])
         self._scan_map = scan.map(SCAN_PER_AXIS ** len(self.free))
@@ -188,9 +212,9 @@ class Nlp:
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
 
-    def _stability(self, n_k, d_k, x) -> ca.SX:
+    def _stability(self, problem: Problem, n_k, d_k, x) -> ca.SX:
         """Routh column of the bilinear image, frequency- and gain-normalised."""
-        c = char_poly(self.problem, (n_k, d_k), True)
+        c = char_poly(problem, (n_k, d_k), True)
         radius = self.spec.pole_radius
         if radius is not None:  # |z| < r  <=>  z' = z/r inside the unit circle
             c = [ck * radius ** (-k) for k, ck in enumerate(c)]
@@ -214,17 +238,20 @@ class Nlp:
             self.capacity = {b: len(getattr(grid, b)) + SPARE for b in BANDS}
             self._build()
         self.grid = grid
-        (n_p, d_p), (n_d, d_d) = plant_polys(self.problem, True)
         pv = np.polynomial.polynomial.polyval
-        values, used = [], {}
+        padded, used = {}, {}
         for band in BANDS:
             w = np.asarray(getattr(grid, band), float)
             used[band] = len(w)
-            w = np.concatenate([w, np.full(self.capacity[band] - len(w), w[0])])  # spare slots: copies, unbounded
-            xz = np.exp(-1j * w * self.problem.implementation.ts)
-            pe = pv(xz, n_p) / pv(xz, d_p) * xz**self.problem.implementation.delay
-            pd_db = 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))
-            values += [w, pe.real, pe.imag, pd_db]
+            padded[band] = np.concatenate([w, np.full(self.capacity[band] - len(w), w[0])])  # spare: copies, unbounded
+        values = [padded[band] for band in BANDS]
+        delay = self.problem.implementation.delay
+        for problem in self.problems:
+            (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
+            for band in BANDS:
+                xz = np.exp(-1j * padded[band] * self.problem.implementation.ts)
+                pe = pv(xz, n_p) / pv(xz, d_p) * xz**delay
+                values += [pe.real, pe.imag, 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))]
         self._p = np.concatenate(values)
         bounds = {
             "disturbance": (-math.inf, 0.0),
@@ -234,7 +261,7 @@ class Nlp:
             "stability": (STABILITY_FLOOR, math.inf),
         }
         lbg, ubg = [], []
-        for name, n in self._blocks:
+        for name, n, _ in self._blocks:
             lo, hi = bounds[name]
             k = used.get(name, n)
             lbg += [lo] * k + [-math.inf] * (n - k)
@@ -278,10 +305,10 @@ class Nlp:
         n = pts.shape[1]
         obj, g = self._scan_map(pts, np.zeros((1, n)), np.tile(self._p[:, None], (1, n)))
         obj, g = np.asarray(obj).ravel(), np.asarray(g)
-        skip = self._blocks[0][1]
-        lo, hi = self._lbg[skip:, None], self._ubg[skip:, None]
+        keep = np.concatenate([np.full(n, not epi) for _, n, epi in self._blocks])
+        lo, hi, g = self._lbg[keep, None], self._ubg[keep, None], g[keep]
         with np.errstate(invalid="ignore"):
-            viol = np.max(np.maximum(g[skip:] - hi, lo - g[skip:]), axis=0)
+            viol = np.max(np.maximum(g - hi, lo - g), axis=0)
         viol = np.where(np.isfinite(viol) & np.isfinite(obj), viol, np.inf)
         return pts.T, obj, viol
 

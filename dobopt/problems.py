@@ -4,7 +4,8 @@ Sections ``[plant]``, ``[nominal]``, ``[controller]``, ``[implementation]``
 hold the fields of the dataclasses in ``dobopt.model`` (SI units); ``[spec]``
 and ``[bounds]`` hold specification values as users write them ("-20dB",
 "3000rad/s:nyquist"); ``[scenario.position]``, ``[scenario.sine]`` and
-``[scenario.step]`` the validation scenarios (``dobopt.scenarios``).
+``[scenario.step]`` the validation scenarios (``dobopt.scenarios``);
+``[robust]`` a robust set (``dobopt.robust``).
 Unknown sections or keys are errors, so a typo never silently falls back to a
 default.
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from .model import Implementation, Nominal, Outer, Problem
 from .plants import plant_from_table
+from .robust import RobustSet, parse_robust
 from .scenarios import ScenarioSet, parse_scenarios
 from .spec import SPEC_KEYS, Spec, spec_from_settings
 
@@ -35,6 +37,7 @@ class ProblemFile:
     settings: dict = field(default_factory=dict)
     source: str = DEFAULT_PROBLEM_NAME
     scenarios: ScenarioSet = field(default_factory=ScenarioSet)
+    robust: RobustSet | None = None
 
     def spec(self, **overrides) -> Spec:
         """The file's spec with command-line values (not None) taking precedence."""
@@ -44,9 +47,9 @@ class ProblemFile:
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
-    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario"})
+    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust"})
     if unknown:
-        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario"])
+        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
     if not isinstance(data.get("plant", {}), dict):
         raise ValueError(f"{source}: plant must be a table [plant]")
@@ -68,7 +71,8 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
         raise ValueError(f"{source}: unknown key spec.{', '.join(bad)}; allowed: {', '.join(SPEC_KEYS)}")
     spec_from_settings(settings)  # validate now, so errors name the file
     scenarios = parse_scenarios(data.get("scenario", {}), source)
-    return ProblemFile(Problem(**parts), settings, source, scenarios)
+    robust = parse_robust(data["robust"], source) if "robust" in data else None
+    return ProblemFile(Problem(**parts), settings, source, scenarios, robust)
 
 
 def load_problem(path: str | Path | None = None) -> ProblemFile:

@@ -176,3 +176,17 @@ def test_simulate_bad_input(args, field, capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and field in err
     assert not list(tmp_path.iterdir())
+
+
+def test_robust_problem_file_and_robustness_interval(tmp_path, capsys):
+    f = tmp_path / "robust.toml"
+    f.write_text("[robust]\nj_ratio = [0.8, 1.25]\nkt_ratio = [1.0, 1.0]\nsamples = 2\n")
+    out = tmp_path / "r.json"
+    args = ["design", str(f), "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--no-simulation"]
+    assert main([*args, "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "robust: every figure is the worst over the nominal plant and 2 more" in text
+    assert "robustness of first-order: stable with |S| <= 2 for J/Jn in [" in text
+    data = json.loads(out.read_text())
+    lo, hi = data["robust_j_ratio_interval"]
+    assert lo <= 0.8 and hi >= 1.25
