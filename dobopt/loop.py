@@ -240,7 +240,13 @@ class _ClosedLoop:
         sensor = control.summing_junction(["theta", "eps"], "theta_m", dt=dt, name="encoder")
         k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
         return control.interconnect(
-            [plant, hold, sensor, k], inplist=["tau_l", "eps"], outlist=["theta", "u"], dt=dt, name="closed_loop"
+            [plant, hold, sensor, k],
+            inplist=["tau_l", "eps"],
+            outlist=["theta", "u"],
+            dt=dt,
+            inputs=["tau_l", "eps"],
+            outputs=["theta", "u"],
+            name="closed_loop",
         )
 
     @cached_property
