@@ -57,6 +57,14 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
     m.add_argument("--json", help="write the runs to this file")
     m.add_argument("--save-series", help="write the time series to this .npz file")
+
+    x = sub.add_parser("export", help="write a design's discrete filters for firmware (JSON or a C header)")
+    x.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    x.add_argument("--design", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.2,g_dis=1034")
+    x.add_argument("--format", choices=("json", "c"), default="json")
+    x.add_argument("--precision", choices=("double", "float"), default="double")
+    x.add_argument("--name", default="dobopt", help="prefix of the C identifiers")
+    x.add_argument("--output", "-o", help="file to write (default: stdout)")
     return parser
 
 
@@ -375,6 +383,23 @@ def _simulate(args) -> int:
     return 0
 
 
+def _export(args) -> int:
+    from .export import export_design
+    from .problems import load_problem
+
+    pf = load_problem(args.problem)
+    ex = export_design(_parse_design(args.design, pf.problem))
+    if args.format == "json":
+        text = json.dumps(ex.to_dict(), indent=2, allow_nan=False) + "\n"
+    else:
+        text = ex.c_header(args.precision, args.name)
+    if args.output:
+        write_atomic(args.output, lambda fh: fh.write(text), option="--output")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
 # Options whose values may start with "-" ("-20dB"): argparse would take
 # those values for options, so they are joined to their option first.
 _SIGNED = ("--noise-bound", "--gain-margin", "--ms", "--noise-band", "--disturbance-band")
@@ -397,7 +422,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))
-        return {"design": _design, "simulate": _simulate}[args.command](args)
+        commands = {"design": _design, "simulate": _simulate, "export": _export}
+        return commands[args.command](args)
     except (UsageError, ValueError) as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)
         return 2

@@ -190,3 +190,14 @@ def test_robust_problem_file_and_robustness_interval(tmp_path, capsys):
     data = json.loads(out.read_text())
     lo, hi = data["robust_j_ratio_interval"]
     assert lo <= 0.8 and hi >= 1.25
+
+
+def test_export_command(tmp_path, capsys):
+    out = tmp_path / "dob.h"
+    assert main(["export", "--design", "first-order:g_v=767.2,g_dis=1034", "--format", "c", "-o", str(out)]) == 0
+    assert "dobopt_step" in out.read_text()
+    assert main(["export", "--design", "first-order:g_v=767.2,g_dis=1034"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["implementation"]["counts_per_rev"] == 2000
+    assert main(["export", "--design", "first-order:g_v=767.2", "-o", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
