@@ -46,7 +46,20 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--robustness", action="store_true", help="the best design's J/Jn interval (always with a [robust] set)"
     )
+    d.add_argument(
+        "--bound", type=int, metavar="N", help="also the limit over all LTI controllers (FIR Youla, length N)"
+    )
     d.add_argument("--json", help="also write the full result to this file")
+
+    bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
+    bo.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    bo.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
+    bo.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
+    bo.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
+    bo.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
+    bo.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    bo.add_argument("--n", default="8,16,32,64", help="FIR lengths of the Youla parameter, e.g. 8,16,32,64")
+    bo.add_argument("--json", help="also write the result to this file")
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
     m.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
@@ -119,8 +132,20 @@ _DESIGN_COLUMNS = (
 )
 
 
-def _table(report) -> str:
-    rows = [_DESIGN_COLUMNS]
+def _bound_line(b) -> str:
+    if b.status != "optimal":
+        return f"bound (all LTI controllers, FIR Youla N={b.n}): {b.status}: {b.message}"
+    return (
+        f"bound (all LTI controllers, FIR Youla N={b.n}, controller order {b.order}): {b.bound_db:.2f} dB "
+        f"certified; no LTI controller beats {b.floor_db:.1f} dB (Bode integral). The bound keeps falling with N "
+        "on specs that leave the mid band free: gaps are to an order-N controller, not to a converged limit"
+    )
+
+
+def _table(report, limit=None) -> str:
+    rows = [_DESIGN_COLUMNS + (("gap dB",) if limit is not None else ())]
+    if limit is not None:
+        from .bound import gap_to_bound_db
     best = report.best
     for d in report.designs:
         ev = d.evaluation
@@ -140,6 +165,29 @@ def _table(report) -> str:
                 _fmt(d.meets_spec),
                 f"{d.solve_time_s:.3f}",
                 *_sim_cells(d.simulation),
+                *((_fmt(gap_to_bound_db(d, limit)),) if limit is not None else ()),
+            )
+        )
+    if limit is not None and limit.status == "optimal":
+        rows.append(
+            (
+                f"bound (N={limit.n})",
+                "all LTI",
+                "limit",
+                limit.status,
+                f"order {limit.order}",
+                _fmt(limit.bound_db),
+                _fmt(limit.evaluation.noise_db),
+                _fmt(limit.evaluation.ms_db),
+                "-",
+                "-",
+                "yes",
+                "yes",
+                f"{limit.solve_time_s:.3f}",
+                "-",
+                "-",
+                "-",
+                "0.00",
             )
         )
     return _align(rows)
@@ -266,21 +314,11 @@ def _design(args) -> int:
     from .problems import load_problem
 
     pf = load_problem(args.problem)
-    spec = pf.spec(
-        noise_bound=args.noise_bound,
-        noise_band=args.noise_band,
-        disturbance_band=args.disturbance_band,
-        noise_channel=args.noise_channel,
-        ms=args.ms,
-        gain_margin=args.gain_margin,
-        phase_margin=args.phase_margin,
-        pole_radius=args.pole_radius,
-    )
-    if args.noise_bound is None and "noise_bound" not in pf.settings:
-        raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
-    spec = spec.resolve(pf.problem.implementation)
+    spec = _spec(pf, args)
     _check_target(args.json, "--json")
     validation = None if args.no_simulation else pf.scenarios.validation
+    if args.bound is not None and not 1 <= args.bound <= 256:
+        raise ValueError(f"--bound N = {args.bound}: allowed 1..256")
     report = design(
         pf.problem,
         spec,
@@ -290,16 +328,47 @@ def _design(args) -> int:
         robust=pf.robust,
         robustness=True if args.robustness else None,
     )
+    limit = None
+    if args.bound is not None:
+        from .bound import bound
+
+        conv = report.get("conventional")
+        limit = bound(pf.problem, report.spec, n=args.bound, nominal=conv if conv and conv.meets_spec else None)
     print(_header(pf, report.spec))
     print()
-    print(_table(report))
+    print(_table(report, limit))
     print()
     print(_summary(report))
+    if limit is not None:
+        print(_bound_line(limit))
     if args.json:
         data = report.to_dict()
         data["problem_source"] = pf.source
+        if limit is not None:
+            from .bound import gap_to_bound_db
+
+            data["bound"] = limit.to_dict()
+            data["bound_db"] = limit.bound_db
+            for d, out in zip(report.designs, data["designs"], strict=True):
+                out["gap_to_bound_db"] = gap_to_bound_db(d, limit)
         _write_json(args.json, data)
     return 0
+
+
+def _spec(pf, args):
+    spec = pf.spec(
+        noise_bound=args.noise_bound,
+        noise_band=args.noise_band,
+        disturbance_band=args.disturbance_band,
+        noise_channel=args.noise_channel,
+        ms=args.ms,
+        gain_margin=getattr(args, "gain_margin", None),
+        phase_margin=getattr(args, "phase_margin", None),
+        pole_radius=getattr(args, "pole_radius", None),
+    )
+    if args.noise_bound is None and "noise_bound" not in pf.settings:
+        raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
+    return spec.resolve(pf.problem.implementation)
 
 
 def _parse_design(text: str, problem):
@@ -400,6 +469,69 @@ def _export(args) -> int:
     return 0
 
 
+def _bound_cmd(args) -> int:
+    from .bound import bound_sweep, gap_to_bound_db
+    from .designs import optimise
+    from .problems import load_problem
+
+    pf = load_problem(args.problem)
+    spec = _spec(pf, args)
+    _check_target(args.json, "--json")
+    try:
+        ns = tuple(int(v) for v in str(args.n).split(","))
+    except ValueError:
+        raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
+    if any(not 1 <= n <= 256 for n in ns):
+        raise ValueError(f"--n {args.n!r}: each length must lie in 1..256")
+    families = [optimise(pf.problem, f, spec) for f in ("first-order", "conventional", "second-order")]
+    conv = families[1] if families[1].meets_spec else None
+    bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
+    print(_header(pf, spec))
+    print()
+    rows = [
+        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "time s", *(f"gap {d.name} dB" for d in families))
+    ]
+    for b in bounds:
+        rows.append(
+            (
+                str(b.n),
+                b.status,
+                _fmt(b.bound_db),
+                str(b.order),
+                _fmt(b.evaluation and b.evaluation.noise_db),
+                _fmt(b.evaluation and b.evaluation.ms_db),
+                f"{b.solve_time_s:.3f}",
+                *(_fmt(gap_to_bound_db(d, b)) for d in families),
+            )
+        )
+    print(_align(rows))
+    print()
+    for d in families:
+        print(f"{d.name}: {d.status}, {_fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
+    if bounds:
+        print(
+            f"no LTI controller beats {bounds[0].floor_db:.1f} dB (Bode sensitivity integral); the bound at order N "
+            "is what an order-N controller reaches, and need not converge when the spec leaves a band free"
+        )
+    if args.json:
+        _write_json(
+            args.json,
+            {
+                "spec": spec.to_dict(),
+                "bounds": [b.to_dict() for b in bounds],
+                "designs": [
+                    {
+                        "name": d.name,
+                        "disturbance_db": d.evaluation and d.evaluation.disturbance_db,
+                        "gap_to_bound_db": {str(b.n): gap_to_bound_db(d, b) for b in bounds},
+                    }
+                    for d in families
+                ],
+            },
+        )
+    return 0
+
+
 # Options whose values may start with "-" ("-20dB"): argparse would take
 # those values for options, so they are joined to their option first.
 _SIGNED = ("--noise-bound", "--gain-margin", "--ms", "--noise-band", "--disturbance-band")
@@ -422,7 +554,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))
-        commands = {"design": _design, "simulate": _simulate, "export": _export}
+        commands = {"design": _design, "simulate": _simulate, "export": _export, "bound": _bound_cmd}
         return commands[args.command](args)
     except (UsageError, ValueError) as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)

@@ -201,3 +201,35 @@ def test_export_command(tmp_path, capsys):
     assert data["implementation"]["counts_per_rev"] == 2000
     assert main(["export", "--design", "first-order:g_v=767.2", "-o", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_bound_command_and_design_bound_column(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    assert main(["bound", "--noise-bound", "-20dB", "--n", "8", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    (b,) = data["bounds"]
+    assert b["status"] == "optimal" and b["n"] == 8
+    for d in data["designs"]:
+        assert d["gap_to_bound_db"]["8"] == pytest.approx(d["disturbance_db"] - b["bound_db"])
+        assert d["gap_to_bound_db"]["8"] >= 0
+    out2 = tmp_path / "d.json"
+    args = [
+        "design",
+        "--noise-bound",
+        "-20dB",
+        "--family",
+        "first-order",
+        "--family",
+        "conventional",
+        "--no-baselines",
+        "--no-simulation",
+        "--bound",
+        "8",
+        "--json",
+        str(out2),
+    ]
+    assert main(args) == 0
+    d = json.loads(out2.read_text())
+    assert d["bound_db"] == pytest.approx(b["bound_db"], abs=1e-3)
+    assert all(x["gap_to_bound_db"] >= 0 for x in d["designs"])
+    assert main(["bound", "--noise-bound", "-20dB", "--n", "0"]) == 2
