@@ -51,6 +51,29 @@ def _parser() -> argparse.ArgumentParser:
     )
     d.add_argument("--json", help="also write the full result to this file")
 
+    r = sub.add_parser("report", help="write an HTML and Markdown report with figures")
+    r.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    r.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
+    r.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
+    r.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
+    r.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
+    r.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    r.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="trade-off sweep LO:HI:STEP (default -40dB:0dB:2dB)")
+    r.add_argument("--family", action="append", help="only this family (repeatable)")
+    r.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
+    r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
+    r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
+
+    t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
+    t.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    t.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="LO:HI:STEP or a list, e.g. -40dB:0dB:2dB")
+    t.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
+    t.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
+    t.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
+    t.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    t.add_argument("--family", action="append", help="only this family (repeatable)")
+    t.add_argument("--json", help="also write the curves to this file")
+
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
     bo.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
     bo.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
@@ -355,7 +378,8 @@ def _design(args) -> int:
     return 0
 
 
-def _spec(pf, args):
+def _spec(pf, args, need_bound: bool = True):
+    """The spec of a problem file with the command line's values; ``need_bound``: a noise bound is required."""
     spec = pf.spec(
         noise_bound=args.noise_bound,
         noise_band=args.noise_band,
@@ -366,7 +390,7 @@ def _spec(pf, args):
         phase_margin=getattr(args, "phase_margin", None),
         pole_radius=getattr(args, "pole_radius", None),
     )
-    if args.noise_bound is None and "noise_bound" not in pf.settings:
+    if need_bound and args.noise_bound is None and "noise_bound" not in pf.settings:
         raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
     return spec.resolve(pf.problem.implementation)
 
@@ -532,9 +556,62 @@ def _bound_cmd(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from .problems import load_problem
+    from .report import write_report
+
+    pf = load_problem(args.problem)
+    spec = _spec(pf, args)
+    progress = _progress if sys.stdout.isatty() else None
+    data = write_report(
+        args.out,
+        pf,
+        spec,
+        bounds_db=args.noise_bounds,
+        families=args.family,
+        include_baselines=not args.no_baselines,
+        quantise=not args.no_quantise,
+        progress=progress,
+    )
+    print(_table(data.designs))
+    print()
+    print(f"report: {os.path.join(args.out, 'report.html')} (and report.md, report.json, figures)")
+    return 0
+
+
+def _tradeoff_cmd(args) -> int:
+    import numpy as np
+
+    from .problems import load_problem
+    from .tradeoff import parse_noise_bounds, tradeoff
+
+    pf = load_problem(args.problem)
+    bounds = parse_noise_bounds(args.noise_bounds)
+    args.noise_bound = None  # the sweep sets it
+    spec = _spec(pf, args, need_bound=False)
+    _check_target(args.json, "--json")
+    progress = _progress if sys.stdout.isatty() else None
+    t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress)
+    rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
+    for i, b in enumerate(t.curves[0].bounds_db):
+        rows.append(
+            (f"{b:g}", *(_fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves))
+        )
+    print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per noise bound")
+    print(_align(rows))
+    if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
+        adv = t.advantage_db()
+        ok = adv[np.isfinite(adv)]
+        if ok.size:
+            print(f"first-order beats conventional by {ok.min():.2f} to {ok.max():.2f} dB where both are feasible")
+    if args.json:
+        _write_json(args.json, {"problem_source": pf.source, **t.to_dict()})
+    return 0
+
+
 # Options whose values may start with "-" ("-20dB"): argparse would take
 # those values for options, so they are joined to their option first.
-_SIGNED = ("--noise-bound", "--gain-margin", "--ms", "--noise-band", "--disturbance-band")
+_SIGNED = ("--noise-bound", "--noise-bounds", "--gain-margin", "--ms", "--noise-band", "--disturbance-band")
 
 
 def _join_signed(argv: list[str]) -> list[str]:
@@ -554,7 +631,14 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))
-        commands = {"design": _design, "simulate": _simulate, "export": _export, "bound": _bound_cmd}
+        commands = {
+            "design": _design,
+            "simulate": _simulate,
+            "export": _export,
+            "bound": _bound_cmd,
+            "report": _report,
+            "tradeoff": _tradeoff_cmd,
+        }
         return commands[args.command](args)
     except (UsageError, ValueError) as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)

@@ -233,3 +233,40 @@ def test_bound_command_and_design_bound_column(tmp_path, capsys):
     assert d["bound_db"] == pytest.approx(b["bound_db"], abs=1e-3)
     assert all(x["gap_to_bound_db"] >= 0 for x in d["designs"])
     assert main(["bound", "--noise-bound", "-20dB", "--n", "0"]) == 2
+
+
+def test_tradeoff_and_report_commands(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    args = [
+        "tradeoff",
+        "--noise-bounds",
+        "-30dB:-20dB:10dB",
+        "--family",
+        "first-order",
+        "--family",
+        "conventional",
+        "--json",
+        str(out),
+    ]
+    assert main(args) == 0
+    assert "first-order beats conventional by" in capsys.readouterr().out
+    curves = {c["family"]: c for c in json.loads(out.read_text())["curves"]}
+    fo, conv = curves["first-order"], curves["conventional"]
+    assert fo["noise_bounds_db"] == [-30.0, -20.0]
+    assert all(a <= b + 1e-9 for a, b in zip(fo["disturbance_db"], conv["disturbance_db"], strict=True))
+    rep = tmp_path / "rep"
+    args = [
+        "report",
+        "--noise-bound",
+        "-20dB",
+        "--noise-bounds",
+        "-30dB:-20dB:10dB",
+        "--family",
+        "first-order",
+        "--no-baselines",
+        "--out",
+        str(rep),
+    ]
+    assert main(args) == 0
+    assert (rep / "report.html").exists() and (rep / "report.md").exists()
+    assert main(["tradeoff", "--noise-bounds", "-30dBx"]) == 2

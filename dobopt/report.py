@@ -1,0 +1,833 @@
+"""Design reports: figure data, figures, HTML and Markdown, written atomically.
+
+``build_report(problem_file, spec)`` computes everything a report shows and
+returns it as plain values (``ReportData``: arrays, the ``DesignReport``, the
+``Tradeoff``); ``write_report(out_dir, problem_file, spec)`` also draws the
+figures (matplotlib, Agg canvas, imported only here and only when drawing) and
+writes ``report.html``, its Markdown twin ``report.md``, the data behind every
+figure and table ``report.json`` and the PNG figures into ``out_dir``:
+
+- ``bode.png``: |theta/tau_l| and the noise map of every design, with the
+  disturbance band, the noise band and the noise bound;
+- ``sensitivity.png``: |S| with the Ms limit;
+- ``tradeoff.png``: each family's best certified low-band figure against the
+  noise bound, and the designs of the report as points;
+- ``simulation.png``: the validation run, side by side: position error around
+  the load pulse (master-slave difference around contact in bilateral
+  control) and the torque reference.
+
+Output is reproducible: the same input gives byte-identical files (no times,
+no dates, no PNG software tag, matplotlib's default style). Writing is atomic:
+the report is built in a temporary directory beside ``out_dir`` and swapped
+in only when complete; a failed run leaves an existing report as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .designs import DesignReport, design
+from .problems import ProblemFile, load_problem, problem_to_dict
+from .spec import Spec
+from .tradeoff import Tradeoff, tradeoff
+
+__all__ = [
+    "BodeData",
+    "SimulationData",
+    "ReportData",
+    "build_report",
+    "write_report",
+    "render_report",
+    "write_directory_atomic",
+    "save_png",
+    "FIGURES",
+    "MANIFEST",
+]
+
+FIGURES = ("bode.png", "sensitivity.png", "tradeoff.png", "simulation.png")
+MANIFEST = ".dobopt-manifest"  # lists what the writer put in a directory it may later replace
+BODE_POINTS = 1000
+DPI = 100
+DEFAULT_BOUNDS = "-40dB:0dB:2dB"
+MEAN_WINDOW_S = 1e-2  # moving mean of the plotted torque reference [s]
+_DIGITS = 8  # significant digits of figure data in report.json
+
+
+# -- figure data ------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class BodeData:
+    """Closed-loop magnitudes of every design [rad/s, dB]; one row per design.
+
+    ``noise_db`` is the map the spec bounds (|theta/eps|, or |u/eps| for the
+    torque channel).
+    """
+
+    omega: np.ndarray
+    names: tuple[str, ...]
+    kinds: tuple[str, ...]
+    disturbance_db: np.ndarray
+    noise_db: np.ndarray
+    sensitivity_db: np.ndarray
+    noise_channel: str
+    disturbance_band: tuple[float, float]
+    noise_band: tuple[float, float]
+    noise_bound_db: float
+    ms_db: float
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationData:
+    """The validation run of every design over the plotted window [s, rad, Nm].
+
+    ``error`` is theta - theta_cmd (position scenario) or theta_master -
+    theta_slave (bilateral); ``torque`` the torque reference (the master's in
+    bilateral control), ``torque_mean`` its centred moving mean over
+    ``mean_window_s`` (quantisation makes the reference chatter). Rows after a
+    divergence are NaN.
+    """
+
+    scenario: str
+    description: str
+    quantised: bool
+    time: np.ndarray
+    names: tuple[str, ...]
+    error: np.ndarray
+    torque: np.ndarray
+    torque_mean: np.ndarray
+    mean_window_s: float
+    events: tuple[tuple[str, float], ...]  # (label, time [s]) drawn as vertical lines
+
+
+@dataclass(frozen=True, eq=False)
+class ReportData:
+    """Everything a report shows, as values."""
+
+    source: str
+    problem_file: ProblemFile
+    designs: DesignReport
+    tradeoff: Tradeoff
+    bode: BodeData
+    simulation: SimulationData
+
+    @property
+    def spec(self) -> Spec:
+        return self.designs.spec
+
+    def to_dict(self) -> dict:
+        """What ``report.json`` holds (no timings: reproducible)."""
+        rep = self.designs.to_dict()
+        for d in rep["designs"]:
+            d.pop("solve_time_s", None)
+        return {
+            "generator": "dobopt report",
+            "problem_source": self.source,
+            "spec": rep["spec"],
+            "problem": problem_to_dict(self.problem_file.problem),
+            "scenarios": self.problem_file.scenarios.to_dict(),
+            "designs": rep["designs"],
+            "best": rep["best"],
+            "first_order_advantage_db": rep["first_order_advantage_db"],
+            "tradeoff": self.tradeoff.to_dict(timing=False),
+            "figures": {
+                "frequency_responses": {"files": ["bode.png", "sensitivity.png"], **_arrays(self.bode)},
+                "tradeoff": {
+                    "files": ["tradeoff.png"],
+                    "curves": "the top-level tradeoff",
+                    "points": _design_points(self.designs),
+                },
+                "simulation": {"files": ["simulation.png"], **_arrays(self.simulation)},
+            },
+        }
+
+
+def _round(a) -> list:
+    return [None if not math.isfinite(x) else float(f"{x:.{_DIGITS}g}") for x in np.asarray(a, float).ravel()]
+
+
+def _arrays(obj) -> dict:
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, np.ndarray):
+            out[f.name] = _round(v) if v.ndim == 1 else [_round(row) for row in v]
+        elif isinstance(v, tuple):
+            out[f.name] = [list(x) if isinstance(x, tuple) else x for x in v]
+        else:
+            out[f.name] = v
+    return out
+
+
+def _design_points(report: DesignReport) -> list[dict]:
+    """(noise, disturbance) of every certified design: the points on the trade-off figure."""
+    return [
+        {
+            "name": d.name,
+            "family": d.family,
+            "noise_db": d.evaluation.noise_db,
+            "disturbance_db": d.evaluation.disturbance_db,
+            "meets_spec": d.meets_spec,
+        }
+        for d in report.designs
+        if d.evaluation is not None and d.params
+    ]
+
+
+def _bode(report: DesignReport) -> BodeData:
+    spec, impl = report.spec, report.problem.implementation
+    omega = np.unique(
+        np.concatenate(
+            [
+                np.geomspace(spec.disturbance_band[0] / 10, impl.nyquist, BODE_POINTS),
+                spec.disturbance_band,
+                spec.noise_band,
+            ]
+        )
+    )
+    shown = [d for d in report.designs if d.params]
+    noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
+    maps = [d.loop().response(omega) for d in shown]
+    return BodeData(
+        omega=omega,
+        names=tuple(d.name for d in shown),
+        kinds=tuple(d.kind for d in shown),
+        disturbance_db=np.array([m.db("disturbance") for m in maps]).reshape(len(shown), -1),
+        noise_db=np.array([m.db(noise_map) for m in maps]).reshape(len(shown), -1),
+        sensitivity_db=np.array([m.db("sensitivity") for m in maps]).reshape(len(shown), -1),
+        noise_channel=spec.noise_channel,
+        disturbance_band=tuple(spec.disturbance_band),
+        noise_band=tuple(spec.noise_band),
+        noise_bound_db=spec.noise_bound_db,
+        ms_db=spec.ms_db,
+    )
+
+
+def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving mean over n samples (shorter at the ends)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    k = np.arange(len(x))
+    lo, hi = np.maximum(k - n // 2, 0), np.minimum(k - n // 2 + n, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def _window(ts: float, start: float, end: float, duration: float) -> slice:
+    return slice(max(int(round(start / ts)), 0), min(int(round(end / ts)), int(round(duration / ts))))
+
+
+def _simulate(report: DesignReport, kind, quantise: bool) -> tuple[DesignReport, SimulationData]:
+    """Run every design with parameters in the validation scenario: figures into the designs, series kept."""
+    shown = [d for d in report.designs if d.params]
+    if not shown:
+        raise ValueError("report: no design has parameters to simulate (every family failed)")
+    runs, series = kind.run([d.loop() for d in shown], quantise, series=True)
+    if len(runs) != len(shown):
+        raise ValueError(f"report: scenario {kind.name!r} gives several runs per design; need one")
+    results = {d.name: r for d, (_, _, r) in zip(shown, runs, strict=True)}
+    designs = tuple(
+        dataclasses.replace(d, simulation=results[d.name]) if d.name in results else d for d in report.designs
+    )
+    report = dataclasses.replace(report, designs=designs, validation=kind)
+    ts = report.problem.implementation.ts
+    if kind.name == "bilateral":
+        contact = [r.contact_time_s for _, _, r in runs if r.contact_time_s is not None]
+        t0 = min(contact) if contact else kind.step_time
+        window = _window(ts, t0 - 0.02, t0 + 3 * kind.window, kind.duration)
+        error = [series[i].theta_master - series[i].theta_slave for i in range(len(runs))]
+        torque = [series[i].u_master for i in range(len(runs))]
+        events = (("first contact", t0),) if contact else ()
+    elif kind.name == "position":
+        window = _window(ts, kind.load_start - 0.05, kind.load_end + 0.2, kind.duration)
+        error = [series[i].theta - series[i].theta_cmd for i in range(len(runs))]
+        torque = [series[i].u for i in range(len(runs))]
+        events = (("load on", kind.load_start), ("load off", kind.load_end))
+    else:
+        raise ValueError(f"report: cannot show the {kind.name!r} scenario; use position or bilateral")
+    n_mean = max(int(round(MEAN_WINDOW_S / ts)), 1)
+    data = SimulationData(
+        scenario=kind.name,
+        description=kind.describe(),
+        quantised=quantise,
+        time=series[0].time[window],
+        names=tuple(d.name for d in shown),
+        error=np.array([e[window] for e in error]).reshape(len(runs), -1),
+        torque=np.array([u[window] for u in torque]).reshape(len(runs), -1),
+        torque_mean=np.array([_moving_mean(u, n_mean)[window] for u in torque]).reshape(len(runs), -1),
+        mean_window_s=n_mean * ts,
+        events=events,
+    )
+    return report, data
+
+
+def build_report(
+    problem_file: ProblemFile | str | os.PathLike | None = None,
+    spec: Spec | None = None,
+    *,
+    bounds_db: str | Iterable[float] = DEFAULT_BOUNDS,
+    families: Iterable[str] | None = None,
+    include_baselines: bool = True,
+    quantise: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReportData:
+    """Compute everything a report shows (no files).
+
+    Parameters
+    ----------
+    problem_file : ProblemFile, path or None
+        A problem from ``dobopt.load_problem``, a problem file, or None for the
+        built-in paper problem.
+    spec : Spec, optional
+        Default: the problem file's spec.
+    bounds_db : str or iterable of float
+        Noise bounds of the trade-off curve [dB], e.g. ``"-40dB:0dB:2dB"``.
+    families : iterable of str, optional
+        Families to optimise and sweep; default all.
+    include_baselines : bool
+        Also show the paper's fixed settings.
+    quantise : bool
+        Quantise the encoder in the validation run.
+    progress : callable, optional
+        ``progress(done, total)`` during the trade-off sweep.
+    """
+    pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
+    spec = (spec or pf.spec()).resolve(pf.problem.implementation)
+    kind = pf.scenarios.validation
+    if kind.name not in ("position", "bilateral"):
+        kind = pf.scenarios.position
+    families = list(families) if families is not None else None
+    report = design(pf.problem, spec, families=families, include_baselines=include_baselines)
+    report, sim = _simulate(report, kind, quantise)
+    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress)
+    return ReportData(pf.source, pf, report, curve, _bode(report), sim)
+
+
+# -- figures ------------------------------------------------------------------------
+
+
+def _figure(width: float, height: float):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+
+
+def save_png(fig, path: str | os.PathLike) -> None:
+    """Save a matplotlib figure as PNG, reproducibly (Agg, no software tag)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    fig.savefig(path, format="png", dpi=DPI, metadata={"Software": None})
+
+
+def _styles(names: Sequence[str], kinds: Sequence[str]) -> dict[str, dict]:
+    colours = [f"C{i % 10}" for i in range(len(names))]
+    return {
+        n: {"color": c, "linestyle": "-" if k != "baseline" else "--", "linewidth": 1.4 if k != "baseline" else 1.1}
+        for n, k, c in zip(names, kinds, colours, strict=True)
+    }
+
+
+def _draw_bode(b: BodeData, path: Path) -> None:
+    fig = _figure(9, 7)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    st = _styles(b.names, b.kinds)
+    for i, n in enumerate(b.names):
+        top.semilogx(b.omega, b.disturbance_db[i], label=n, **st[n])
+        bottom.semilogx(b.omega, b.noise_db[i], label=n, **st[n])
+    top.axvspan(*b.disturbance_band, color="0.85", zorder=0, label="disturbance band")
+    bottom.axvspan(*b.noise_band, color="0.85", zorder=0, label="noise band")
+    bottom.hlines(
+        b.noise_bound_db, *b.noise_band, colors="k", linewidth=2, label=f"noise bound {b.noise_bound_db:g} dB"
+    )
+    top.set_ylabel("|theta/tau_l| [dB re rad/Nm]")
+    bottom.set_ylabel("|theta/eps| [dB]" if b.noise_channel == "position" else "|u/eps| [dB re Nm/rad]")
+    bottom.set_xlabel("frequency [rad/s]")
+    top.set_title("Disturbance sensitivity (discrete loop)")
+    bottom.set_title("Noise sensitivity (discrete loop)")
+    for ax in (top, bottom):
+        ax.grid(True, which="both", alpha=0.3)
+    top.legend(fontsize=7, ncol=2)
+    for ax, y in ((top, b.disturbance_db), (bottom, b.noise_db)):  # the notch at Nyquist would set the scale
+        hi = float(np.nanmax(y))
+        ax.set_ylim(max(float(np.nanmin(y)), hi - 100.0) - 5, hi + 5)
+    save_png(fig, path)
+
+
+def _draw_sensitivity(b: BodeData, path: Path) -> None:
+    fig = _figure(9, 4)
+    ax = fig.subplots()
+    st = _styles(b.names, b.kinds)
+    for i, n in enumerate(b.names):
+        ax.semilogx(b.omega, b.sensitivity_db[i], label=n, **st[n])
+    ax.axhline(b.ms_db, color="k", linewidth=2, label=f"Ms limit {b.ms_db:.2f} dB")
+    ax.set_xlabel("frequency [rad/s]")
+    ax.set_ylabel("|S| [dB]")
+    ax.set_title("Sensitivity (discrete loop)")
+    ax.set_ylim(max(np.nanmin(b.sensitivity_db) - 5, -80), max(np.nanmax(b.sensitivity_db), b.ms_db) + 3)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    save_png(fig, path)
+
+
+def _draw_tradeoff(t: Tradeoff, report: DesignReport, path: Path) -> None:
+    fig = _figure(9, 5)
+    ax = fig.subplots()
+    markers = "osD^v<>"
+    for i, c in enumerate(t.curves):
+        ax.plot(c.bounds_db, c.disturbance_db, marker=markers[i % len(markers)], markersize=4, label=c.family)
+    for p in _design_points(report):
+        style = "k*" if p["meets_spec"] else "kx"
+        ax.plot(p["noise_db"], p["disturbance_db"], style, markersize=6)
+        ax.annotate(
+            p["name"], (p["noise_db"], p["disturbance_db"]), fontsize=6, xytext=(3, 3), textcoords="offset points"
+        )
+    ax.axvline(
+        report.spec.noise_bound_db, color="0.5", linestyle=":", label=f"spec bound {report.spec.noise_bound_db:g} dB"
+    )
+    ax.set_xlabel("noise bound: max noise map over the noise band [dB]")
+    ax.set_ylabel("best max |theta/tau_l| over the disturbance band [dB]")
+    ax.set_title("Trade-off: certified optimum per family (designs of this report: *, x = misses the spec)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    save_png(fig, path)
+
+
+def _draw_simulation(s: SimulationData, kinds: dict[str, str], path: Path) -> None:
+    fig = _figure(12, 4.5)
+    left, right = fig.subplots(1, 2, sharex=True)
+    st = _styles(s.names, [kinds[n] for n in s.names])
+    for i, n in enumerate(s.names):
+        left.plot(s.time, 1e3 * s.error[i], label=n, **st[n])
+        right.plot(s.time, s.torque[i], **{**st[n], "linestyle": "-", "linewidth": 0.5, "alpha": 0.35})
+        right.plot(s.time, s.torque_mean[i], label=n, **st[n])
+    for label, t in s.events:
+        for ax in (left, right):
+            ax.axvline(t, color="0.5", linestyle=":", linewidth=1)
+        left.annotate(
+            label,
+            (t, 1.0),
+            xycoords=("data", "axes fraction"),
+            fontsize=7,
+            va="top",
+            xytext=(2, -2),
+            textcoords="offset points",
+        )
+    bil = s.scenario == "bilateral"
+    left.set_ylabel("theta_master - theta_slave [mrad]" if bil else "theta - theta_cmd [mrad]")
+    right.set_ylabel("master torque reference u [Nm]" if bil else "torque reference u [Nm]")
+    left.set_title("Position difference around contact" if bil else "Position error around the load pulse")
+    right.set_title(f"Torque reference (thin: samples, bold: {1e3 * s.mean_window_s:g} ms mean)")
+    for ax in (left, right):
+        ax.set_xlabel("time [s]")
+        ax.grid(True, alpha=0.3)
+    left.legend(fontsize=7)
+    save_png(fig, path)
+
+
+# -- text ---------------------------------------------------------------------------
+
+
+def _f(x, digits: int = 2) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float) and math.isnan(x):
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:.{digits}f}"
+
+
+def _params(p: dict) -> str:
+    return " ".join(f"{k}={v:.4g}" for k, v in p.items()) or "-"
+
+
+def _design_rows(data: ReportData) -> list[tuple[str, ...]]:
+    rep = data.designs
+    best = rep.best
+    bil = data.simulation.scenario == "bilateral"
+    rows = [
+        (
+            "design",
+            "family",
+            "kind",
+            "status",
+            "parameters",
+            "dist dB",
+            "noise dB",
+            "Ms dB",
+            "GM dB",
+            "PM deg",
+            "meets spec",
+            "sim peak diff mrad" if bil else "sim peak err mrad",
+            "sim rms mrad",
+            "chatter mNm",
+        )
+    ]
+    for d in rep.designs:
+        ev, sim = d.evaluation, d.simulation
+        if sim is None:
+            cells = ("-", "-", "-")
+        elif sim.diverged:
+            cells = (f"diverged at {sim.diverged_at_s:.4f} s", "-", "-")
+        else:
+            cells = tuple(
+                _f(None if v is None else 1e3 * v, 3) for v in (sim.peak_error_rad, sim.rms_error_rad, sim.chatter_nm)
+            )
+        rows.append(
+            (
+                d.name + (" *" if best is not None and d.name == best.name else ""),
+                d.family,
+                d.kind,
+                d.status,
+                _params(d.params),
+                _f(ev and ev.disturbance_db),
+                _f(ev and ev.noise_db),
+                _f(ev and ev.ms_db),
+                _f(ev and ev.gain_margin_db, 1),
+                _f(ev and ev.phase_margin_deg, 1),
+                _f(d.meets_spec),
+                *cells,
+            )
+        )
+    return rows
+
+
+def _tradeoff_rows(t: Tradeoff) -> list[tuple[str, ...]]:
+    rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
+    for i, b in enumerate(t.bounds_db):
+        rows.append(
+            (
+                f"{b:g}",
+                *(
+                    _f(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})")
+                    for c in t.curves
+                ),
+            )
+        )
+    return rows
+
+
+def _spec_rows(spec: Spec) -> list[tuple[str, str]]:
+    rows = [
+        (
+            "noise bound",
+            f"{spec.noise_bound_db:g} dB on " + ("|theta/eps|" if spec.noise_channel == "position" else "|u/eps|"),
+        ),
+        ("disturbance band", f"{spec.disturbance_band[0]:g} .. {spec.disturbance_band[1]:g} rad/s"),
+        ("noise band", f"{spec.noise_band[0]:g} .. {spec.noise_band[1]:.1f} rad/s"),
+        ("Ms", f"{spec.ms:g} ({spec.ms_db:.2f} dB)"),
+    ]
+    for name, v, unit in (
+        ("gain margin", spec.gain_margin_db, "dB"),
+        ("phase margin", spec.phase_margin_deg, "deg"),
+        ("pole radius", spec.pole_radius, ""),
+    ):
+        if v is not None:
+            rows.append((name, f">= {v:g} {unit}".strip() if name != "pole radius" else f"<= {v:g}"))
+    for p, (lo, hi) in spec.bounds.items():
+        rows.append((f"bounds.{p}", f"{lo:g} .. {hi:g}"))
+    return [("setting", "value"), *rows]
+
+
+def _problem_rows(data: ReportData) -> list[tuple[str, str]]:
+    rows = [("problem", data.source)]
+    for section, values in problem_to_dict(data.problem_file.problem).items():
+        rows.append(
+            (section, ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in values.items()))
+        )
+    return [("section", "values"), *rows]
+
+
+def _summary(data: ReportData) -> list[str]:
+    rep, t = data.designs, data.tradeoff
+    lines = []
+    best = rep.best
+    lines.append(
+        f"Best feasible design: {best.name} ({_params(best.params)}), max |theta/tau_l| = "
+        f"{best.evaluation.disturbance_db:.2f} dB over the disturbance band."
+        if best
+        else "No design meets the spec."
+    )
+    fo, adv = rep.get("first-order"), rep.advantage_db()
+    if fo is not None and fo.meets_spec:
+        text = f"First-order optimum: g_dis/g_v = {fo.params['g_dis'] / fo.params['g_v']:.2f}"
+        if adv is not None:
+            text += f", {abs(adv):.2f} dB {'better' if adv >= 0 else 'worse'} than the best conventional design"
+        lines.append(text + ".")
+    names = [c.family for c in t.curves]
+    if "first-order" in names and "conventional" in names:
+        a = t.advantage_db()
+        if np.isfinite(a).any():
+            i = int(np.nanargmax(a))
+            lines.append(
+                f"Trade-off: the first-order (g_dis free) optimum is {np.nanmin(a):.2f} to {np.nanmax(a):.2f} dB "
+                f"below the conventional one (g_dis <= g_v) over {t.bounds_db[0]:g}..{t.bounds_db[-1]:g} dB, most at "
+                f"{t.bounds_db[i]:g} dB."
+            )
+    for d in rep.designs:
+        if d.message:
+            lines.append(f"{d.name}: {d.status}: {d.message}")
+    s = data.simulation
+    lines.append(f"Simulation: {s.description} ({'quantised encoder' if s.quantised else 'ideal sensing'}).")
+    lines.append(
+        "Figures are certified on a dense grid: dist = max |theta/tau_l| over the disturbance band "
+        "[dB re rad/Nm], noise = max noise map over the noise band [dB]."
+    )
+    return lines
+
+
+def _md_table(rows: Sequence[Sequence[str]]) -> str:
+    def esc(c: str) -> str:
+        return str(c).replace("|", "\\|")
+
+    head, *body = rows
+    lines = ["| " + " | ".join(esc(c) for c in head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(esc(c) for c in r) + " |" for r in body]
+    return "\n".join(lines)
+
+
+def _html_table(rows: Sequence[Sequence[str]]) -> str:
+    head, *body = rows
+    out = [
+        "<table>",
+        "<thead><tr>" + "".join(f"<th>{html.escape(str(c))}</th>" for c in head) + "</tr></thead>",
+        "<tbody>",
+    ]
+    out += ["<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in body]
+    out += ["</tbody>", "</table>"]
+    return "\n".join(out)
+
+
+def _sections(data: ReportData) -> list[tuple[str, str, list, str | None]]:
+    """(title, text, table rows, figure) of each section, shared by HTML and Markdown."""
+    b, s, t = data.bode, data.simulation, data.tradeoff
+    return [
+        ("Summary", "", [], None),
+        (
+            "Comparison",
+            "Certified figures of every design on the discrete loop; * marks the best feasible design.",
+            _design_rows(data),
+            None,
+        ),
+        (
+            "Frequency responses",
+            "Bode magnitude of the disturbance sensitivity |theta/tau_l| and of the noise sensitivity for the optima "
+            f"(solid) and the baselines (dashed); shaded: the disturbance band and the noise band, black: the noise "
+            f"bound {b.noise_bound_db:g} dB.",
+            [],
+            "bode.png",
+        ),
+        ("Sensitivity", f"|S| of every design with the Ms limit {b.ms_db:.2f} dB.", [], "sensitivity.png"),
+        (
+            "Trade-off",
+            "Best certified max |theta/tau_l| of each family against the noise bound (warm-started sweep; a looser "
+            "bound never gives a worse optimum, the first-order family never does worse than the conventional one). "
+            "Status other than optimal in parentheses.",
+            _tradeoff_rows(t),
+            "tradeoff.png",
+        ),
+        (
+            "Simulation",
+            f"{s.description}; {'quantised encoder' if s.quantised else 'ideal sensing'}.",
+            [],
+            "simulation.png",
+        ),
+        ("Specification", "", _spec_rows(data.spec), None),
+        ("Problem", "", _problem_rows(data), None),
+    ]
+
+
+_CSS = """body{font-family:sans-serif;max-width:1250px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;margin:1em 0;font-size:0.85em}
+th,td{border:1px solid #bbb;padding:0.2em 0.5em;text-align:left}
+th{background:#eee}img{max-width:100%}"""
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def render_html(data: ReportData) -> str:
+    """The report as one HTML page; it references only the PNG figures, report.md and report.json."""
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        '<head><meta charset="utf-8">',
+        f"<title>dobopt report: {html.escape(data.source)}</title>",
+        f"<style>{_CSS}</style>",
+        "</head>",
+        "<body>",
+        "<h1>Disturbance-observer design report</h1>",
+        f"<p>Problem: {html.escape(data.source)}. dobopt {html.escape(_version())}. "
+        'Also as <a href="report.md">Markdown</a>; every number behind the figures and tables in '
+        '<a href="report.json">report.json</a>.</p>',
+    ]
+    for title, text, rows, figure in _sections(data):
+        out.append(f"<h2>{html.escape(title)}</h2>")
+        if title == "Summary":
+            out.append("<ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in _summary(data)) + "</ul>")
+        if text:
+            out.append(f"<p>{html.escape(text)}</p>")
+        if figure:
+            out.append(f'<p><img src="{figure}" alt="{html.escape(title)}"></p>')
+        if rows:
+            out.append(_html_table(rows))
+    out += ["</body>", "</html>", ""]
+    return "\n".join(out)
+
+
+def render_markdown(data: ReportData) -> str:
+    """The report's Markdown twin (same sections, same figures)."""
+    out = [
+        "# Disturbance-observer design report",
+        "",
+        f"Problem: {data.source}. dobopt {_version()}. Every number behind the figures and tables: `report.json`.",
+    ]
+    for title, text, rows, figure in _sections(data):
+        out += ["", f"## {title}", ""]
+        block = []
+        if title == "Summary":
+            block.append("\n".join(f"- {x}" for x in _summary(data)))
+        if text:
+            block.append(text)
+        if figure:
+            block.append(f"![{title}]({figure})")
+        if rows:
+            block.append(_md_table(rows))
+        out.append("\n\n".join(block))
+    return "\n".join(out) + "\n"
+
+
+def render_report(data: ReportData, directory: str | os.PathLike) -> list[str]:
+    """Write every file of the report into an existing directory (not atomic); returns their names."""
+    d = Path(directory)
+    import matplotlib
+
+    with matplotlib.style.context("default"), matplotlib.rc_context({"svg.hashsalt": "dobopt"}):
+        _draw_bode(data.bode, d / "bode.png")
+        _draw_sensitivity(data.bode, d / "sensitivity.png")
+        _draw_tradeoff(data.tradeoff, data.designs, d / "tradeoff.png")
+        _draw_simulation(
+            data.simulation, dict(zip(data.bode.names, data.bode.kinds, strict=True)), d / "simulation.png"
+        )
+    (d / "report.json").write_text(json.dumps(_clean(data.to_dict()), indent=1) + "\n", encoding="utf-8")
+    (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
+    (d / "report.html").write_text(render_html(data), encoding="utf-8")
+    return ["report.html", "report.md", "report.json", *FIGURES]
+
+
+def _clean(obj):
+    """JSON-safe: non-finite floats become null, tuples lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _clean(obj.item())
+    return obj
+
+
+# -- atomic directory writes ------------------------------------------------------
+
+
+def _replaceable(target: Path) -> bool:
+    """An empty directory, or one this writer made and nobody added to."""
+    entries = set(os.listdir(target))
+    if not entries:
+        return True
+    manifest = target / MANIFEST
+    if not manifest.is_file():
+        return False
+    listed = set(manifest.read_text(encoding="utf-8").split("\n")) - {""}
+    return entries <= listed | {MANIFEST}
+
+
+def _check_out_dir(out_dir: str | os.PathLike, option: str) -> Path:
+    """The absolute target, if a report may be written there; ValueError naming the option otherwise."""
+    target = Path(out_dir).absolute()
+    if not target.parent.is_dir():
+        raise ValueError(f"{option} {str(out_dir)!r}: directory {str(target.parent)!r} does not exist")
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"{option} {str(out_dir)!r} exists and is not a directory")
+    if target.is_dir() and not _replaceable(target):
+        raise ValueError(
+            f"{option} {str(out_dir)!r} holds files dobopt did not write; refusing to replace it "
+            "(give a new or empty directory)"
+        )
+    return target
+
+
+def write_directory_atomic(out_dir: str | os.PathLike, build: Callable[[Path], object], option: str = "--out") -> None:
+    """Fill a directory through a temporary one beside it and a rename.
+
+    ``build(path)`` writes the content into an empty directory. Only when it
+    returns is the new directory swapped in; an existing ``out_dir`` is kept
+    until then and restored if the swap fails, and a failed ``build`` leaves
+    nothing behind. An existing ``out_dir`` is replaced only if it is empty
+    or holds exactly what an earlier run of this writer put there (listed in
+    its ``.dobopt-manifest``), so a mistyped ``--out`` never deletes other files.
+    """
+    target = _check_out_dir(out_dir, option)
+    parent = target.parent
+    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp"))
+    try:
+        build(tmp)
+        names = sorted(p.name for p in tmp.iterdir())
+        (tmp / MANIFEST).write_text("\n".join(names) + "\n", encoding="utf-8")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a user expects the usual mode
+        if target.is_dir():
+            old = Path(tempfile.mkdtemp(dir=parent, prefix=f".{target.name}.", suffix=".old"))
+            try:
+                os.rename(target, old / target.name)
+            except BaseException:
+                shutil.rmtree(old, ignore_errors=True)
+                raise
+            try:
+                os.rename(tmp, target)
+            except BaseException:
+                os.rename(old / target.name, target)
+                shutil.rmtree(old, ignore_errors=True)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_report(
+    out_dir: str | os.PathLike,
+    problem_file: ProblemFile | str | os.PathLike | None = None,
+    spec: Spec | None = None,
+    **options,
+) -> ReportData:
+    """Compute a report and write it to ``out_dir`` atomically.
+
+    ``out_dir`` gets ``report.html``, ``report.md``, ``report.json`` and the
+    PNG figures (``FIGURES``). Options are those of ``build_report``
+    (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
+    ``progress``). Returns the report's data.
+    """
+    _check_out_dir(out_dir, "--out")  # refuse before the work, not after
+    data = build_report(problem_file, spec, **options)
+    write_directory_atomic(out_dir, lambda d: render_report(data, d))
+    return data
