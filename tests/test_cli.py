@@ -250,9 +250,9 @@ def test_tradeoff_and_report_commands(tmp_path, capsys):
     ]
     assert main(args) == 0
     assert "first-order beats conventional by" in capsys.readouterr().out
-    curves = {c["family"]: c for c in json.loads(out.read_text())["curves"]}
-    fo, conv = curves["first-order"], curves["conventional"]
-    assert fo["noise_bounds_db"] == [-30.0, -20.0]
+    data = json.loads(out.read_text())
+    fo, conv = data["families"]["first-order"], data["families"]["conventional"]
+    assert data["noise_bounds_db"] == [-30.0, -20.0]
     assert all(a <= b + 1e-9 for a, b in zip(fo["disturbance_db"], conv["disturbance_db"], strict=True))
     rep = tmp_path / "rep"
     args = [
