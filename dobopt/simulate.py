@@ -384,7 +384,11 @@ def simulate(
         raise ValueError(f"simulate: series indices must lie in [0, {len(scenarios) - 1}]")
 
     real = [controller_realisation(sc.loop) for sc in scenarios]
-    plants = [sc.loop.problem.plant_state_space(True) for sc in scenarios]
+    discretised = {}  # one exact ZOH per distinct problem, not per scenario
+    for sc in scenarios:
+        if sc.loop.problem not in discretised:
+            discretised[sc.loop.problem] = sc.loop.problem.plant_state_space(True)
+    plants = [discretised[sc.loop.problem] for sc in scenarios]
     nc = max(r[0].shape[0] for r in real)
     npl = max(p.A.shape[0] for p in plants)
     ac = _stack([r[0] for r in real], (nc, nc))
