@@ -12,8 +12,8 @@ import json
 import math
 import os
 import sys
-import tempfile
-from pathlib import Path
+
+from .output import check_target, json_safe, write_atomic
 
 __all__ = ["main"]
 
@@ -284,51 +284,8 @@ def _summary(report) -> str:
     return "\n".join(lines)
 
 
-def _clean(obj):
-    """JSON-safe: non-finite floats become null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
-def _check_target(path: str | None, option: str) -> None:
-    """Refuse an output path before the work: a directory, or in a missing directory."""
-    if path is None:
-        return
-    target = Path(path)
-    if target.is_dir():
-        raise ValueError(f"{option} {path!r} is a directory")
-    if not target.resolve().parent.is_dir():
-        raise ValueError(f"{option} {path!r}: directory {str(target.parent)!r} does not exist")
-
-
-def write_atomic(path: str, write, mode: str = "w", option: str = "--json") -> None:
-    """Write through a temporary file in the same directory and a rename.
-
-    ``write(fh)`` writes the content; a failure leaves no file behind and an
-    existing one untouched.
-    """
-    _check_target(path, option)
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.resolve().parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as fh:
-            write(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a user expects the usual mode
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _write_json(path: str, data: dict) -> None:
-    text = json.dumps(_clean(data), indent=2) + "\n"
+    text = json.dumps(json_safe(data), indent=2) + "\n"
     write_atomic(path, lambda fh: fh.write(text))
 
 
@@ -338,7 +295,7 @@ def _design(args) -> int:
 
     pf = load_problem(args.problem)
     spec = _spec(pf, args)
-    _check_target(args.json, "--json")
+    check_target(args.json, "--json")
     validation = None if args.no_simulation else pf.scenarios.validation
     if args.bound is not None and not 1 <= args.bound <= 256:
         raise ValueError(f"--bound N = {args.bound}: allowed 1..256")
@@ -446,8 +403,8 @@ def _simulate(args) -> int:
     pf = load_problem(args.problem)
     kind = pf.scenarios.get(args.scenario)
     loops = [_parse_design(d, pf.problem) for d in args.design]
-    _check_target(args.json, "--json")
-    _check_target(args.save_series, "--save-series")
+    check_target(args.json, "--json")
+    check_target(args.save_series, "--save-series")
     runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
 
     rows, out = [], []
@@ -500,7 +457,7 @@ def _bound_cmd(args) -> int:
 
     pf = load_problem(args.problem)
     spec = _spec(pf, args)
-    _check_target(args.json, "--json")
+    check_target(args.json, "--json")
     try:
         ns = tuple(int(v) for v in str(args.n).split(","))
     except ValueError:
@@ -589,7 +546,7 @@ def _tradeoff_cmd(args) -> int:
     bounds = parse_noise_bounds(args.noise_bounds)
     args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
-    _check_target(args.json, "--json")
+    check_target(args.json, "--json")
     progress = _progress if sys.stdout.isatty() else None
     t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress)
     rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]

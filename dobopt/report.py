@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .designs import DesignReport, design
+from .output import json_safe
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .spec import Spec
 from .tradeoff import Tradeoff, tradeoff
@@ -724,26 +725,10 @@ def render_report(data: ReportData, directory: str | os.PathLike) -> list[str]:
         _draw_simulation(
             data.simulation, dict(zip(data.bode.names, data.bode.kinds, strict=True)), d / "simulation.png"
         )
-    (d / "report.json").write_text(json.dumps(_clean(data.to_dict()), indent=1) + "\n", encoding="utf-8")
+    (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
     return ["report.html", "report.md", "report.json", *FIGURES]
-
-
-def _clean(obj):
-    """JSON-safe: non-finite floats become null, tuples lists."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _clean(obj.item())
-    return obj
-
-
-# -- atomic directory writes ------------------------------------------------------
 
 
 def _replaceable(target: Path) -> bool:

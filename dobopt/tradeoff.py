@@ -42,6 +42,7 @@ from .loop import Loop
 from .model import Problem
 from .observers import FAMILIES, Family, get_family
 from .optimize import Nlp, default_grid
+from .output import json_safe
 from .spec import Spec, parse_db
 
 __all__ = [
@@ -176,18 +177,7 @@ class Tradeoff:
         }
         if timing:
             out["solve_time_s"] = self.solve_time_s
-        return _json_safe(out)
-
-
-def _json_safe(obj):
-    """Non-finite floats (an unlimited torque, a missing figure) as None."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
+        return json_safe(out)
 
 
 # -- bounds as users write them ---------------------------------------------------
