@@ -1,11 +1,12 @@
-"""Design reports: figure data, figures, HTML and Markdown, written atomically.
+"""Design reports: figure data, HTML and Markdown, written atomically.
 
 ``build_report(problem_file, spec)`` computes everything a report shows and
 returns it as plain values (``ReportData``: arrays, the ``DesignReport``, the
 ``Tradeoff``); ``write_report(out_dir, problem_file, spec)`` also draws the
-figures (matplotlib, Agg canvas, imported only here and only when drawing) and
-writes ``report.html``, its Markdown twin ``report.md``, the data behind every
-figure and table ``report.json`` and the PNG figures into ``out_dir``:
+figures (``dobopt.figures``: matplotlib, Agg canvas, imported only when
+drawing) and writes ``report.html``, its Markdown twin ``report.md``, the data
+behind every figure and table ``report.json`` and the PNG figures into
+``out_dir``:
 
 - ``bode.png``: |theta/tau_l| and the noise map of every design, with the
   disturbance band, the noise band and the noise bound;
@@ -38,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from .designs import DesignReport, design
+from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
 from .output import json_safe
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .spec import Spec
@@ -51,7 +53,7 @@ __all__ = [
     "write_report",
     "render_report",
     "write_directory_atomic",
-    "save_png",
+    "save_png",  # from dobopt.figures, kept here for existing callers
     "FIGURES",
     "MANIFEST",
 ]
@@ -59,7 +61,6 @@ __all__ = [
 FIGURES = ("bode.png", "sensitivity.png", "tradeoff.png", "simulation.png")
 MANIFEST = ".dobopt-manifest"  # lists what the writer put in a directory it may later replace
 BODE_POINTS = 1000
-DPI = 100
 DEFAULT_BOUNDS = "-40dB:0dB:2dB"
 MEAN_WINDOW_S = 1e-2  # moving mean of the plotted torque reference [s]
 _DIGITS = 8  # significant digits of figure data in report.json
@@ -311,128 +312,6 @@ def build_report(
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
-
-
-# -- figures ------------------------------------------------------------------------
-
-
-def _figure(width: float, height: float):
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=(width, height), dpi=DPI, layout="constrained")
-
-
-def save_png(fig, path: str | os.PathLike) -> None:
-    """Save a matplotlib figure as PNG, reproducibly (Agg, no software tag)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    fig.savefig(path, format="png", dpi=DPI, metadata={"Software": None})
-
-
-def _styles(names: Sequence[str], kinds: Sequence[str]) -> dict[str, dict]:
-    colours = [f"C{i % 10}" for i in range(len(names))]
-    return {
-        n: {"color": c, "linestyle": "-" if k != "baseline" else "--", "linewidth": 1.4 if k != "baseline" else 1.1}
-        for n, k, c in zip(names, kinds, colours, strict=True)
-    }
-
-
-def _draw_bode(b: BodeData, path: Path) -> None:
-    fig = _figure(9, 7)
-    top, bottom = fig.subplots(2, 1, sharex=True)
-    st = _styles(b.names, b.kinds)
-    for i, n in enumerate(b.names):
-        top.semilogx(b.omega, b.disturbance_db[i], label=n, **st[n])
-        bottom.semilogx(b.omega, b.noise_db[i], label=n, **st[n])
-    top.axvspan(*b.disturbance_band, color="0.85", zorder=0, label="disturbance band")
-    bottom.axvspan(*b.noise_band, color="0.85", zorder=0, label="noise band")
-    bottom.hlines(
-        b.noise_bound_db, *b.noise_band, colors="k", linewidth=2, label=f"noise bound {b.noise_bound_db:g} dB"
-    )
-    top.set_ylabel("|theta/tau_l| [dB re rad/Nm]")
-    bottom.set_ylabel("|theta/eps| [dB]" if b.noise_channel == "position" else "|u/eps| [dB re Nm/rad]")
-    bottom.set_xlabel("frequency [rad/s]")
-    top.set_title("Disturbance sensitivity (discrete loop)")
-    bottom.set_title("Noise sensitivity (discrete loop)")
-    for ax in (top, bottom):
-        ax.grid(True, which="both", alpha=0.3)
-    top.legend(fontsize=7, ncol=2)
-    for ax, y in ((top, b.disturbance_db), (bottom, b.noise_db)):  # the notch at Nyquist would set the scale
-        hi = float(np.nanmax(y))
-        ax.set_ylim(max(float(np.nanmin(y)), hi - 100.0) - 5, hi + 5)
-    save_png(fig, path)
-
-
-def _draw_sensitivity(b: BodeData, path: Path) -> None:
-    fig = _figure(9, 4)
-    ax = fig.subplots()
-    st = _styles(b.names, b.kinds)
-    for i, n in enumerate(b.names):
-        ax.semilogx(b.omega, b.sensitivity_db[i], label=n, **st[n])
-    ax.axhline(b.ms_db, color="k", linewidth=2, label=f"Ms limit {b.ms_db:.2f} dB")
-    ax.set_xlabel("frequency [rad/s]")
-    ax.set_ylabel("|S| [dB]")
-    ax.set_title("Sensitivity (discrete loop)")
-    ax.set_ylim(max(np.nanmin(b.sensitivity_db) - 5, -80), max(np.nanmax(b.sensitivity_db), b.ms_db) + 3)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    save_png(fig, path)
-
-
-def _draw_tradeoff(t: Tradeoff, report: DesignReport, path: Path) -> None:
-    fig = _figure(9, 5)
-    ax = fig.subplots()
-    markers = "osD^v<>"
-    for i, c in enumerate(t.curves):
-        ax.plot(c.bounds_db, c.disturbance_db, marker=markers[i % len(markers)], markersize=4, label=c.family)
-    for p in _design_points(report):
-        style = "k*" if p["meets_spec"] else "kx"
-        ax.plot(p["noise_db"], p["disturbance_db"], style, markersize=6)
-        ax.annotate(
-            p["name"], (p["noise_db"], p["disturbance_db"]), fontsize=6, xytext=(3, 3), textcoords="offset points"
-        )
-    ax.axvline(
-        report.spec.noise_bound_db, color="0.5", linestyle=":", label=f"spec bound {report.spec.noise_bound_db:g} dB"
-    )
-    ax.set_xlabel("noise bound: max noise map over the noise band [dB]")
-    ax.set_ylabel("best max |theta/tau_l| over the disturbance band [dB]")
-    ax.set_title("Trade-off: certified optimum per family (designs of this report: *, x = misses the spec)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    save_png(fig, path)
-
-
-def _draw_simulation(s: SimulationData, kinds: dict[str, str], path: Path) -> None:
-    fig = _figure(12, 4.5)
-    left, right = fig.subplots(1, 2, sharex=True)
-    st = _styles(s.names, [kinds[n] for n in s.names])
-    for i, n in enumerate(s.names):
-        left.plot(s.time, 1e3 * s.error[i], label=n, **st[n])
-        right.plot(s.time, s.torque[i], **{**st[n], "linestyle": "-", "linewidth": 0.5, "alpha": 0.35})
-        right.plot(s.time, s.torque_mean[i], label=n, **st[n])
-    for label, t in s.events:
-        for ax in (left, right):
-            ax.axvline(t, color="0.5", linestyle=":", linewidth=1)
-        left.annotate(
-            label,
-            (t, 1.0),
-            xycoords=("data", "axes fraction"),
-            fontsize=7,
-            va="top",
-            xytext=(2, -2),
-            textcoords="offset points",
-        )
-    bil = s.scenario == "bilateral"
-    left.set_ylabel("theta_master - theta_slave [mrad]" if bil else "theta - theta_cmd [mrad]")
-    right.set_ylabel("master torque reference u [Nm]" if bil else "torque reference u [Nm]")
-    left.set_title("Position difference around contact" if bil else "Position error around the load pulse")
-    right.set_title(f"Torque reference (thin: samples, bold: {1e3 * s.mean_window_s:g} ms mean)")
-    for ax in (left, right):
-        ax.set_xlabel("time [s]")
-        ax.grid(True, alpha=0.3)
-    left.legend(fontsize=7)
-    save_png(fig, path)
 
 
 # -- text ---------------------------------------------------------------------------
@@ -716,15 +595,11 @@ def render_markdown(data: ReportData) -> str:
 def render_report(data: ReportData, directory: str | os.PathLike) -> list[str]:
     """Write every file of the report into an existing directory (not atomic); returns their names."""
     d = Path(directory)
-    import matplotlib
-
-    with matplotlib.style.context("default"), matplotlib.rc_context({"svg.hashsalt": "dobopt"}):
-        _draw_bode(data.bode, d / "bode.png")
-        _draw_sensitivity(data.bode, d / "sensitivity.png")
-        _draw_tradeoff(data.tradeoff, data.designs, d / "tradeoff.png")
-        _draw_simulation(
-            data.simulation, dict(zip(data.bode.names, data.bode.kinds, strict=True)), d / "simulation.png"
-        )
+    with figure_style():
+        draw_bode(data.bode, d / "bode.png")
+        draw_sensitivity(data.bode, d / "sensitivity.png")
+        draw_tradeoff(data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db, d / "tradeoff.png")
+        draw_simulation(data.simulation, dict(zip(data.bode.names, data.bode.kinds, strict=True)), d / "simulation.png")
     (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")

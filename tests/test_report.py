@@ -140,7 +140,7 @@ def test_a_run_that_fails_halfway_leaves_the_previous_report(written, tmp_path, 
     def broken(*args):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(report_module, "_draw_simulation", broken)
+    monkeypatch.setattr(report_module, "draw_simulation", broken)
     with pytest.raises(RuntimeError, match="disk full"):
         write_report(target, None, SPEC)
     assert _snapshot(target) == before
