@@ -9,9 +9,11 @@ refined by root finding.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from .loop import ControllerLoop, Loop
 from .spec import Spec
@@ -70,6 +72,29 @@ def _dense(lo: float, hi: float, n: int) -> np.ndarray:
     return np.geomspace(lo, hi, n)
 
 
+def _peak(loop, name: str, omega: np.ndarray) -> tuple[float, float]:
+    """``(frequency, dB)`` of the largest value of a map over ``omega``'s range.
+
+    The grid's largest point is refined by a bounded scalar search on the
+    exact response between its neighbours (in log frequency), so a sharp peak
+    between grid points is not underestimated.
+    """
+    values = loop.response(omega).db(name)
+    i = int(np.argmax(values))
+    lo, hi = omega[max(i - 1, 0)], omega[min(i + 1, len(omega) - 1)]
+    best_w, best = float(omega[i]), float(values[i])
+    if hi > lo:
+        res = minimize_scalar(
+            lambda lw: -float(loop.response(np.array([math.exp(lw)])).db(name)[0]),
+            bounds=(math.log(lo), math.log(hi)),
+            method="bounded",
+            options={"xatol": 1e-10},
+        )
+        if -res.fun > best:
+            best_w, best = math.exp(res.x), -float(res.fun)
+    return best_w, best
+
+
 def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
     impl = loop.problem.implementation
@@ -81,11 +106,10 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     w_noise = _dense(n_lo, n_hi if loop.discrete else top, points // 2)
     w_all = np.unique(np.concatenate([_dense(d_lo / 100, top, points), w_dist, w_noise]))
 
-    dist = loop.response(w_dist).db("disturbance")
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
-    noise = loop.response(w_noise).db(noise_map)
-    sens = loop.response(w_all).db("sensitivity")
-    i_d, i_n, i_s = int(np.argmax(dist)), int(np.argmax(noise)), int(np.argmax(sens))
+    dist_at, dist_db = _peak(loop, "disturbance", w_dist)
+    noise_at, noise_db = _peak(loop, noise_map, w_noise)
+    ms_at, ms_db = _peak(loop, "sensitivity", w_all)
 
     # Poles of the minimal state-space interconnection: the product P*K as one
     # transfer function has high-order factors near z = 1 whose roots are
@@ -101,21 +125,21 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
         v.append(("stability", f"unstable: pole {'radius' if loop.discrete else 'real part'} {radius:.6g}"))
     if spec.pole_radius is not None and loop.discrete and radius > spec.pole_radius:
         v.append(("pole_radius", f"pole radius {radius:.6g} > {spec.pole_radius:g}"))
-    if noise[i_n] > spec.noise_bound_db + TOLERANCE_DB:
-        v.append(("noise", f"noise {noise[i_n]:.3f} dB > {spec.noise_bound_db:g} dB at {w_noise[i_n]:.4g} rad/s"))
-    if sens[i_s] > spec.ms_db + TOLERANCE_DB:
-        v.append(("ms", f"Ms {sens[i_s]:.3f} dB > {spec.ms_db:.3f} dB at {w_all[i_s]:.4g} rad/s"))
+    if noise_db > spec.noise_bound_db + TOLERANCE_DB:
+        v.append(("noise", f"noise {noise_db:.3f} dB > {spec.noise_bound_db:g} dB at {noise_at:.4g} rad/s"))
+    if ms_db > spec.ms_db + TOLERANCE_DB:
+        v.append(("ms", f"Ms {ms_db:.3f} dB > {spec.ms_db:.3f} dB at {ms_at:.4g} rad/s"))
     if spec.gain_margin_db is not None and gm < spec.gain_margin_db - TOLERANCE_DB:
         v.append(("gain_margin", f"gain margin {gm:.3f} dB < {spec.gain_margin_db:g} dB"))
     if spec.phase_margin_deg is not None and abs(pm) < spec.phase_margin_deg - 1e-6:
         v.append(("phase_margin", f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg"))
     return Evaluation(
-        float(dist[i_d]),
-        float(w_dist[i_d]),
-        float(noise[i_n]),
-        float(w_noise[i_n]),
-        float(sens[i_s]),
-        float(w_all[i_s]),
+        dist_db,
+        dist_at,
+        noise_db,
+        noise_at,
+        ms_db,
+        ms_at,
         gm,
         gm_low,
         pm,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 
 import control
 import numpy as np
@@ -168,9 +169,29 @@ class Problem:
         """Plant maps ``(theta/u including Kt/Ktn, theta/(-tau_l))``, ZOH-discretised if ``discrete``.
 
         The load torque is taken as held over each sample in discrete time,
-        as in the simulator.
+        as in the simulator. Computed once per problem (it is immutable).
         """
+        return self._systems[bool(discrete)]
+
+    @cached_property
+    def _systems(self) -> _LazySystems:
+        return _LazySystems(self)
+
+    def _compute_systems(self, discrete: bool):
         sys = self.plant_state_space(discrete)
         pu = control.ss2tf(control.ss(sys.A, sys.B[:, :1], sys.C, sys.D[:, :1], sys.dt))
         pd = control.ss2tf(control.ss(sys.A, -sys.B[:, 1:], sys.C, -sys.D[:, 1:], sys.dt))
         return pu, pd
+
+
+class _LazySystems(dict):
+    """``{discrete: (pu, pd)}``, each computed on first use."""
+
+    def __init__(self, problem: Problem):
+        super().__init__()
+        self._problem = problem
+
+    def __missing__(self, discrete: bool):
+        value = self._problem._compute_systems(discrete)
+        self[discrete] = value
+        return value

@@ -54,7 +54,7 @@ IPOPT_OPTIONS = {
     "ipopt.mu_strategy": "adaptive",
     "ipopt.warm_start_init_point": "yes",  # a quarter fewer iterations from scan starts
 }
-SCAN_PER_AXIS = 12
+SCAN_POINTS = {1: 12, 2: 12, 3: 8}  # per axis, by the number of free parameters (144 / 512 points)
 
 
 @dataclass(frozen=True)
@@ -206,7 +206,8 @@ class Nlp:
         obj = ca.mmax(ca.vertcat(*objectives))
         self._objective_fn = ca.Function("obj", [x, p], [obj])
         scan = ca.Function("scan", [x, t, p], [obj, g])
-        self._scan_map = scan.map(SCAN_PER_AXIS ** len(self.free))
+        self._per_axis = SCAN_POINTS.get(len(self.free), 6)
+        self._scan_map = scan.map(self._per_axis ** len(self.free))
         self._solver = ca.nlpsol("dobopt", "ipopt", {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}, IPOPT_OPTIONS)
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
@@ -293,13 +294,13 @@ class Nlp:
         return RawSolution(params, float(z[-1]), status, status in ACCEPTED, int(stats.get("iter_count", -1)))
 
     def scan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Objective and constraint violation on a log grid of the box (``SCAN_PER_AXIS`` points a side).
+        """Objective and constraint violation on a log grid of the box (``SCAN_POINTS`` a side).
 
         Returns ``(points, objective, violation)``; ``points`` are in log
         space, one row each; NaN (an undefined Routh entry) counts as violated.
         The epigraph rows are left out of the violation.
         """
-        per_axis = SCAN_PER_AXIS
+        per_axis = self._per_axis
         axes = [np.linspace(math.log(self.bounds[p][0]), math.log(self.bounds[p][1]), per_axis) for p in self.free]
         pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(self.free), -1)
         n = pts.shape[1]
@@ -320,7 +321,7 @@ class Nlp:
         feasible, the least violating ones.
         """
         pts, obj, viol = self.scan()
-        per_axis = SCAN_PER_AXIS
+        per_axis = self._per_axis
         feasible = viol <= 0
         order = np.argsort(np.where(feasible, obj, np.inf)) if feasible.any() else np.argsort(viol)
         cell = np.array(
