@@ -28,7 +28,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _Parser(prog="dobopt", description="Design disturbance-observer cut-offs under a noise bound.")
+    parser.add_argument("--version", action="version", version=f"dobopt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     d = sub.add_parser("design", help="optimise every observer family and compare with the baselines")
     d.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
