@@ -65,6 +65,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--family", action="append", help="only this family (repeatable)")
     r.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
+    r.add_argument("--limit-n", type=int, help="also draw the limit over all LTI controllers, FIR length N (e.g. 8)")
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
@@ -75,6 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
     t.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
     t.add_argument("--family", action="append", help="only this family (repeatable)")
+    t.add_argument("--limit-n", type=int, help="also the limit over all LTI controllers, FIR length N (e.g. 8)")
     t.add_argument("--json", help="also write the curves to this file")
 
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
@@ -532,6 +534,7 @@ def _report(args) -> int:
         include_baselines=not args.no_baselines,
         quantise=not args.no_quantise,
         progress=progress,
+        limit_n=args.limit_n,
     )
     print(_table(data.designs))
     print()
@@ -551,12 +554,16 @@ def _tradeoff_cmd(args) -> int:
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")
     progress = _progress if sys.stdout.isatty() else None
-    t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress)
+    t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress, limit_n=args.limit_n)
     rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
         rows.append(
             (f"{b:g}", *(_fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves))
         )
+    if t.limit is not None:
+        rows[0] = (*rows[0], f"limit N={t.limit.n} dB")
+        for i, v in enumerate(t.limit.bound_db):
+            rows[i + 1] = (*rows[i + 1], _fmt(v))
     print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per noise bound")
     print(_align(rows))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):

@@ -8,7 +8,8 @@ into one PNG file:
   disturbance band, the noise band and the noise bound;
 - ``draw_sensitivity``: |S| with the Ms limit;
 - ``draw_tradeoff``: each family's best certified low-band figure against
-  the noise bound, and the designs of the report as points;
+  the noise bound, the limit over all LTI controllers if computed, and the
+  designs of the report as points;
 - ``draw_simulation``: the validation run, side by side: position error
   around the load pulse (master-slave difference around contact in
   bilateral control) and the torque reference.
@@ -131,6 +132,15 @@ def draw_tradeoff(t: Tradeoff, points: Sequence[dict], noise_bound_db: float, pa
     markers = "osD^v<>"
     for i, c in enumerate(t.curves):
         ax.plot(c.bounds_db, c.disturbance_db, marker=markers[i % len(markers)], markersize=4, label=c.family)
+    if t.limit is not None:
+        ax.plot(
+            t.limit.bounds_db,
+            t.limit.bound_db,
+            color="k",
+            linestyle="--",
+            marker=".",
+            label=f"limit, all LTI controllers (FIR N={t.limit.n})",
+        )
     for p in points:
         style = "k*" if p["meets_spec"] else "kx"
         ax.plot(p["noise_db"], p["disturbance_db"], style, markersize=6)

@@ -12,7 +12,8 @@ behind every figure and table ``report.json`` and the PNG figures into
   disturbance band, the noise band and the noise bound;
 - ``sensitivity.png``: |S| with the Ms limit;
 - ``tradeoff.png``: each family's best certified low-band figure against the
-  noise bound, and the designs of the report as points;
+  noise bound (with ``limit_n``, also the limit over all LTI controllers at
+  that FIR length), and the designs of the report as points;
 - ``simulation.png``: the validation run, side by side: position error around
   the load pulse (master-slave difference around contact in bilateral
   control) and the torque reference.
@@ -142,7 +143,7 @@ class ReportData:
             "designs": rep["designs"],
             "best": rep["best"],
             "first_order_advantage_db": rep["first_order_advantage_db"],
-            "tradeoff": self.tradeoff.to_dict(timing=False),
+            "tradeoff": _tradeoff_dict(self.tradeoff),
             "figures": {
                 "frequency_responses": {"files": ["bode.png", "sensitivity.png"], **_arrays(self.bode)},
                 "tradeoff": {
@@ -153,6 +154,13 @@ class ReportData:
                 "simulation": {"files": ["simulation.png"], **_arrays(self.simulation)},
             },
         }
+
+
+def _tradeoff_dict(t: Tradeoff) -> dict:
+    out = t.to_dict(timing=False)
+    if out["limit"] is None:  # no limit asked for: report.json as before the limit existed
+        del out["limit"]
+    return out
 
 
 def _round(a) -> list:
@@ -281,6 +289,7 @@ def build_report(
     include_baselines: bool = True,
     quantise: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    limit_n: int | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -301,6 +310,10 @@ def build_report(
         Quantise the encoder in the validation run.
     progress : callable, optional
         ``progress(done, total)`` during the trade-off sweep.
+    limit_n : int, optional
+        Also compute and draw the limit over all LTI controllers at each
+        noise bound, with an FIR Youla parameter of this length
+        (``dobopt.tradeoff.tradeoff``'s ``limit_n``). Default: none.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = (spec or pf.spec()).resolve(pf.problem.implementation)
@@ -310,7 +323,7 @@ def build_report(
     families = list(families) if families is not None else None
     report = design(pf.problem, spec, families=families, include_baselines=include_baselines)
     report, sim = _simulate(report, kind, quantise)
-    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress)
+    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
 
 
@@ -385,18 +398,32 @@ def _design_rows(data: ReportData) -> list[tuple[str, ...]]:
 
 
 def _tradeoff_rows(t: Tradeoff) -> list[tuple[str, ...]]:
-    rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
+    lim = t.limit
+    head = ("noise bound dB", *(f"{c.family} dB" for c in t.curves))
+    rows = [head + ((f"limit (FIR N={lim.n}) dB",) if lim is not None else ())]
     for i, b in enumerate(t.bounds_db):
-        rows.append(
-            (
-                f"{b:g}",
-                *(
-                    _f(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})")
-                    for c in t.curves
-                ),
-            )
+        cells = (
+            f"{b:g}",
+            *(_f(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})") for c in t.curves),
         )
+        if lim is not None:
+            cells += (_f(lim.bound_db[i]) + ("" if lim.status[i] == "optimal" else f" ({lim.status[i]})"),)
+        rows.append(cells)
     return rows
+
+
+def _limit_text(t: Tradeoff) -> str:
+    """One sentence on the limit curve, or nothing."""
+    if t.limit is None:
+        return ""
+    n = t.limit.n
+    return (
+        f" Black dashed: the limit over all LTI controllers, the certified optimum of a controller K(Q) with a "
+        f"Youla parameter Q of FIR length N={n} around the conventional optimum at that bound (a controller of "
+        f"order about N+1), which need not converge with N when the spec leaves the band between the disturbance "
+        f"and the noise band free (at -20 dB on the paper's problem it falls from about -25 dB at N=8 to -59 dB "
+        f"at N=64)."
+    )
 
 
 def _spec_rows(spec: Spec) -> list[tuple[str, str]]:
@@ -514,7 +541,7 @@ def _sections(data: ReportData) -> list[tuple[str, str, list, str | None]]:
             "Trade-off",
             "Best certified max |theta/tau_l| of each family against the noise bound (warm-started sweep; a looser "
             "bound never gives a worse optimum, the first-order family never does worse than the conventional one). "
-            "Status other than optimal in parentheses.",
+            "Status other than optimal in parentheses." + _limit_text(t),
             _tradeoff_rows(t),
             "tradeoff.png",
         ),
@@ -685,7 +712,7 @@ def write_report(
     ``out_dir`` gets ``report.html``, ``report.md``, ``report.json`` and the
     PNG figures (``FIGURES``). Options are those of ``build_report``
     (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
-    ``progress``). Returns the report's data.
+    ``progress``, ``limit_n``). Returns the report's data.
     """
     _check_out_dir(out_dir, "--out")  # refuse before the work, not after
     data = build_report(problem_file, spec, **options)

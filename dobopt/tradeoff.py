@@ -49,6 +49,7 @@ __all__ = [
     "FEASIBLE",
     "STATUSES",
     "Curve",
+    "Limit",
     "Tradeoff",
     "tradeoff",
     "parse_noise_bounds",
@@ -139,6 +140,51 @@ class Curve:
 
 
 @dataclass(frozen=True, eq=False)
+class Limit:
+    """The limit over all LTI controllers per noise bound (``dobopt.bound.bound``, FIR length ``n``).
+
+    ``bound_db`` is the certified worst low-band ``|theta/tau_l|`` [dB] of
+    the recovered controller (order about ``n + 1``), NaN where the status is
+    not ``optimal``. It is a limit at that controller order: where the spec
+    leaves the band between the disturbance and the noise band free it keeps
+    falling as ``n`` grows (see ``dobopt.bound``).
+
+    Attributes
+    ----------
+    bounds_db : ndarray
+        Noise bounds [dB], as the curves'.
+    bound_db : ndarray
+        Certified limit [dB]; NaN where ``status`` is not ``optimal``.
+    status : tuple of str
+        ``dobopt.bound.Bound.status`` per bound.
+    n : int
+        FIR length of the Youla parameter.
+    nominal : tuple of str
+        The nominal controller around which each bound was solved.
+    messages : tuple of str
+    """
+
+    bounds_db: np.ndarray
+    bound_db: np.ndarray
+    status: tuple[str, ...]
+    n: int
+    nominal: tuple[str, ...] = ()
+    messages: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict:
+        return json_safe(
+            {
+                "n": self.n,
+                "noise_bounds_db": [float(b) for b in self.bounds_db],
+                "bound_db": [float(x) for x in self.bound_db],
+                "status": list(self.status),
+                "nominal": list(self.nominal),
+                "messages": list(self.messages),
+            }
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class Tradeoff:
     """The trade-off of several families over one sweep of noise bounds.
 
@@ -151,6 +197,7 @@ class Tradeoff:
     bounds_db: np.ndarray
     curves: tuple[Curve, ...]
     solve_time_s: float = 0.0
+    limit: Limit | None = None
 
     def curve(self, family: str) -> Curve:
         """The curve of one family."""
@@ -174,6 +221,7 @@ class Tradeoff:
             "spec": spec,
             "problem": problem_to_dict(self.problem),
             "families": {c.family: c.to_dict(timing) for c in self.curves},
+            "limit": self.limit.to_dict() if self.limit is not None else None,
         }
         if timing:
             out["solve_time_s"] = self.solve_time_s
@@ -413,6 +461,48 @@ def _sweep(
     return points, achievable
 
 
+def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve | None, n: int) -> Limit:
+    """``dobopt.bound.bound`` at each noise bound, around that bound's conventional optimum.
+
+    Up the bounds, a point worse than the tighter bound's is solved again
+    around the tighter bound's nominal: there the tighter optimum is feasible,
+    so the looser one is no worse (up to Clarabel's accuracy); the better of
+    the two is kept.
+    """
+    from . import bound as bound_module  # cvxpy is slow to import
+
+    results = []
+    for i, b in enumerate(bounds):
+        spec_i = dataclasses.replace(spec, noise_bound_db=float(b))
+        nominal = None
+        if conventional is not None and conventional.status[i] in (OPTIMAL, FEASIBLE):
+            nominal = Loop(problem, get_family("conventional"), conventional.params[i])
+        try:
+            res = bound_module.bound(problem, spec_i, n=n, nominal=nominal)
+        except ValueError as err:  # no stabilising nominal
+            results.append((SOLVER_FAILURE, math.nan, "", str(err), None))
+            continue
+        here = (res.status, _limit_db(res), res.nominal.label, res.message, res.nominal)
+        prev = results[-1] if results else None
+        if prev is not None and prev[4] is not None and math.isfinite(prev[1]) and not here[1] <= prev[1]:
+            again = bound_module.bound(problem, spec_i, n=n, nominal=prev[4])
+            if math.isfinite(_limit_db(again)) and not _limit_db(again) >= here[1]:
+                here = (again.status, _limit_db(again), again.nominal.label, again.message, again.nominal)
+        results.append(here)
+    return Limit(
+        bounds_db=bounds,
+        bound_db=_readonly([r[1] for r in results]),
+        status=tuple(r[0] for r in results),
+        n=n,
+        nominal=tuple(r[2] for r in results),
+        messages=tuple(r[3] for r in results),
+    )
+
+
+def _limit_db(res) -> float:
+    return float(res.bound_db) if res.status == OPTIMAL and res.bound_db is not None else math.nan
+
+
 def tradeoff(
     problem: Problem | None = None,
     spec: Spec | None = None,
@@ -420,6 +510,7 @@ def tradeoff(
     families: Iterable[str] | None = None,
     multistart_every: int = 5,
     progress: Callable[[int, int], None] | None = None,
+    limit_n: int | None = None,
 ) -> Tradeoff:
     """Best certified low-band suppression of each family against the noise bound.
 
@@ -439,11 +530,18 @@ def tradeoff(
         one can open up as the bound loosens. 1: every bound (slowest).
     progress : callable, optional
         ``progress(done, total)`` after each point.
+    limit_n : int, optional
+        Also compute the limit over all LTI controllers at each bound
+        (``dobopt.bound.bound`` with an FIR Youla parameter of this length,
+        around that bound's certified conventional optimum if the
+        ``conventional`` family is swept and has one, else ``bound``'s
+        default nominal): ``Tradeoff.limit``. Default: none.
 
     Returns
     -------
     Tradeoff
-        One ``Curve`` per family, in the order given, bounds ascending.
+        One ``Curve`` per family, in the order given, bounds ascending;
+        ``limit`` set if ``limit_n`` is given.
     """
     problem = problem or Problem()
     spec = (spec or Spec()).resolve(problem.implementation)
@@ -458,6 +556,8 @@ def tradeoff(
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
     if isinstance(multistart_every, bool) or not isinstance(multistart_every, int) or multistart_every < 1:
         raise ValueError(f"multistart_every = {multistart_every!r} must be an integer >= 1")
+    if limit_n is not None and (isinstance(limit_n, bool) or not isinstance(limit_n, (int, np.integer)) or limit_n < 1):
+        raise ValueError(f"limit_n = {limit_n!r} is out of range: allowed integers >= 1")
     every = multistart_every
     total, done = len(names) * len(bounds), [0]
 
@@ -495,4 +595,6 @@ def tradeoff(
                 messages=tuple(p.message for p in pts),
             )
         )
-    return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock)
+    by_name = {c.family: c for c in curves}
+    limit = None if limit_n is None else _limit(problem, spec, bounds, by_name.get("conventional"), int(limit_n))
+    return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock, limit)

@@ -1,0 +1,105 @@
+"""The limit over all LTI controllers beside the trade-off curves (``tradeoff(..., limit_n=...)``)."""
+
+import dataclasses
+import json
+import math
+import types
+
+import numpy as np
+import pytest
+
+import dobopt.bound as bound_module
+from dobopt import Problem, Spec
+from dobopt.designs import OPTIMAL
+from dobopt.report import build_report, render_markdown
+from dobopt.tradeoff import _limit, tradeoff
+
+BOUNDS = "-30dB:-10dB:10dB"
+FAMILIES = ("first-order", "conventional")
+N = 8
+TOL_DB = 1e-3
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    return tradeoff(Problem(), Spec(), BOUNDS, FAMILIES, limit_n=N)
+
+
+def test_the_limit_is_no_worse_than_any_family(sweep):
+    lim = sweep.limit
+    assert lim.n == N and list(lim.bounds_db) == [-30.0, -20.0, -10.0]
+    assert lim.status == (OPTIMAL,) * 3, lim.messages
+    assert np.all(np.isfinite(lim.bound_db))
+    best = np.nanmin([c.disturbance_db for c in sweep.curves], axis=0)
+    assert np.all(lim.bound_db <= best + TOL_DB), (lim.bound_db, best)
+    # around each bound's conventional optimum
+    conv = sweep.curve("conventional")
+    for label, params in zip(lim.nominal, conv.params, strict=True):
+        assert label.startswith("conventional") and f"{params['g_v']!r}" in label
+
+
+def test_a_looser_bound_never_gives_a_worse_limit(sweep):
+    assert np.all(np.diff(sweep.limit.bound_db) <= TOL_DB), sweep.limit.bound_db
+
+
+def test_the_limit_is_in_the_json(sweep):
+    d = sweep.to_dict()
+    text = json.dumps(d, allow_nan=False)
+    assert json.loads(text)["limit"]["bound_db"] == [float(x) for x in sweep.limit.bound_db]
+    assert d["limit"]["n"] == N and d["limit"]["status"] == ["optimal"] * 3
+    assert dataclasses.replace(sweep, limit=None).to_dict()["limit"] is None
+
+
+def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypatch):
+    """Up the bounds, a point worse than the tighter one (or not optimal) is re-solved around its nominal."""
+    calls = []
+
+    def fake(problem, spec, n, nominal):
+        calls.append((spec.noise_bound_db, nominal))
+        b = spec.noise_bound_db
+        if b == -20.0:
+            db = -9.0 if nominal is None else -12.0  # worse than -30 dB's -10 dB, unless around its nominal
+            return types.SimpleNamespace(
+                status=OPTIMAL, bound_db=db, nominal=types.SimpleNamespace(label=f"n{db}"), message=""
+            )
+        if b == -10.0:
+            return types.SimpleNamespace(
+                status="infeasible", bound_db=None, nominal=types.SimpleNamespace(label="x"), message="no"
+            )
+        return types.SimpleNamespace(
+            status=OPTIMAL, bound_db=-10.0, nominal=types.SimpleNamespace(label="n30"), message=""
+        )
+
+    monkeypatch.setattr(bound_module, "bound", fake)
+    lim = _limit(Problem(), Spec().resolve(Problem().implementation), np.array([-30.0, -20.0, -10.0]), None, 4)
+    # -20 dB again around -30 dB's nominal; -10 dB (not optimal) again around -20 dB's kept one
+    assert [c[0] for c in calls] == [-30.0, -20.0, -20.0, -10.0, -10.0]
+    assert calls[2][1].label == "n30" and calls[4][1].label == "n-12.0"
+    assert list(lim.bound_db[:2]) == [-10.0, -12.0] and math.isnan(lim.bound_db[2])
+    assert lim.status == (OPTIMAL, OPTIMAL, "infeasible") and lim.nominal[1] == "n-12.0"
+    assert lim.to_dict()["bound_db"][2] is None
+
+
+def test_limit_n_is_checked():
+    for bad in (0, -1, 2.5, True, "8"):
+        with pytest.raises(ValueError, match="limit_n"):
+            tradeoff(Problem(), Spec(), "-20dB", ["conventional"], limit_n=bad)
+
+
+def test_the_report_data_holds_the_limit_curve():
+    data = build_report(
+        None, Spec(noise_bound_db=-20.0), bounds_db="-30dB,-20dB", families=FAMILIES, include_baselines=False, limit_n=N
+    )
+    lim = data.tradeoff.limit
+    assert lim is not None and lim.n == N and lim.bound_db.shape == (2,)
+    d = data.to_dict()
+    assert d["tradeoff"]["limit"]["bound_db"] == [float(x) for x in lim.bound_db]
+    md = render_markdown(data)
+    assert f"limit (FIR N={N}) dB" in md and "need not converge with N" in md
+
+
+def test_without_limit_n_the_report_json_has_no_limit_key():
+    from dobopt.report import _tradeoff_dict
+
+    t = types.SimpleNamespace(to_dict=lambda timing: {"noise_bounds_db": [], "limit": None})
+    assert "limit" not in _tradeoff_dict(t)
