@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 
-from .output import check_target, json_safe, write_atomic
+from .output import check_target, comparison_rows, fmt, json_safe, write_atomic
 
 __all__ = ["main"]
 
@@ -109,55 +108,12 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _fmt(x, digits=2) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return f"{x:.{digits}f}"
-
-
-def _params(params: dict) -> str:
-    return " ".join(f"{k}={v:.4g}" for k, v in params.items()) or "-"
-
-
 def _align(rows: list[tuple[str, ...]]) -> str:
     """Rows as left-aligned columns with a rule under the header."""
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
-
-
-def _sim_cells(sim) -> tuple[str, ...]:
-    """Peak error, RMS error [mrad], chatter [mNm] of a simulation."""
-    if sim is None:
-        return "-", "-", "-"
-    if sim.diverged:
-        return f"diverged at {sim.diverged_at_s:.4f} s", "-", "-"
-    return _fmt(1e3 * sim.peak_error_rad, 3), _fmt(1e3 * sim.rms_error_rad, 3), _fmt(1e3 * sim.chatter_nm, 3)
-
-
-_DESIGN_COLUMNS = (
-    "design",
-    "family",
-    "kind",
-    "status",
-    "parameters",
-    "dist dB",
-    "noise dB",
-    "Ms dB",
-    "GM dB",
-    "PM deg",
-    "stable",
-    "meets",
-    "time s",
-    "sim peak mrad",
-    "sim rms mrad",
-    "chatter mNm",
-)
 
 
 def _bound_line(b) -> str:
@@ -171,31 +127,12 @@ def _bound_line(b) -> str:
 
 
 def _table(report, limit=None) -> str:
-    rows = [_DESIGN_COLUMNS + (("gap dB",) if limit is not None else ())]
+    rows = comparison_rows(report)
     if limit is not None:
         from .bound import gap_to_bound_db
-    best = report.best
-    for d in report.designs:
-        ev = d.evaluation
-        rows.append(
-            (
-                d.name + (" *" if best is not None and d.name == best.name else ""),
-                d.family,
-                d.kind,
-                d.status,
-                _params(d.params),
-                _fmt(ev and ev.disturbance_db),
-                _fmt(ev and ev.noise_db),
-                _fmt(ev and ev.ms_db),
-                _fmt(ev and ev.gain_margin_db, 1),
-                _fmt(ev and ev.phase_margin_deg, 1),
-                _fmt(ev.stable) if ev else "-",
-                _fmt(d.meets_spec),
-                f"{d.solve_time_s:.3f}",
-                *_sim_cells(d.simulation),
-                *((_fmt(gap_to_bound_db(d, limit)),) if limit is not None else ()),
-            )
-        )
+
+        gaps = [fmt(gap_to_bound_db(d, limit)) for d in report.designs]
+        rows = [(*rows[0], "gap dB"), *((*r, g) for r, g in zip(rows[1:], gaps, strict=True))]
     if limit is not None and limit.status == "optimal":
         rows.append(
             (
@@ -204,9 +141,9 @@ def _table(report, limit=None) -> str:
                 "limit",
                 limit.status,
                 f"order {limit.order}",
-                _fmt(limit.bound_db),
-                _fmt(limit.evaluation.noise_db),
-                _fmt(limit.evaluation.ms_db),
+                fmt(limit.bound_db),
+                fmt(limit.evaluation.noise_db),
+                fmt(limit.evaluation.ms_db),
                 "-",
                 "-",
                 "yes",
@@ -395,7 +332,7 @@ def _column(key: str, value) -> tuple[str, str]:
         if key.endswith(suffix):
             name = key[: -len(suffix)].replace("_", " ")
             return f"{name} {unit}", "-" if value is None else f"{scale * value:.4g}"
-    return key.replace("_", " "), _fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
+    return key.replace("_", " "), fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
 
 
 def _simulate(args) -> int:
@@ -482,18 +419,18 @@ def _bound_cmd(args) -> int:
             (
                 str(b.n),
                 b.status,
-                _fmt(b.bound_db),
+                fmt(b.bound_db),
                 str(b.order),
-                _fmt(b.evaluation and b.evaluation.noise_db),
-                _fmt(b.evaluation and b.evaluation.ms_db),
+                fmt(b.evaluation and b.evaluation.noise_db),
+                fmt(b.evaluation and b.evaluation.ms_db),
                 f"{b.solve_time_s:.3f}",
-                *(_fmt(gap_to_bound_db(d, b)) for d in families),
+                *(fmt(gap_to_bound_db(d, b)) for d in families),
             )
         )
     print(_align(rows))
     print()
     for d in families:
-        print(f"{d.name}: {d.status}, {_fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
+        print(f"{d.name}: {d.status}, {fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
     if bounds:
         print(
             f"no LTI controller beats {bounds[0].floor_db:.1f} dB (Bode sensitivity integral); the bound at order N "
@@ -558,12 +495,12 @@ def _tradeoff_cmd(args) -> int:
     rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
         rows.append(
-            (f"{b:g}", *(_fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves))
+            (f"{b:g}", *(fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves))
         )
     if t.limit is not None:
         rows[0] = (*rows[0], f"limit N={t.limit.n} dB")
         for i, v in enumerate(t.limit.bound_db):
-            rows[i + 1] = (*rows[i + 1], _fmt(v))
+            rows[i + 1] = (*rows[i + 1], fmt(v))
     print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per noise bound")
     print(_align(rows))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):

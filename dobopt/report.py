@@ -41,7 +41,7 @@ import numpy as np
 
 from .designs import DesignReport, design
 from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
-from .output import json_safe
+from .output import comparison_rows, fmt, json_safe, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .spec import Spec
 from .tradeoff import Tradeoff, tradeoff
@@ -330,71 +330,8 @@ def build_report(
 # -- text ---------------------------------------------------------------------------
 
 
-def _f(x, digits: int = 2) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, bool):
-        return "yes" if x else "no"
-    if isinstance(x, float) and math.isnan(x):
-        return "-"
-    if isinstance(x, float) and math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return f"{x:.{digits}f}"
-
-
-def _params(p: dict) -> str:
-    return " ".join(f"{k}={v:.4g}" for k, v in p.items()) or "-"
-
-
 def _design_rows(data: ReportData) -> list[tuple[str, ...]]:
-    rep = data.designs
-    best = rep.best
-    bil = data.simulation.scenario == "bilateral"
-    rows = [
-        (
-            "design",
-            "family",
-            "kind",
-            "status",
-            "parameters",
-            "dist dB",
-            "noise dB",
-            "Ms dB",
-            "GM dB",
-            "PM deg",
-            "meets spec",
-            "sim peak diff mrad" if bil else "sim peak err mrad",
-            "sim rms mrad",
-            "chatter mNm",
-        )
-    ]
-    for d in rep.designs:
-        ev, sim = d.evaluation, d.simulation
-        if sim is None:
-            cells = ("-", "-", "-")
-        elif sim.diverged:
-            cells = (f"diverged at {sim.diverged_at_s:.4f} s", "-", "-")
-        else:
-            cells = tuple(
-                _f(None if v is None else 1e3 * v, 3) for v in (sim.peak_error_rad, sim.rms_error_rad, sim.chatter_nm)
-            )
-        rows.append(
-            (
-                d.name + (" *" if best is not None and d.name == best.name else ""),
-                d.family,
-                d.kind,
-                d.status,
-                _params(d.params),
-                _f(ev and ev.disturbance_db),
-                _f(ev and ev.noise_db),
-                _f(ev and ev.ms_db),
-                _f(ev and ev.gain_margin_db, 1),
-                _f(ev and ev.phase_margin_deg, 1),
-                _f(d.meets_spec),
-                *cells,
-            )
-        )
-    return rows
+    return comparison_rows(data.designs, timing=False)
 
 
 def _tradeoff_rows(t: Tradeoff) -> list[tuple[str, ...]]:
@@ -404,10 +341,10 @@ def _tradeoff_rows(t: Tradeoff) -> list[tuple[str, ...]]:
     for i, b in enumerate(t.bounds_db):
         cells = (
             f"{b:g}",
-            *(_f(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})") for c in t.curves),
+            *(fmt(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})") for c in t.curves),
         )
         if lim is not None:
-            cells += (_f(lim.bound_db[i]) + ("" if lim.status[i] == "optimal" else f" ({lim.status[i]})"),)
+            cells += (fmt(lim.bound_db[i]) + ("" if lim.status[i] == "optimal" else f" ({lim.status[i]})"),)
         rows.append(cells)
     return rows
 
@@ -462,7 +399,7 @@ def _summary(data: ReportData) -> list[str]:
     lines = []
     best = rep.best
     lines.append(
-        f"Best feasible design: {best.name} ({_params(best.params)}), max |theta/tau_l| = "
+        f"Best feasible design: {best.name} ({params_text(best.params)}), max |theta/tau_l| = "
         f"{best.evaluation.disturbance_db:.2f} dB over the disturbance band."
         if best
         else "No design meets the spec."
