@@ -33,6 +33,7 @@ import numpy as np
 from .loop import Loop, discrete_blocks
 from .model import check_range
 from .observers import get_family
+from .plants import Plant
 from .poly import pscale
 from .simulate import DIVERGENCE_RAD, tdf2
 
@@ -130,10 +131,11 @@ class BilateralScenario:
         a2 = self.arm**2
         return self.k_operator * a2, self.d_operator * a2, self.k_environment * a2, self.d_environment * a2
 
-    def describe(self) -> str:
+    def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
+        sensing = "quantised" if quantise else "ideal-sensing"
         return (
-            f"quantised bilateral control, operator target {self.target:g} rad, object at {self.contact:g} rad;"
+            f"{sensing} bilateral control, operator target {self.target:g} rad, object at {self.contact:g} rad;"
             f" peak/RMS |theta_m - theta_s| over {self.window:g} s after contact;"
             " chatter = RMS torque noise of the master before contact"
         )
@@ -393,6 +395,10 @@ def linearised_poles(loop: Loop, scenario: BilateralScenario, in_contact: bool) 
     Stable (all |z| < 1) exactly when the simulated loop does not diverge,
     while contact neither begins nor ends.
     """
+    if not isinstance(loop.problem.plant, Plant):
+        raise ValueError(
+            "scenario.bilateral: needs an inertia plant (the kernel reads angle and velocity as its states)"
+        )
     impl = loop.problem.implementation
     ac, bc, cc, dc, ap, bp, cp = _matrices([loop], scenario)
     nc, npl, d = ac.shape[1], ap.shape[1], impl.delay
@@ -444,6 +450,10 @@ def simulate_bilateral(
     for lp in loops:
         if lp.problem != problem or not lp.discrete:
             raise ValueError("simulate_bilateral: all loops must be discrete loops of the same problem")
+    if not isinstance(problem.plant, Plant):
+        raise ValueError(
+            "scenario.bilateral: needs an inertia plant (the kernel reads angle and velocity as its states)"
+        )
     impl = problem.implementation
     ts = impl.ts
     steps = int(round(scenario.duration / ts))

@@ -307,6 +307,8 @@ def _parse_design(text: str, problem):
         name, eq, value = (x.strip() for x in item.partition("="))
         if not eq:
             raise ValueError(f"--design {text!r}: write NAME=VALUE, e.g. g_v=500")
+        if name in params:
+            raise ValueError(f"--design {text!r}: {name} is given twice")
         if name in ("g_v", "g_dis", "g_disv", "k2"):
             params[name] = parse_frequency(value, f"--design {name}")
         else:
@@ -362,7 +364,7 @@ def _simulate(args) -> int:
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
     print(_align(rows))
-    print(f"sim: {kind.describe()}")
+    print(f"sim: {kind.describe(not args.no_quantise)}")
     if args.save_series:
         first = series[0]
         arrays = {"time": first.time, "family": np.array([r["design"]["family"] for r in out])}

@@ -57,6 +57,7 @@ class SolverStats:
     iterations: int
     return_status: str
     grid_points: int
+    scan_feasible: int = -1  # feasible points in the coarse scan of the box
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -208,7 +209,14 @@ def _solve(
     n_grid = grid.size
     status = best.return_status if best else (runs[0].return_status if runs else "no start")
     stats = SolverStats(
-        len(points), sum(r.success for r in runs[: len(points)]), agreeing, rounds, iterations, status, n_grid
+        len(points),
+        sum(r.success for r in runs[: len(points)]),
+        agreeing,
+        rounds,
+        iterations,
+        status,
+        n_grid,
+        nlp.scan_feasible,
     )
     return best, ev, stats, runs
 
@@ -236,13 +244,13 @@ def optimise(
     spec = spec.resolve(problem.implementation)
     plants = robust.members(problem) if robust is not None else ()
     clock = time.perf_counter()
-    best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", plants=plants)
+    best, ev, stats, runs = _solve(problem, fam, spec, fixed, "disturbance", plants=plants)
     name = name or fam.name
     if best is not None and ev is not None and ev.meets_spec:
         return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
 
     # No certified optimum: is the specification achievable at all?
-    low, low_ev, _, _ = _solve(problem, fam, spec, fixed, "noise", plants=plants)
+    low, low_ev, low_stats, low_runs = _solve(problem, fam, spec, fixed, "noise", plants=plants)
     certified_low = low is not None and low_ev is not None and low_ev.meets_all_but("noise")
     achievable = low_ev.noise_db if certified_low else None
     if achievable is not None and achievable <= spec.noise_bound_db:
@@ -262,9 +270,18 @@ def optimise(
             f"no design meets {' and '.join(limits)} even without the noise bound "
             f"(search box {box}{'; fixed ' + held if held else ''})"
         )
-        return Design(
-            name, fam.name, kind, INFEASIBLE if best is None else SOLVER_FAILURE, {}, None, problem, elapsed, stats, msg
-        )
+        # The verdict says what it rests on: IPOPT's proof from every start, or a scan of the box
+        # with no feasible point and no start finding one; otherwise it is a solver failure.
+        statuses = sorted({r.return_status for r in (*runs, *low_runs)})
+        n_runs = len(runs) + len(low_runs)
+        if statuses == ["Infeasible_Problem_Detected"]:
+            msg += f"; IPOPT reported infeasibility from all {n_runs} starts"
+        elif stats.scan_feasible == 0 and low_stats.scan_feasible == 0:
+            msg += f"; no feasible point on the scan of the box and none from {n_runs} starts ({', '.join(statuses)})"
+        else:
+            msg = f"IPOPT found no certified design ({', '.join(statuses)}), though the box may hold one"
+            return Design(name, fam.name, kind, SOLVER_FAILURE, {}, None, problem, elapsed, stats, msg)
+        return Design(name, fam.name, kind, INFEASIBLE, {}, None, problem, elapsed, stats, msg)
     if achievable > spec.noise_bound_db:
         msg = (
             f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.effective_ms():.3g}: "

@@ -323,6 +323,7 @@ class Nlp:
         pts, obj, viol = self.scan()
         per_axis = self._per_axis
         feasible = viol <= 0
+        self.scan_feasible = int(np.count_nonzero(feasible))  # evidence for an infeasibility verdict
         order = np.argsort(np.where(feasible, obj, np.inf)) if feasible.any() else np.argsort(viol)
         cell = np.array(
             [(math.log(self.bounds[p][1]) - math.log(self.bounds[p][0])) / (per_axis - 1) for p in self.free]

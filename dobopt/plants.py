@@ -269,7 +269,7 @@ def plant_from_table(table: dict, source: str = "<dict>"):
     """A plant from a problem file's ``[plant]`` table (``model = "inertia" | "two-inertia"``)."""
     table = dict(table)
     model = table.pop("model", "inertia")
-    cls = PLANT_MODELS.get(model)
+    cls = PLANT_MODELS.get(model) if isinstance(model, str) else None
     if cls is None:
         raise ValueError(f"{source}: plant.model = {model!r} is unknown: one of {', '.join(PLANT_MODELS)}")
     import dataclasses

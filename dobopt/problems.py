@@ -51,8 +51,12 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     if unknown:
         allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
-    if not isinstance(data.get("plant", {}), dict):
-        raise ValueError(f"{source}: plant must be a table [plant]")
+    for name in ("plant", *SECTIONS, "spec", "bounds", "scenario"):
+        if not isinstance(data.get(name, {}), dict):
+            raise ValueError(f"{source}: {name} must be a table [{name}]")
+    for name, table in data.get("scenario", {}).items():
+        if name != "validate" and not isinstance(table, dict):
+            raise ValueError(f"{source}: scenario.{name} must be a table [scenario.{name}]")
     parts = {"plant": plant_from_table(data.get("plant", {}), source)}
     for name, cls in SECTIONS.items():
         table = data.get(name, {})
@@ -93,6 +97,8 @@ def load_problem(path: str | Path | None = None) -> ProblemFile:
     except ValueError as exc:
         msg = str(exc)
         raise ValueError(msg if msg.startswith(str(p)) else f"{p}: {msg}") from None
+    except (TypeError, IndexError, KeyError) as exc:  # a value of the wrong shape deep in a table
+        raise ValueError(f"{p}: a value has the wrong type or length ({exc})") from None
 
 
 def problem_to_dict(problem: Problem) -> dict:

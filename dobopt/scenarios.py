@@ -64,10 +64,11 @@ class PositionScenario:
             if not 0 <= a < b <= self.duration:
                 raise ValueError(f"scenario.position.{w} = [{a}, {b}] must satisfy 0 <= start < end <= duration")
 
-    def describe(self) -> str:
+    def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
+        sensing = "quantised" if quantise else "ideal-sensing"
         return (
-            f"quantised position control, {self.load:g} Nm load for {self.load_start:g} <= t < {self.load_end:g} s;"
+            f"{sensing} position control, {self.load:g} Nm load for {self.load_start:g} <= t < {self.load_end:g} s;"
             f" peak/RMS error of the true angle over {self.error_window[0]:g}-{self.error_window[1]:g} s;"
             f" chatter = RMS torque noise over {self.chatter_window[0]:g}-{self.chatter_window[1]:g} s"
         )
@@ -109,10 +110,11 @@ class SineScenario:
         if not 0 <= self.settle < self.duration:
             raise ValueError("scenario.sine: need 0 <= settle < duration")
 
-    def describe(self) -> str:
+    def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
+        sensing = "quantised" if quantise else "ideal-sensing"
         return (
-            f"sinusoidal load {self.load:g} Nm at {', '.join(f'{f:g}' for f in self.frequencies_hz)} Hz;"
+            f"{sensing}, sinusoidal load {self.load:g} Nm at {', '.join(f'{f:g}' for f in self.frequencies_hz)} Hz;"
             f" peak/RMS error after {self.settle:g} s"
         )
 
@@ -154,10 +156,11 @@ class StepScenario:
         if not 0 <= self.start < self.duration - self.steady:
             raise ValueError("scenario.step: need 0 <= start < duration - steady")
 
-    def describe(self) -> str:
+    def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
+        sensing = "quantised" if quantise else "ideal-sensing"
         return (
-            f"load step {self.load:g} Nm at {self.start:g} s; peak/RMS error after it;"
+            f"{sensing}, load step {self.load:g} Nm at {self.start:g} s; peak/RMS error after it;"
             f" steady-state error over the last {self.steady:g} s"
         )
 
@@ -228,8 +231,13 @@ def parse_scenarios(table: Mapping, source: str = "<dict>") -> ScenarioSet:
             raise ValueError(
                 f"{source}: unknown key scenario.{name}.{', '.join(bad)}; allowed: {', '.join(sorted(names))}"
             )
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
         for k, v in values.items():
-            if isinstance(v, list):
+            if isinstance(defaults[k], tuple):
+                if not isinstance(v, list):
+                    raise ValueError(f"{source}: scenario.{name}.{k} = {v!r} must be a list")
+                if k != "frequencies_hz" and len(v) != len(defaults[k]):
+                    raise ValueError(f"{source}: scenario.{name}.{k} must have {len(defaults[k])} values, got {len(v)}")
                 values[k] = tuple(v)
         parts[name] = cls(**values)
     return ScenarioSet(**parts, validate=validate)

@@ -119,7 +119,8 @@ class Scenario:
     quantise : bool
         Floor-quantise the encoder (False: ideal sensing).
     theta0 : float
-        Initial angle [rad] (the plant starts at rest there).
+        Initial angle [rad]: plant and controller start at rest there (the
+        plant's state is its offset from theta0, for any plant).
     """
 
     loop: Loop
@@ -248,7 +249,7 @@ def _kernel(
         xc_new = np.zeros(nc)
         xp = np.zeros(npl)
         xp_new = np.zeros(npl)
-        xp[0] = theta0[s]
+        th0 = theta0[s]  # the plant starts at rest at th0: its state is the offset from there
         d = delay[s]
         buf = np.zeros(d + 1)
         r0, r1, wr = ref[s, 0], ref[s, 1], ref[s, 2]
@@ -274,7 +275,7 @@ def _kernel(
         q = quantum[s]
         for k in range(steps):
             t = k * ts
-            theta = 0.0
+            theta = th0
             for i in range(npl):
                 theta += cp[s, i] * xp[i]
             cmd = r0 + r1 * math.cos(wr * t)
@@ -285,7 +286,10 @@ def _kernel(
             theta_m = math.floor(theta / q) * q if q > 0.0 else theta
             vel = -r1 * wr * math.sin(wr * t)
             acc = -r1 * wr * wr * math.cos(wr * t)
-            y = dc[s, 0] * theta_m + dc[s, 1] * cmd + dc[s, 2] * vel + dc[s, 3] * acc
+            # The controller runs on angles relative to th0: it reacts to differences and
+            # derivatives only, so it starts at rest too.
+            m_rel, c_rel = theta_m - th0, cmd - th0
+            y = dc[s, 0] * m_rel + dc[s, 1] * c_rel + dc[s, 2] * vel + dc[s, 3] * acc
             for i in range(nc):
                 y += cc[s, i] * xc[i]
             u = y / (1.0 - du)  # the observer's algebraic loop, exact
@@ -294,7 +298,7 @@ def _kernel(
             elif u < -limit[s]:
                 u = -limit[s]
             for i in range(nc):
-                acc_i = bc[s, i, 0] * theta_m + bc[s, i, 1] * cmd + bc[s, i, 2] * vel + bc[s, i, 3] * acc
+                acc_i = bc[s, i, 0] * m_rel + bc[s, i, 1] * c_rel + bc[s, i, 2] * vel + bc[s, i, 3] * acc
                 acc_i += bc[s, i, 4] * u
                 for j in range(nc):
                     acc_i += ac[s, i, j] * xc[j]

@@ -224,6 +224,8 @@ _RATE_PARAMS = ("g_v", "g_dis", "g_disv", "k2")  # in rad/s: units accepted
 
 
 def _parse_bounds(bounds: Mapping) -> dict[str, tuple[float, float]]:
+    if not isinstance(bounds, Mapping):
+        raise ValueError(f"bounds = {bounds!r}: write a table of name = [lower, upper]")
     out = {}
     for name, pair in dict(bounds).items():
         if not isinstance(pair, (list, tuple)) or len(pair) != 2:

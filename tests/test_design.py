@@ -224,3 +224,13 @@ def test_backward_euler_and_delay_designs_are_certified():
         p = dataclasses.replace(Problem(), implementation=impl)
         d = optimise(p, "first-order", Spec(noise_bound_db=-20.0))
         assert d.status == OPTIMAL and evaluate(Loop(p, "first-order", d.params), Spec(noise_bound_db=-20.0)).meets_spec
+
+
+def test_a_solver_failure_is_not_called_infeasible(problem, monkeypatch):
+    """IPOPT stopped after one iteration proves nothing: the status must be solver-failure."""
+    import dobopt.optimize as optimize_module
+
+    monkeypatch.setitem(optimize_module.IPOPT_OPTIONS, "ipopt.max_iter", 1)
+    d = optimise(problem, "first-order", Spec(noise_bound_db=-20.0))
+    assert d.status == "solver-failure" and not d.meets_spec
+    assert "Maximum_Iterations_Exceeded" in d.message

@@ -157,3 +157,26 @@ def test_bad_scenario_input(make, message):
     loop = Loop(Problem(), "first-order", DESIGNS["first-order"])
     with pytest.raises(ValueError, match=message):
         make(loop)
+
+
+@pytest.mark.parametrize("kind", ["inertia", "two-inertia", "lti"])
+def test_start_at_an_offset_is_at_rest(kind):
+    """Plant and controller start at rest at theta0 for any plant: without quantisation the
+    error of a shifted command is exactly the unshifted one."""
+    import control
+
+    from dobopt import TwoInertiaPlant
+
+    plant = {
+        "inertia": None,
+        "two-inertia": TwoInertiaPlant(j_motor=1.36e-5, j_load=1.36e-5, stiffness=30.0),
+        "lti": control.tf([1.0], [2.72e-5, 0, 0]),
+    }[kind]
+    problem = Problem() if plant is None else Problem(plant=plant)
+    loop = Loop(problem, "first-order", {"g_v": 300.0, "g_dis": 300.0})
+    runs = [PositionScenario(offset=off).scenarios(loop, quantise=False)[0][1] for off in (-0.5, 0.0, 3.0)]
+    _, series = simulate(runs, range(3))
+    errors = [series[i].theta - series[i].theta_cmd for i in range(3)]
+    assert series[2].theta[0] == pytest.approx(3.5)
+    assert_allclose(errors[1], errors[0], atol=1e-12)
+    assert_allclose(errors[2], errors[0], atol=1e-12)
