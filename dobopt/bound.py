@@ -44,7 +44,7 @@ import control
 import cvxpy as cp
 import numpy as np
 
-from .certify import DENSE_POINTS, TOLERANCE_DB, Evaluation, evaluate
+from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate
 from .designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE, Design
 from .loop import ControllerLoop
 from .model import Problem
@@ -229,13 +229,8 @@ def _initial_grid(spec: Spec, nyquist: float, n: int) -> _Grid:
 
 
 def _dense_grid(spec: Spec, nyquist: float) -> _Grid:
-    """The frequencies ``dobopt.certify.evaluate`` checks (same construction)."""
-    lo, hi = spec.disturbance_band
-    nlo, nhi = spec.noise_band
-    w_dist = np.geomspace(lo, hi, DENSE_POINTS // 2)
-    w_noise = np.geomspace(nlo, nhi, DENSE_POINTS // 2)
-    w_all = np.unique(np.r_[np.geomspace(lo / 100, nyquist, DENSE_POINTS), w_dist, w_noise])
-    return _Grid(w_dist, w_noise, w_all)
+    """The frequencies ``dobopt.certify.evaluate`` checks (its own construction)."""
+    return _Grid(*dense_grid(spec, nyquist, True))
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from scipy.optimize import minimize_scalar
 from .loop import ControllerLoop, Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+__all__ = ["Evaluation", "evaluate", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
@@ -68,8 +68,22 @@ class Evaluation:
         return d
 
 
-def _dense(lo: float, hi: float, n: int) -> np.ndarray:
-    return np.geomspace(lo, hi, n)
+def dense_grid(
+    spec: Spec, nyquist: float, discrete: bool = True, points: int = DENSE_POINTS
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The frequencies [rad/s] certification checks: ``(disturbance, noise, whole band)``.
+
+    Log-spaced, band edges included; the whole band runs from a hundredth of
+    the disturbance band's lower edge to Nyquist (100x Nyquist in continuous
+    time) and contains the other two. ``spec`` must be resolved.
+    """
+    top = nyquist if discrete else 100 * nyquist
+    d_lo, d_hi = spec.disturbance_band
+    n_lo, n_hi = spec.noise_band
+    w_dist = np.geomspace(d_lo, d_hi, points // 2)
+    w_noise = np.geomspace(n_lo, n_hi if discrete else top, points // 2)
+    w_all = np.unique(np.concatenate([np.geomspace(d_lo / 100, top, points), w_dist, w_noise]))
+    return w_dist, w_noise, w_all
 
 
 def _peak(loop, name: str, omega: np.ndarray) -> tuple[float, float]:
@@ -99,12 +113,7 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
     impl = loop.problem.implementation
     spec = spec.resolve(impl)
-    top = impl.nyquist if loop.discrete else 100 * impl.nyquist
-    d_lo, d_hi = spec.disturbance_band
-    n_lo, n_hi = spec.noise_band
-    w_dist = _dense(d_lo, d_hi, points // 2)
-    w_noise = _dense(n_lo, n_hi if loop.discrete else top, points // 2)
-    w_all = np.unique(np.concatenate([_dense(d_lo / 100, top, points), w_dist, w_noise]))
+    w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)
 
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
     dist_at, dist_db = _peak(loop, "disturbance", w_dist)
