@@ -26,70 +26,68 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+def _add_problem(p) -> None:
+    p.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+
+
+def _add_spec(p, noise_bound: bool = True) -> None:
+    """The spec options every designing command takes (dobopt.spec.spec_from_settings)."""
+    if noise_bound:
+        p.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
+    p.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
+    p.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
+    p.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
+    p.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser = _Parser(prog="dobopt", description="Design disturbance-observer cut-offs under a noise bound.")
     parser.add_argument("--version", action="version", version=f"dobopt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    families = {"action": "append", "help": "only this family (repeatable)"}
+    limit = {"type": int, "help": "also the limit over all LTI controllers, FIR Youla length N (e.g. 8)"}
+
     d = sub.add_parser("design", help="optimise every observer family and compare with the baselines")
-    d.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
-    d.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
-    d.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
-    d.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
-    d.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
-    d.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    _add_problem(d)
+    _add_spec(d)
     d.add_argument("--gain-margin", help="lower limit on the gain margin, e.g. 6dB")
     d.add_argument("--phase-margin", type=float, help="lower limit on the phase margin [deg]")
     d.add_argument("--pole-radius", type=float, help="every closed-loop pole |z| <= this (< 1)")
-    d.add_argument("--family", action="append", help="optimise only this family (repeatable)")
+    d.add_argument("--family", **families)
     d.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
-    d.add_argument("--no-simulation", action="store_true", help="skip the validation in the position scenario")
-    d.add_argument(
-        "--robustness", action="store_true", help="the best design's J/Jn interval (always with a [robust] set)"
-    )
-    d.add_argument(
-        "--bound", type=int, metavar="N", help="also the limit over all LTI controllers (FIR Youla, length N)"
-    )
+    d.add_argument("--no-simulation", action="store_true", help="skip the validation in the problem's scenario")
+    d.add_argument("--robustness", action="store_true", help="the best design's J/Jn interval (always with [robust])")
+    d.add_argument("--bound", metavar="N", **limit)
     d.add_argument("--json", help="also write the full result to this file")
 
     r = sub.add_parser("report", help="write an HTML and Markdown report with figures")
-    r.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
-    r.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
-    r.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
-    r.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
-    r.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
-    r.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    _add_problem(r)
+    _add_spec(r)
     r.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="trade-off sweep LO:HI:STEP (default -40dB:0dB:2dB)")
-    r.add_argument("--family", action="append", help="only this family (repeatable)")
+    r.add_argument("--family", **families)
     r.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
-    r.add_argument("--limit-n", type=int, help="also draw the limit over all LTI controllers, FIR length N (e.g. 8)")
+    r.add_argument("--limit-n", **limit)
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
-    t.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    _add_problem(t)
     t.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="LO:HI:STEP or a list, e.g. -40dB:0dB:2dB")
-    t.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
-    t.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
-    t.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
-    t.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
-    t.add_argument("--family", action="append", help="only this family (repeatable)")
-    t.add_argument("--limit-n", type=int, help="also the limit over all LTI controllers, FIR length N (e.g. 8)")
+    _add_spec(t, noise_bound=False)
+    t.add_argument("--family", **families)
+    t.add_argument("--limit-n", **limit)
     t.add_argument("--json", help="also write the curves to this file")
 
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
-    bo.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
-    bo.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
-    bo.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
-    bo.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
-    bo.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
-    bo.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
+    _add_problem(bo)
+    _add_spec(bo)
     bo.add_argument("--n", default="8,16,32,64", help="FIR lengths of the Youla parameter, e.g. 8,16,32,64")
     bo.add_argument("--json", help="also write the result to this file")
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
-    m.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    _add_problem(m)
     m.add_argument(
         "--design", action="append", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000"
     )
@@ -99,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--save-series", help="write the time series to this .npz file")
 
     x = sub.add_parser("export", help="write a design's discrete filters for firmware (JSON or a C header)")
-    x.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
+    _add_problem(x)
     x.add_argument("--design", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.2,g_dis=1034")
     x.add_argument("--format", choices=("json", "c"), default="json")
     x.add_argument("--precision", choices=("double", "float"), default="double")
