@@ -20,13 +20,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from paper_common import median_time
 
 import dobopt
 from dobopt.certify import DENSE_POINTS, TOLERANCE_DB, evaluate
@@ -46,16 +46,6 @@ CANDIDATES = 1000  # points per block of dense checks
 CLI_ARGS = ["design", "--noise-bound", "-20dB"]
 
 
-def median_time(fn, repeats):
-    """Median wall time [s] of ``repeats`` calls, and the last result."""
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
-
-
 def table(rows):
     widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
@@ -64,12 +54,13 @@ def table(rows):
 
 # --- the 1st-order loop in numpy, one row per (g_v, g_dis) point ---------------
 
+
 def _pmul(a, b):
     """Row-wise product of polynomials (descending coefficients)."""
     a, b = np.atleast_2d(a), np.atleast_2d(b)
     out = np.zeros((max(len(a), len(b)), a.shape[1] + b.shape[1] - 1))
     for i in range(b.shape[1]):
-        out[:, i:i + a.shape[1]] += a * b[:, i:i + 1]
+        out[:, i : i + a.shape[1]] += a * b[:, i : i + 1]
     return out
 
 
@@ -109,16 +100,21 @@ def figures(problem, grid, g_v, g_dis):
         raise ValueError("the numpy brute force models B = 0, Tustin, no delay, DOB on the current u")
     ts, b = impl.ts, problem.plant.kt / problem.nominal.ktn * impl.ts**2 / (2 * j)
     omegas = (grid.disturbance, grid.noise, grid.sensitivity)
-    weights = ((ts**2 / (2 * j)) ** 2 * np.abs(np.exp(1j * omegas[0] * ts) + 1) ** 2,
-               b**2 * np.abs(np.exp(1j * omegas[1] * ts) + 1) ** 2, np.abs(np.exp(1j * omegas[2] * ts) - 1) ** 4)
+    weights = (
+        (ts**2 / (2 * j)) ** 2 * np.abs(np.exp(1j * omegas[0] * ts) + 1) ** 2,
+        b**2 * np.abs(np.exp(1j * omegas[1] * ts) + 1) ** 2,
+        np.abs(np.exp(1j * omegas[2] * ts) - 1) ** 4,
+    )
     block, out = max(1, ELEMENTS // max(map(len, omegas))), []
     for i in range(0, len(g_v), block):
-        nk, dk, char = loop_polys(problem, g_v[i:i + block], g_dis[i:i + block])
+        nk, dk, char = loop_polys(problem, g_v[i : i + block], g_dis[i : i + block])
         comp = np.zeros((len(char), 4, 4))  # companion matrices of the monic polynomial
         comp[:, 0, :] = -char[:, 1:] / char[:, :1]
         comp[:, [1, 2, 3], [0, 1, 2]] = 1.0
-        peaks = (10 * np.log10((wt * _abs2(poly, w, ts) / _abs2(char, w, ts)).max(axis=1))
-                 for w, poly, wt in zip(omegas, (dk, nk, dk), weights, strict=True))
+        peaks = (
+            10 * np.log10((wt * _abs2(poly, w, ts) / _abs2(char, w, ts)).max(axis=1))
+            for w, poly, wt in zip(omegas, (dk, nk, dk), weights, strict=True)
+        )
         out.append((*peaks, np.abs(np.linalg.eigvals(comp)).max(axis=1) < 1.0))
     return tuple(np.concatenate(col) for col in zip(*out, strict=True))
 
@@ -153,7 +149,7 @@ def search(problem, spec, coarse, dense, box, n):
     best, t_coarse = int(np.argmin(obj)), time.perf_counter() - clock
     order, best_dense, checked = np.argsort(obj)[: int(np.isfinite(obj).sum())], (None, None, np.inf), 0
     for k in range(0, len(order), CANDIDATES):
-        idx = order[k:k + CANDIDATES]
+        idx = order[k : k + CANDIDATES]
         if obj[idx[0]] >= best_dense[2]:
             break
         dfig = figures(problem, dense, gv[idx], gd[idx])
@@ -161,8 +157,14 @@ def search(problem, spec, coarse, dense, box, n):
         j, checked = int(np.argmin(dobj)), checked + len(idx)
         if dobj[j] < best_dense[2]:
             best_dense = (gv[idx[j]], gd[idx[j]], dobj[j])
-    return ((gv[best], gd[best], obj[best]), best_dense, len(order), checked, t_coarse,
-            time.perf_counter() - clock - t_coarse)
+    return (
+        (gv[best], gd[best], obj[best]),
+        best_dense,
+        len(order),
+        checked,
+        t_coarse,
+        time.perf_counter() - clock - t_coarse,
+    )
 
 
 def local_box(point, box, n):
@@ -173,6 +175,7 @@ def local_box(point, box, n):
 
 # --- the three measurements -----------------------------------------------------
 
+
 def bench_optimise(problem, spec, bounds, coarse, repeats):
     """Part 1: optimise() per family, and the first-order NLP by phase."""
     rows, designs = [("family", "status", "first call s", "median s", "dist dB (certified)", "NLP iterations")], {}
@@ -181,8 +184,16 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         dobopt.optimise(problem, name, spec)
         first = time.perf_counter() - first
         t, d = designs[name] = median_time(lambda n=name: dobopt.optimise(problem, n, spec), repeats)
-        rows.append((name, d.status, f"{first:.3f}", f"{t:.3f}", f"{d.evaluation.disturbance_db:.4f}"
-                     if d.evaluation else "-", d.stats.iterations if d.stats else "-"))
+        rows.append(
+            (
+                name,
+                d.status,
+                f"{first:.3f}",
+                f"{t:.3f}",
+                f"{d.evaluation.disturbance_db:.4f}" if d.evaluation else "-",
+                d.stats.iterations if d.stats else "-",
+            )
+        )
     print("\n1. dobopt.optimise(problem, family, spec)\n" + table(rows))
     samples = []
     for _ in range(repeats):
@@ -196,12 +207,15 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         samples.append(np.diff(clock))
     phases = np.median(samples, axis=0)
     accepted = [r for r in runs if r.success]
-    print(f"\nfirst-order NLP on default_grid ({len(coarse.disturbance)}/{len(coarse.noise)}/"
-          f"{len(coarse.sensitivity)} points): {len(runs)} starts, {len(accepted)} accepted "
-          f"({', '.join(sorted({r.return_status for r in runs}))}), iterations {[r.iterations for r in runs]}")
+    print(
+        f"\nfirst-order NLP on default_grid ({len(coarse.disturbance)}/{len(coarse.noise)}/"
+        f"{len(coarse.sensitivity)} points): {len(runs)} starts, {len(accepted)} accepted "
+        f"({', '.join(sorted({r.return_status for r in runs}))}), iterations {[r.iterations for r in runs]}"
+    )
     names = ("build (casadi + IPOPT)", "scan (starts())", "solve, all starts", "total")
-    print(table([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)],
-                                                                         strict=True))]))
+    print(
+        table([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
+    )
     return designs, phases, min(accepted, key=lambda r: r.objective) if accepted else None
 
 
@@ -219,19 +233,32 @@ def bench_command(repeats):
     t_cli1, _ = median_time(lambda: run(OPENBLAS_NUM_THREADS="1"), repeats)
     t_import, _ = median_time(lambda: subprocess.run([sys.executable, "-c", "import dobopt"], check=True), repeats)
     t_python, _ = median_time(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), repeats)
-    trace = subprocess.run([sys.executable, "-X", "importtime", "-c", "import dobopt"], capture_output=True,
-                           text=True).stderr.splitlines()[1:]  # "import time: self [us] | cumulative | name"
+    trace = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", "import dobopt"], capture_output=True, text=True
+    ).stderr.splitlines()[1:]  # "import time: self [us] | cumulative | name"
     heavy: dict[str, int] = {}
     for _, cumulative, name in (line.split("|") for line in trace):
         top = name.strip().split(".")[0]
         heavy[top] = max(heavy.get(top, 0), int(cumulative))
-    print(f"\n2. command: {' '.join(cmd)}   (exit codes {'all 0' if set(codes) == {0} else codes}; "
-          f"'python -m dobopt.cli --help' {'works' if module_ok else 'FAILS'})")
-    print(table([("what", "median s"), ("the command", f"{t_cli:.3f}"),
-                 ("the command, OPENBLAS_NUM_THREADS=1 (BLAS threads off)", f"{t_cli1:.3f}"),
-                 ("python -c 'import dobopt'", f"{t_import:.3f}"), ("python -c 'pass'", f"{t_python:.3f}")]))
-    print(f"import dobopt (-X importtime, cumulative, overlapping): {heavy.pop('dobopt', 0) / 1e6:.3f} s; "
-          + ", ".join(f"{k} {v / 1e6:.3f} s" for v, k in sorted(((v, k) for k, v in heavy.items()), reverse=True)[:5]))
+    print(
+        f"\n2. command: {' '.join(cmd)}   (exit codes {'all 0' if set(codes) == {0} else codes}; "
+        f"'python -m dobopt.cli --help' {'works' if module_ok else 'FAILS'})"
+    )
+    print(
+        table(
+            [
+                ("what", "median s"),
+                ("the command", f"{t_cli:.3f}"),
+                ("the command, OPENBLAS_NUM_THREADS=1 (BLAS threads off)", f"{t_cli1:.3f}"),
+                ("python -c 'import dobopt'", f"{t_import:.3f}"),
+                ("python -c 'pass'", f"{t_python:.3f}"),
+            ]
+        )
+    )
+    print(
+        f"import dobopt (-X importtime, cumulative, overlapping): {heavy.pop('dobopt', 0) / 1e6:.3f} s; "
+        + ", ".join(f"{k} {v / 1e6:.3f} s" for v, k in sorted(((v, k) for k, v in heavy.items()), reverse=True)[:5])
+    )
     return t_cli, t_cli1, t_import, codes
 
 
@@ -241,33 +268,60 @@ def bench_brute_force(problem, spec, box, coarse, dense, nlp_best, opt):
     local_best = search(problem, spec, coarse, dense, local_box(grid_best[:2], box, GRID_N), LOCAL_N)[0]
     local_dense = search(problem, spec, coarse, dense, local_box(grid_dense[:2], box, GRID_N), LOCAL_N)[1]
     edges = [f"[{lo:g}, {hi:.1f}]" for lo, hi in box]
-    print(f"\n3. brute force, first-order, {GRID_N}x{GRID_N} log grid, g_v in {edges[0]}, g_dis in {edges[1]} rad/s: "
-          f"{n_ok} points feasible on default_grid; grid {t_grid:.3f} s; dense check of the best {checked} "
-          f"{t_check:.3f} s")
-    points = {"grid 400x400, feasible on default_grid": grid_best[:2],
-              "local 200x200, feasible on default_grid": local_best[:2],
-              "NLP on default_grid (no refinement)": (nlp_best.params["g_v"], nlp_best.params["g_dis"]),
-              "grid 400x400, feasible on dense grid": grid_dense[:2],
-              "local 200x200, feasible on dense grid": local_dense[:2],
-              "optimise() (refined, certified)": (opt.params["g_v"], opt.params["g_dis"])}
-    rows = [("point", "g_v", "g_dis", "default_grid: dist/noise/Ms dB", "ok", "dense: dist/noise/Ms dB", "ok",
-             "certify dist dB", "meets")]
+    print(
+        f"\n3. brute force, first-order, {GRID_N}x{GRID_N} log grid, g_v in {edges[0]}, g_dis in {edges[1]} rad/s: "
+        f"{n_ok} points feasible on default_grid; grid {t_grid:.3f} s; dense check of the best {checked} "
+        f"{t_check:.3f} s"
+    )
+    points = {
+        "grid 400x400, feasible on default_grid": grid_best[:2],
+        "local 200x200, feasible on default_grid": local_best[:2],
+        "NLP on default_grid (no refinement)": (nlp_best.params["g_v"], nlp_best.params["g_dis"]),
+        "grid 400x400, feasible on dense grid": grid_dense[:2],
+        "local 200x200, feasible on dense grid": local_dense[:2],
+        "optimise() (refined, certified)": (opt.params["g_v"], opt.params["g_dis"]),
+    }
+    rows = [
+        (
+            "point",
+            "g_v",
+            "g_dis",
+            "default_grid: dist/noise/Ms dB",
+            "ok",
+            "dense: dist/noise/Ms dB",
+            "ok",
+            "certify dist dB",
+            "meets",
+        )
+    ]
     coarse_obj, certified, mismatch = [], [], 0.0
     for label, (v, g) in points.items():
         cf, df = (figures(problem, grid, np.array([v]), np.array([g])) for grid in (coarse, dense))
         ev = evaluate(Loop(problem, "first-order", {"g_v": v, "g_dis": g}), spec)
         coarse_obj.append(cf[0][0])
         certified.append(ev.disturbance_db)
-        mismatch = max(mismatch, *(abs(a[0] - b) for a, b in zip(df[:3], (ev.disturbance_db, ev.noise_db,
-                                                                          ev.ms_db), strict=True)))
+        mismatch = max(
+            mismatch, *(abs(a[0] - b) for a, b in zip(df[:3], (ev.disturbance_db, ev.noise_db, ev.ms_db), strict=True))
+        )
         cells = [("/".join(f"{x[0]:.4f}" for x in f[:3]), "yes" if feasible(spec, f)[0] else "no") for f in (cf, df)]
-        rows.append((label, f"{v:.2f}", f"{g:.2f}", *cells[0], *cells[1], f"{ev.disturbance_db:.4f}",
-                     "yes" if ev.meets_spec else "no"))
+        rows.append(
+            (
+                label,
+                f"{v:.2f}",
+                f"{g:.2f}",
+                *cells[0],
+                *cells[1],
+                f"{ev.disturbance_db:.4f}",
+                "yes" if ev.meets_spec else "no",
+            )
+        )
     print(table(rows))
-    print(f"default_grid = the NLP's constraint grid before refinement; dense = certify's grid "
-          f"({len(dense.disturbance)}/{len(dense.noise)}/{len(dense.sensitivity)} points); ok = stable and within "
-          f"{spec.noise_bound_db:g} dB noise and {spec.ms_db:.4f} dB Ms (+{TOLERANCE_DB:g} dB) on that grid; "
-          f"numpy dense figures vs dobopt.certify: max difference {mismatch:.1e} dB")
+    print(
+        f"default_grid = the NLP's constraint grid before refinement; dense = certify's grid "
+        f"({len(dense.disturbance)}/{len(dense.noise)}/{len(dense.sensitivity)} points); ok = stable and within "
+        f"{spec.noise_bound_db:g} dB noise and {spec.ms_db:.4f} dB Ms (+{TOLERANCE_DB:g} dB) on that grid; "
+        f"numpy dense figures vs dobopt.certify: max difference {mismatch:.1e} dB"
+    )
     return coarse_obj, certified, t_grid, t_check
 
 
@@ -279,8 +333,10 @@ def main() -> int:
     spec = Spec(noise_bound_db=-20).resolve(problem.implementation)
     bounds = get_family("first-order").default_bounds(problem.implementation, problem.nominal.jn)
     coarse = default_grid(spec, problem.implementation.nyquist)
-    print(f"dobopt {dobopt.__version__}, python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average "
-          f"{os.getloadavg()[0]:.2f}; {repeats} repeats, medians of wall time")
+    print(
+        f"dobopt {dobopt.__version__}, python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average "
+        f"{os.getloadavg()[0]:.2f}; {repeats} repeats, medians of wall time"
+    )
 
     designs, (build, scan, solve), nlp_best = bench_optimise(problem, spec, bounds, coarse, repeats)
     t_opt, opt = designs["first-order"]
@@ -289,26 +345,48 @@ def main() -> int:
         print(f"\nno brute-force comparison: NLP accepted {nlp_best is not None}, optimise() status {opt.status}")
         return 1
     box = (bounds["g_v"], bounds["g_dis"])
-    obj, cert, t_grid, t_check = bench_brute_force(problem, spec, box, coarse,
-                                                   dense_grid(spec, problem.implementation.nyquist), nlp_best, opt)
+    obj, cert, t_grid, t_check = bench_brute_force(
+        problem, spec, box, coarse, dense_grid(spec, problem.implementation.nyquist), nlp_best, opt
+    )
     nlp_total = build + scan + solve
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
     for text, met, detail in [
-        (f"first-order NLP solve, all starts < {TARGET_SOLVE_S * 1e3:g} ms", solve < TARGET_SOLVE_S,
-         f"{solve * 1e3:.1f} ms; build {build * 1e3:.1f} ms, scan {scan * 1e3:.1f} ms"),
-        (f"dobopt design wall time < {TARGET_CLI_S:g} s", t_cli < TARGET_CLI_S and set(codes) == {0},
-         f"{t_cli:.2f} s; {t_cli1:.2f} s with OPENBLAS_NUM_THREADS=1; import dobopt {t_import:.2f} s"),
-        ("NLP optimum no worse than the 400x400 grid's (default_grid)", obj[2] <= obj[0],
-         f"{obj[2]:.4f} vs {obj[0]:.4f} dB"),
-        ("optimise() optimum no worse than the 400x400 grid's (dense, certified)", cert[5] <= cert[3],
-         f"{cert[5]:.4f} vs {cert[3]:.4f} dB"),
-        (f"NLP within {TARGET_GAP_DB:g} dB of the local 200x200 optimum (default_grid)",
-         abs(obj[2] - obj[1]) <= TARGET_GAP_DB, f"{obj[2] - obj[1]:+.4f} dB"),
-        (f"optimise() within {TARGET_GAP_DB:g} dB of the local 200x200 optimum (dense, certified)",
-         abs(cert[5] - cert[4]) <= TARGET_GAP_DB, f"{cert[5] - cert[4]:+.4f} dB"),
-        (f"optimise() >= {TARGET_SPEEDUP:g}x faster than the 400x400 grid", t_grid / t_opt >= TARGET_SPEEDUP,
-         f"{t_grid / t_opt:.1f}x: grid {t_grid:.3f} s (+ dense check {t_check:.3f} s) vs optimise() {t_opt:.3f} s;"
-         f" NLP alone {nlp_total:.3f} s, {t_grid / nlp_total:.1f}x"),
+        (
+            f"first-order NLP solve, all starts < {TARGET_SOLVE_S * 1e3:g} ms",
+            solve < TARGET_SOLVE_S,
+            f"{solve * 1e3:.1f} ms; build {build * 1e3:.1f} ms, scan {scan * 1e3:.1f} ms",
+        ),
+        (
+            f"dobopt design wall time < {TARGET_CLI_S:g} s",
+            t_cli < TARGET_CLI_S and set(codes) == {0},
+            f"{t_cli:.2f} s; {t_cli1:.2f} s with OPENBLAS_NUM_THREADS=1; import dobopt {t_import:.2f} s",
+        ),
+        (
+            "NLP optimum no worse than the 400x400 grid's (default_grid)",
+            obj[2] <= obj[0],
+            f"{obj[2]:.4f} vs {obj[0]:.4f} dB",
+        ),
+        (
+            "optimise() optimum no worse than the 400x400 grid's (dense, certified)",
+            cert[5] <= cert[3],
+            f"{cert[5]:.4f} vs {cert[3]:.4f} dB",
+        ),
+        (
+            f"NLP within {TARGET_GAP_DB:g} dB of the local 200x200 optimum (default_grid)",
+            abs(obj[2] - obj[1]) <= TARGET_GAP_DB,
+            f"{obj[2] - obj[1]:+.4f} dB",
+        ),
+        (
+            f"optimise() within {TARGET_GAP_DB:g} dB of the local 200x200 optimum (dense, certified)",
+            abs(cert[5] - cert[4]) <= TARGET_GAP_DB,
+            f"{cert[5] - cert[4]:+.4f} dB",
+        ),
+        (
+            f"optimise() >= {TARGET_SPEEDUP:g}x faster than the 400x400 grid",
+            t_grid / t_opt >= TARGET_SPEEDUP,
+            f"{t_grid / t_opt:.1f}x: grid {t_grid:.3f} s (+ dense check {t_check:.3f} s) vs optimise() {t_opt:.3f} s;"
+            f" NLP alone {nlp_total:.3f} s, {t_grid / nlp_total:.1f}x",
+        ),
     ]:
         print(f"target {text}: {'met' if met else 'missed'} ({detail})")
     return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -34,6 +35,16 @@ class Claim:
     measured: str
     criterion: str
     verdict: str
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
+    """Median wall time [s] of ``repeats`` calls, and the last result."""
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
 
 
 def claim(text: str, measured: str, ok: bool | None, criterion: str) -> Claim:

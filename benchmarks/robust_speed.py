@@ -11,21 +11,13 @@ design. Times are medians on a shared machine; nothing is asserted.
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 
+from paper_common import median_time
+
 from dobopt import Problem, Spec, optimise
 from dobopt.robust import RobustSet, j_ratio_interval
-
-
-def _median(fn, repeats):
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
 
 
 def main(quick: bool = False) -> None:
@@ -40,7 +32,7 @@ def main(quick: bool = False) -> None:
     ratio = {}
     for family in ("first-order", "conventional"):
         for label, r in (("nominal", None), ("robust", robust)):
-            t, d = _median(lambda family=family, r=r: optimise(problem, family, spec, robust=r), repeats)
+            t, d = median_time(lambda family=family, r=r: optimise(problem, family, spec, robust=r), repeats)
             t_int = time.perf_counter()
             lo, hi = j_ratio_interval(d.loop(), spec)
             t_int = time.perf_counter() - t_int

@@ -44,7 +44,7 @@ import control
 import cvxpy as cp
 import numpy as np
 
-from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate
+from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
 from .designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE, Design
 from .loop import ControllerLoop
 from .model import Problem
@@ -148,6 +148,7 @@ class Bound:
     def to_dict(self) -> dict:
         ev = self.evaluation
         return {
+            **evaluation_dict(ev),  # the certified figures; the bound's own keys below take precedence
             "status": self.status,
             "basis": self.basis,
             "n": self.n,
@@ -156,13 +157,6 @@ class Bound:
             "floor_db": self.floor_db,
             "meets_spec": self.meets_spec,
             "order": self.order,
-            "noise_db": ev.noise_db if ev else None,
-            "ms_db": ev.ms_db if ev else None,
-            "gain_margin_db": ev.gain_margin_db if ev else None,
-            "phase_margin_deg": ev.phase_margin_deg if ev else None,
-            "pole_radius": ev.pole_radius if ev else None,
-            "stable": ev.stable if ev else None,
-            "violations": list(ev.violations) if ev else [],
             "solve_time_s": self.solve_time_s,
             "solver": {
                 "name": self.solver,

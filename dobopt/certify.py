@@ -10,7 +10,7 @@ refined by root finding.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -18,7 +18,7 @@ from scipy.optimize import minimize_scalar
 from .loop import ControllerLoop, Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+__all__ = ["Evaluation", "evaluate", "evaluation_dict", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
@@ -66,6 +66,14 @@ class Evaluation:
         d["violations"] = list(self.violations)
         d["meets_spec"] = self.meets_spec
         return d
+
+
+def evaluation_dict(ev: Evaluation | None) -> dict:
+    """``ev.to_dict()``, or the same keys with no values when there is no evaluation."""
+    if ev is not None:
+        return ev.to_dict()
+    keys = [f.name for f in fields(Evaluation) if f.name != "violated"]
+    return {**dict.fromkeys(keys), "violations": [], "meets_spec": False}
 
 
 def dense_grid(

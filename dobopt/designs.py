@@ -16,7 +16,7 @@ from typing import Any
 
 import control
 
-from .certify import Evaluation, evaluate
+from .certify import Evaluation, evaluate, evaluation_dict
 from .loop import Loop
 from .model import Plant, Problem
 from .observers import FAMILIES, Family, baselines, get_family
@@ -111,16 +111,8 @@ class Design:
             "kind": self.kind,
             "status": self.status,
             "params": dict(self.params),
-            "disturbance_db": ev.disturbance_db if ev else None,
-            "noise_db": ev.noise_db if ev else None,
-            "ms_db": ev.ms_db if ev else None,
-            "gain_margin_db": ev.gain_margin_db if ev else None,
-            "gain_margin_low_db": ev.gain_margin_low_db if ev else None,
-            "phase_margin_deg": ev.phase_margin_deg if ev else None,
-            "pole_radius": ev.pole_radius if ev else None,
-            "stable": ev.stable if ev else None,
+            **evaluation_dict(ev),
             "meets_spec": self.meets_spec,
-            "violations": list(ev.violations) if ev else [],
             "solve_time_s": self.solve_time_s,
             "message": self.message,
         }
