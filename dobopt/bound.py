@@ -45,10 +45,11 @@ import cvxpy as cp
 import numpy as np
 
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
-from .designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE, Design
 from .loop import ControllerLoop
 from .model import Problem
 from .optimize import BACKOFF_DB, default_grid
+from .result import Design
+from .solve import Status
 from .spec import Spec
 from .youla import AffineMap as AffineMap
 from .youla import NominalController as NominalController
@@ -179,7 +180,7 @@ def gap_to_bound_db(design: Design, bound: Bound) -> float | None:
     design is worse. None unless the design meets the spec and the bound is
     ``optimal``.
     """
-    if not design.meets_spec or bound.status != OPTIMAL or bound.bound_db is None:
+    if not design.meets_spec or bound.status != Status.OPTIMAL or bound.bound_db is None:
         return None
     return design.evaluation.disturbance_db - bound.bound_db
 
@@ -413,11 +414,11 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
         if sol.status == cp.INFEASIBLE:
             where = f" after {rounds} grid refinements" if rounds else ""
             return result(
-                INFEASIBLE,
+                Status.INFEASIBLE,
                 f"no controller K(Q) with Q FIR of length {n} around {nom.label} meets the spec on the grid{where} "
                 "(a longer Q or another nominal may; the limit over all LTI controllers is not decided)",
             )
-        return result(SOLVER_FAILURE, f"{sol.solver} ended with status {sol.status!r}")
+        return result(Status.SOLVER_FAILURE, f"{sol.solver} ended with status {sol.status!r}")
     objective_db = 20 * math.log10(objective)
     ev = evaluate(loop, spec)
     if sol.status != cp.OPTIMAL:
@@ -425,14 +426,14 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
             f"{sol.solver} ended with status {sol.status!r}: the recovered controller certifies at "
             f"{ev.disturbance_db:.4f} dB ({'meets' if ev.meets_spec else 'fails'} the spec), not a verified optimum"
         )
-        return result(SOLVER_FAILURE, msg, ev, objective_db)
+        return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
     if not ev.meets_spec:
         msg = f"certification rejected the optimum after {rounds} refinements ({'; '.join(ev.violations)})"
-        return result(SOLVER_FAILURE, msg, ev, objective_db)
+        return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
     if ev.disturbance_db > objective_db + AGREE_DB + TOLERANCE_DB:
         msg = f"certified {ev.disturbance_db:.4f} dB, grid optimum {objective_db:.4f} dB (grid refinement capped)"
-        return result(OPTIMAL, msg, ev, objective_db)
-    return result(OPTIMAL, "", ev, objective_db)
+        return result(Status.OPTIMAL, msg, ev, objective_db)
+    return result(Status.OPTIMAL, "", ev, objective_db)
 
 
 def bound_sweep(

@@ -9,6 +9,7 @@ refined by root finding.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, fields
 
@@ -18,7 +19,7 @@ from scipy.optimize import minimize_scalar
 from .loop import ControllerLoop, Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "evaluation_dict", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+__all__ = ["Evaluation", "evaluate", "judge", "evaluation_dict", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
@@ -137,30 +138,30 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     m = loop.margins(w_all)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 
+    ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, ())
+    return judge(ev, spec, loop.discrete)
+
+
+def judge(ev: Evaluation, spec: Spec, discrete: bool = True) -> Evaluation:
+    """``ev`` with its violations judged against ``spec`` (figures unchanged).
+
+    The figures do not depend on the noise bound or the limits, only on the
+    bands and the noise channel: a design certified under one noise bound is
+    judged under another without evaluating it again.
+    """
     v = []
-    if not stable:
-        v.append(("stability", f"unstable: pole {'radius' if loop.discrete else 'real part'} {radius:.6g}"))
-    if spec.pole_radius is not None and loop.discrete and radius > spec.pole_radius:
+    radius = ev.pole_radius
+    if not ev.stable:
+        v.append(("stability", f"unstable: pole {'radius' if discrete else 'real part'} {radius:.6g}"))
+    if spec.pole_radius is not None and discrete and radius > spec.pole_radius:
         v.append(("pole_radius", f"pole radius {radius:.6g} > {spec.pole_radius:g}"))
-    if noise_db > spec.noise_bound_db + TOLERANCE_DB:
-        v.append(("noise", f"noise {noise_db:.3f} dB > {spec.noise_bound_db:g} dB at {noise_at:.4g} rad/s"))
-    if ms_db > spec.ms_db + TOLERANCE_DB:
-        v.append(("ms", f"Ms {ms_db:.3f} dB > {spec.ms_db:.3f} dB at {ms_at:.4g} rad/s"))
+    if ev.noise_db > spec.noise_bound_db + TOLERANCE_DB:
+        v.append(("noise", f"noise {ev.noise_db:.3f} dB > {spec.noise_bound_db:g} dB at {ev.noise_at:.4g} rad/s"))
+    if ev.ms_db > spec.ms_db + TOLERANCE_DB:
+        v.append(("ms", f"Ms {ev.ms_db:.3f} dB > {spec.ms_db:.3f} dB at {ev.ms_at:.4g} rad/s"))
+    gm, pm = ev.gain_margin_db, ev.phase_margin_deg
     if spec.gain_margin_db is not None and gm < spec.gain_margin_db - TOLERANCE_DB:
         v.append(("gain_margin", f"gain margin {gm:.3f} dB < {spec.gain_margin_db:g} dB"))
     if spec.phase_margin_deg is not None and abs(pm) < spec.phase_margin_deg - 1e-6:
         v.append(("phase_margin", f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg"))
-    return Evaluation(
-        dist_db,
-        dist_at,
-        noise_db,
-        noise_at,
-        ms_db,
-        ms_at,
-        gm,
-        gm_low,
-        pm,
-        stable,
-        radius,
-        tuple(v),
-    )
+    return dataclasses.replace(ev, violated=tuple(v))

@@ -191,17 +191,8 @@ def _summary(report) -> str:
         if best
         else "no design meets the spec"
     )
-    fo = report.get("first-order")
-    adv = report.advantage_db()
-    if fo is not None and fo.meets_spec:
-        ratio = fo.params["g_dis"] / fo.params["g_v"]
-        relation = "g_dis > g_v" if ratio > 1 else "g_dis <= g_v"
-        conv = report.best_conventional()
-        text = f"first-order optimum: g_dis/g_v = {ratio:.2f} ({relation})"
-        if adv is not None:
-            verdict = "better" if adv >= 0 else "worse"
-            text += f"; {abs(adv):.2f} dB {verdict} than the best conventional design ({conv.name})"
-        lines.append(text)
+    if verdict := report.first_order_verdict():
+        lines.append(verdict)
     lines.append(
         "figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
     )
@@ -394,7 +385,7 @@ def _export(args) -> int:
 
 def _bound_cmd(args) -> int:
     from .bound import bound_sweep, gap_to_bound_db
-    from .designs import optimise
+    from .designs import design
     from .problems import load_problem
 
     pf = load_problem(args.problem)
@@ -406,7 +397,8 @@ def _bound_cmd(args) -> int:
         raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
     if any(not 1 <= n <= 256 for n in ns):
         raise ValueError(f"--n {args.n!r}: each length must lie in 1..256")
-    families = [optimise(pf.problem, f, spec) for f in ("first-order", "conventional", "second-order")]
+    names = ("first-order", "conventional", "second-order")
+    families = list(design(pf.problem, spec, names, include_baselines=False).designs)
     conv = families[1] if families[1].meets_spec else None
     bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
     print(_header(pf, spec))

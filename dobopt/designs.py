@@ -14,203 +14,20 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import control
-
-from .certify import Evaluation, evaluate, evaluation_dict
-from .loop import Loop
 from .model import Plant, Problem
-from .observers import FAMILIES, Family, baselines, get_family
-from .optimize import Nlp, RawSolution, default_grid
-from .robust import RobustSet, j_ratio_interval, worst_case
+from .observers import FAMILIES, Family, baselines, contained_families, get_family, nesting_order
+from .result import Design
+from .robust import RobustSet, j_ratio_interval
+from .solve import Search, Solution, SolverSettings, Status, evaluate_worst, share_nested
 from .spec import Spec
 
 __all__ = [
-    "OPTIMAL",
-    "INFEASIBLE",
-    "SOLVER_FAILURE",
-    "FIXED",
-    "SolverStats",
     "Design",
     "DesignReport",
     "optimise",
     "design",
     "validate",
 ]
-
-OPTIMAL = "optimal"
-INFEASIBLE = "infeasible"
-SOLVER_FAILURE = "solver-failure"
-FIXED = "fixed"
-
-MAX_ROUNDS = 6  # grid refinements after the first solve
-AGREE_DB = 0.01  # starts whose optimum lies within this of the best agree
-
-
-@dataclass(frozen=True)
-class SolverStats:
-    """How the optimum was found."""
-
-    starts: int
-    accepted: int
-    agreeing: int
-    rounds: int
-    iterations: int
-    return_status: str
-    grid_points: int
-    scan_feasible: int = -1  # feasible points in the coarse scan of the box
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-@dataclass(frozen=True)
-class Design:
-    """One design: parameters, certified figures, status.
-
-    ``evaluation`` holds the certified figures (None when there is no design
-    to evaluate); ``achievable_noise_db`` is set for an infeasible family: the
-    tightest noise bound it reaches under the margin and stability limits.
-    """
-
-    name: str
-    family: str
-    kind: str
-    status: str
-    params: dict[str, float]
-    evaluation: Evaluation | None
-    problem: Problem = field(repr=False)
-    solve_time_s: float = 0.0
-    stats: SolverStats | None = None
-    message: str = ""
-    achievable_noise_db: float | None = None
-    simulation: Any = None  # SimResult or BilateralResult
-
-    @property
-    def meets_spec(self) -> bool:
-        return self.evaluation is not None and self.evaluation.meets_spec
-
-    def loop(self, discrete: bool = True) -> Loop:
-        """The closed loop of this design."""
-        if not self.params:
-            raise ValueError(f"design {self.name!r} has no parameters ({self.status})")
-        return Loop(self.problem, self.family, self.params, discrete)
-
-    def controller(self) -> control.TransferFunction:
-        """Discrete controller K(z) as a python-control system (``u = -K*theta_m``)."""
-        return self.loop().controller()
-
-    def closed_loop(self) -> control.StateSpace:
-        """Discrete closed loop ``[tau_l, eps] -> [theta, u]`` as a python-control system."""
-        return self.loop().closed_loop()
-
-    def to_dict(self) -> dict:
-        ev = self.evaluation
-        out: dict[str, Any] = {
-            "name": self.name,
-            "family": self.family,
-            "kind": self.kind,
-            "status": self.status,
-            "params": dict(self.params),
-            **evaluation_dict(ev),
-            "meets_spec": self.meets_spec,
-            "solve_time_s": self.solve_time_s,
-            "message": self.message,
-        }
-        sim = self.simulation
-        out.update(
-            {
-                "sim_peak_error_rad": sim.peak_error_rad if sim else None,
-                "sim_rms_error_rad": sim.rms_error_rad if sim else None,
-                "sim_chatter_nm": sim.chatter_nm if sim else None,
-                "sim_diverged": sim.diverged if sim else None,
-                "sim_diverged_at_s": sim.diverged_at_s if sim else None,
-            }
-        )
-        if self.achievable_noise_db is not None:
-            out["achievable_noise_db"] = self.achievable_noise_db
-        if self.stats is not None:
-            out["solver"] = self.stats.to_dict()
-        return out
-
-
-def _bounds(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str, float]) -> dict:
-    box = family.default_bounds(problem.implementation, problem.nominal.jn)
-    box.update({k: v for k, v in spec.bounds.items() if k in family.params})
-    family.check_bounds(box, problem.implementation)
-    return {k: v for k, v in box.items() if k not in fixed}
-
-
-def _stable(problems: tuple[Problem, ...], family: Family, params: Mapping[str, float]) -> bool:
-    return all(Loop(p, family, params).is_stable() for p in problems)
-
-
-def _evaluate(problems: tuple[Problem, ...], family: Family, params: Mapping[str, float], spec: Spec) -> Evaluation:
-    """Certified figures, the worst over the plants of a robust set."""
-    return worst_case([evaluate(Loop(p, family, params), spec) for p in problems])
-
-
-def _certified_best(
-    problems: tuple[Problem, ...], family: Family, runs: list[RawSolution]
-) -> tuple[RawSolution | None, int]:
-    """Best accepted run whose loop is stable (at every plant), and how many runs agree with it."""
-    ok = [r for r in runs if r.success and _stable(problems, family, r.params)]
-    if not ok:
-        return None, 0
-    best = min(ok, key=lambda r: r.objective)
-    return best, sum(abs(r.objective - best.objective) <= AGREE_DB for r in ok)
-
-
-def _solve(
-    problem: Problem,
-    family: Family,
-    spec: Spec,
-    fixed: Mapping[str, float],
-    objective: str,
-    warm: Mapping[str, float] | None = None,
-    plants: tuple = (),
-) -> tuple[RawSolution | None, Evaluation | None, SolverStats, list[RawSolution]]:
-    """Multi-start solve, then certify-and-refine until the dense grid agrees."""
-    bounds = _bounds(family, problem, spec, fixed)
-    grid = default_grid(spec, problem.implementation.nyquist)
-    nlp = Nlp(problem, family, spec, grid, bounds, fixed, objective, plants)
-    problems = nlp.problems
-    points = nlp.starts()
-    if warm is not None:
-        points = [{p: warm[p] for p in nlp.free}] + points
-    runs = [nlp.solve(p) for p in points]
-    best, agreeing = _certified_best(problems, family, runs)
-    iterations = sum(r.iterations for r in runs)
-    rounds, ev = 0, None
-    while best is not None:
-        ev = _evaluate(problems, family, best.params, spec)
-        gap = ev.disturbance_db - best.objective if objective == "disturbance" else ev.noise_db - best.objective
-        done = ev.meets_spec if objective == "disturbance" else ev.meets_all_but("noise")
-        if done and gap <= AGREE_DB / 10:
-            break
-        if rounds == MAX_ROUNDS:
-            break
-        rounds += 1
-        grid = grid.refined(disturbance=ev.disturbance_at, noise=ev.noise_at, sensitivity=ev.ms_at)
-        nlp.set_grid(grid)
-        run = nlp.solve(best.params)
-        iterations += run.iterations
-        runs.append(run)
-        if not (run.success and _stable(problems, family, run.params)):
-            break
-        best = run
-    n_grid = grid.size
-    status = best.return_status if best else (runs[0].return_status if runs else "no start")
-    stats = SolverStats(
-        len(points),
-        sum(r.success for r in runs[: len(points)]),
-        agreeing,
-        rounds,
-        iterations,
-        status,
-        n_grid,
-        nlp.scan_feasible,
-    )
-    return best, ev, stats, runs
 
 
 def optimise(
@@ -221,104 +38,66 @@ def optimise(
     name: str | None = None,
     kind: str = "optimal",
     robust: RobustSet | None = None,
+    known: Iterable[tuple[str, Mapping[str, float]]] = (),
+    settings: SolverSettings | None = None,
 ) -> Design:
-    """Optimal, certified design of one family (some parameters may be fixed).
+    """Certified global optimum of one family (some parameters may be fixed).
 
-    Status ``optimal`` only if IPOPT accepted the solution and the dense-grid
-    certification confirms every constraint; ``infeasible`` if the tightest
-    achievable noise bound (itself certified) is above the requested one;
-    ``solver-failure`` otherwise, with the reason in ``message``. With a
-    ``robust`` set every constraint must hold at every plant of it, the worst
-    disturbance figure is minimised, and the figures are the worst case.
+    The search (``dobopt.solve.Search``) scans the whole box, solves locally
+    from every basin and from every ``known`` design, and certifies the
+    result. Status ``optimal``: the best certified local optimum;
+    ``feasible``: a certified design the local solver could not improve to an
+    optimum; ``infeasible``: no design within the limits (the message says
+    what is achievable); ``solver-failure``: none certified though the box may
+    hold one, with the reason in ``message``. With a ``robust`` set every
+    constraint must hold at every plant of it, the worst disturbance figure
+    is minimised, and the figures are the worst case.
     """
     fam = get_family(family) if isinstance(family, str) else family
-    fixed = dict(fixed or {})
-    spec = spec.resolve(problem.implementation)
     plants = robust.members(problem) if robust is not None else ()
-    clock = time.perf_counter()
-    best, ev, stats, runs = _solve(problem, fam, spec, fixed, "disturbance", plants=plants)
-    name = name or fam.name
-    if best is not None and ev is not None and ev.meets_spec:
-        return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
+    sol = Search(problem, fam, spec, fixed, plants, settings).solve(known=known)
+    return _from_solution(sol, name or fam.name, fam.name, kind, problem)
 
-    # No certified optimum: is the specification achievable at all?
-    low, low_ev, low_stats, low_runs = _solve(problem, fam, spec, fixed, "noise", plants=plants)
-    certified_low = low is not None and low_ev is not None and low_ev.meets_all_but("noise")
-    achievable = low_ev.noise_db if certified_low else None
-    if achievable is not None and achievable <= spec.noise_bound_db:
-        # Feasible after all: start the design from the least-noisy design.
-        best, ev, stats, _ = _solve(problem, fam, spec, fixed, "disturbance", warm=low.params, plants=plants)
-        if best is not None and ev is not None and ev.meets_spec:
-            return Design(name, fam.name, kind, OPTIMAL, best.params, ev, problem, time.perf_counter() - clock, stats)
-    elapsed = time.perf_counter() - clock
-    channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
-    if achievable is None:
-        limits = [f"|S| <= {spec.effective_ms():.3g}", "stability"]
-        if spec.pole_radius is not None:
-            limits.append(f"pole radius <= {spec.pole_radius:g}")
-        box = ", ".join(f"{p} in [{lo:.4g}, {hi:.4g}]" for p, (lo, hi) in _bounds(fam, problem, spec, fixed).items())
-        held = ", ".join(f"{p}={v:.4g}" for p, v in fixed.items())
-        msg = (
-            f"no design meets {' and '.join(limits)} even without the noise bound "
-            f"(search box {box}{'; fixed ' + held if held else ''})"
-        )
-        # The verdict says what it rests on: IPOPT's proof from every start, or a scan of the box
-        # with no feasible point and no start finding one; otherwise it is a solver failure.
-        statuses = sorted({r.return_status for r in (*runs, *low_runs)})
-        n_runs = len(runs) + len(low_runs)
-        if statuses == ["Infeasible_Problem_Detected"]:
-            msg += f"; IPOPT reported infeasibility from all {n_runs} starts"
-        elif stats.scan_feasible == 0 and low_stats.scan_feasible == 0:
-            msg += f"; no feasible point on the scan of the box and none from {n_runs} starts ({', '.join(statuses)})"
-        else:
-            msg = f"IPOPT found no certified design ({', '.join(statuses)}), though the box may hold one"
-            return Design(name, fam.name, kind, SOLVER_FAILURE, {}, None, problem, elapsed, stats, msg)
-        return Design(name, fam.name, kind, INFEASIBLE, {}, None, problem, elapsed, stats, msg)
-    if achievable > spec.noise_bound_db:
-        msg = (
-            f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.effective_ms():.3g}: "
-            f"the tightest {channel} bound this family achieves is {achievable:.2f} dB"
-            f" (at {_params_text(low.params)})"
-        )
-        return Design(
-            name,
-            fam.name,
-            kind,
-            INFEASIBLE,
-            low.params,
-            low_ev,
-            problem,
-            elapsed,
-            stats,
-            msg,
-            achievable_noise_db=achievable,
-        )
-    reason = "; ".join(ev.violations) if ev is not None else stats.return_status
-    msg = f"certification rejected the optimum ({reason})"
+
+def _from_solution(sol: Solution, name: str, family: str, kind: str, problem: Problem) -> Design:
     return Design(
         name,
-        fam.name,
+        family,
         kind,
-        SOLVER_FAILURE,
-        best.params if best else {},
-        ev,
+        sol.status,
+        dict(sol.params),
+        sol.evaluation,
         problem,
-        elapsed,
-        stats,
-        msg,
-        achievable_noise_db=achievable,
+        sol.solve_time_s,
+        sol.stats,
+        sol.message,
+        sol.achievable_noise_db,
     )
 
 
-def _params_text(params: Mapping[str, float]) -> str:
-    return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
+def _nested(
+    problem: Problem, spec: Spec, names: list[str], robust: RobustSet | None, settings: SolverSettings | None
+) -> list[Design]:
+    """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
+
+    A contained family (``conventional`` in ``first-order``) is solved first
+    and its optimum is a known design of the family containing it.
+    """
+    plants = robust.members(problem) if robust is not None else ()
+    found: dict[str, Solution] = {}
+    for name in nesting_order(names):
+        inner = [m for m in contained_families(get_family(name), names) if m in found]
+        known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
+        found[name] = Search(problem, name, spec, None, plants, settings).solve(known=known)
+    found = share_nested(found, (settings or SolverSettings()).agree_db)
+    return [_from_solution(found[n], n, n, "optimal", problem) for n in names]
 
 
 def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec, plants: tuple = ()) -> Design:
     clock = time.perf_counter()
     problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
-    ev = _evaluate(problems, get_family(family), params, spec)
-    return Design(name, family, "baseline", FIXED, dict(params), ev, problem, time.perf_counter() - clock)
+    ev = evaluate_worst(problems, get_family(family), params, spec)
+    return Design(name, family, "baseline", Status.FIXED, dict(params), ev, problem, time.perf_counter() - clock)
 
 
 @dataclass(frozen=True)
@@ -352,6 +131,25 @@ class DesignReport:
         if fo is None or conv is None or not fo.meets_spec:
             return None
         return conv.evaluation.disturbance_db - fo.evaluation.disturbance_db
+
+    def first_order_verdict(self) -> str | None:
+        """What the first-order optimum says about g_dis above g_v, in one sentence (None: no such optimum).
+
+        The advantage over the best conventional design is stated only when
+        the first-order optimum has ``g_dis > g_v``; otherwise it is a
+        conventional design, and the two optima coincide.
+        """
+        fo = self.get("first-order")
+        if fo is None or not fo.meets_spec:
+            return None
+        ratio = fo.params["g_dis"] / fo.params["g_v"]
+        text = f"first-order optimum: g_dis/g_v = {ratio:.2f}"
+        if ratio <= 1:
+            return text + " (g_dis <= g_v): it is a conventional design, so the two optima coincide"
+        conv, adv = self.best_conventional(), self.advantage_db()
+        if adv is None:
+            return text + " (g_dis > g_v); no conventional design meets the spec"
+        return text + f" (g_dis > g_v); {adv:.2f} dB better than the best conventional design ({conv.name})"
 
     def to_dict(self) -> dict:
         from .problems import problem_to_dict
@@ -400,6 +198,7 @@ def design(
     plant=None,
     robust: RobustSet | None = None,
     robustness: bool | None = None,
+    settings: SolverSettings | None = None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -424,6 +223,8 @@ def design(
     robustness : bool, optional
         Compute the best design's J/Jn robustness interval (inertia plants);
         default: when ``robust`` is given.
+    settings : SolverSettings, optional
+        The search's settings (``dobopt.solve.SolverSettings``).
     """
     problem = problem or Problem()
     if plant is not None:
@@ -435,15 +236,17 @@ def design(
     for p in spec.bounds:
         if not any(p in FAMILIES[n].params for n in names):
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
-    designs = [optimise(problem, n, spec, robust=robust) for n in names]
+    designs = _nested(problem, spec, names, robust, settings)
     if include_baselines:
-        first = next((d for d in designs if d.family == "first-order" and d.status == OPTIMAL), None)
+        first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
         for b in baselines():
             if b.free:
                 if first is None:
                     continue
                 fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
-                designs.append(optimise(problem, b.family, spec, fixed, name=b.name, kind="baseline", robust=robust))
+                designs.append(
+                    optimise(problem, b.family, spec, fixed, b.name, "baseline", robust, settings=settings)
+                )
             else:
                 plants = robust.members(problem) if robust is not None else ()
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))

@@ -15,13 +15,22 @@ with ``A``, ``B_theta`` and ``B_w`` over one denominator ``q_den``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from .model import Implementation, check_range
 
-__all__ = ["Blocks", "Family", "FAMILIES", "get_family", "baselines", "Baseline"]
+__all__ = [
+    "Blocks",
+    "Family",
+    "FAMILIES",
+    "get_family",
+    "baselines",
+    "Baseline",
+    "contained_families",
+    "nesting_order",
+]
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,10 @@ class Family:
     ordering: tuple[tuple[str, str], ...] = ()
     summary: str = ""
 
+    def admits(self, params: Mapping[str, float]) -> bool:
+        """``params`` meet the family's orderings."""
+        return all(params[a] <= params[b] for a, b in self.ordering)
+
     def units(self, name: str) -> str:
         """Unit of a parameter."""
         return _UNITS[name]
@@ -157,6 +170,38 @@ def get_family(name: str) -> Family:
         return FAMILIES[name]
     except KeyError:
         raise ValueError(f"family {name!r} is unknown: one of {', '.join(FAMILIES)}") from None
+
+
+def contained_families(family: Family, among: Iterable[str]) -> tuple[str, ...]:
+    """Families among ``among`` whose every design is a design of ``family``.
+
+    Same parameters and blocks, and every ordering of ``family`` also one of
+    theirs (``conventional`` is contained in ``first-order``).
+    """
+    out = []
+    for name in among:
+        other = get_family(name)
+        if other.name == family.name or other.build is not family.build or set(other.params) != set(family.params):
+            continue
+        if set(family.ordering) <= set(other.ordering):
+            out.append(other.name)
+    return tuple(out)
+
+
+def nesting_order(names: Sequence[str]) -> list[str]:
+    """``names`` with contained families before the families that contain them."""
+    done: list[str] = []
+    pending = list(names)
+    while pending:
+        for n in pending:
+            if all(m in done for m in contained_families(get_family(n), pending)):
+                done.append(n)
+                pending.remove(n)
+                break
+        else:  # a cycle (two families containing each other): keep the given order
+            done += pending
+            break
+    return done
 
 
 @dataclass(frozen=True)

@@ -41,21 +41,9 @@ __all__ = ["Grid", "Nlp", "RawSolution", "default_grid", "BANDS"]
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 BACKOFF_DB = 1e-3  # the NLP keeps this far inside each dB bound
 STABILITY_FLOOR = 1e-9  # Routh entries of the normalised polynomial must exceed this
-SPARE = 8  # free grid slots per band for refinement
+SPARE = 24  # free grid slots per band: the starts' worst frequencies and refinements
 BANDS = ("disturbance", "noise", "sensitivity")
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
-
-IPOPT_OPTIONS = {
-    "ipopt.print_level": 0,
-    "ipopt.sb": "yes",
-    "print_time": False,
-    "ipopt.tol": 1e-9,
-    "ipopt.max_iter": 300,
-    "ipopt.mu_strategy": "adaptive",
-    "ipopt.warm_start_init_point": "yes",  # a quarter fewer iterations from scan starts
-}
-SCAN_POINTS = {1: 12, 2: 12, 3: 8}  # per axis, by the number of free parameters (144 / 512 points)
-
 
 @dataclass(frozen=True)
 class Grid:
@@ -121,6 +109,8 @@ class Nlp:
     plants : tuple of plants
         A robust set: every constraint must hold for the problem's plant and
         each of these, and the worst objective is minimised.
+    settings : SolverSettings, optional
+        IPOPT's options (``dobopt.solve.SolverSettings.ipopt``).
     """
 
     problem: Problem
@@ -131,8 +121,13 @@ class Nlp:
     fixed: Mapping[str, float] = field(default_factory=dict)
     objective: str = "disturbance"
     plants: tuple = ()
+    settings: object = None
 
     def __post_init__(self):
+        if self.settings is None:
+            from .solve import SolverSettings
+
+            self.settings = SolverSettings()
         self.free = tuple(p for p in self.family.params if p not in self.fixed)
         self.capacity = {b: len(getattr(self.grid, b)) + SPARE for b in BANDS}
         self._build()
@@ -205,10 +200,8 @@ class Nlp:
 
         obj = ca.mmax(ca.vertcat(*objectives))
         self._objective_fn = ca.Function("obj", [x, p], [obj])
-        scan = ca.Function("scan", [x, t, p], [obj, g])
-        self._per_axis = SCAN_POINTS.get(len(self.free), 6)
-        self._scan_map = scan.map(self._per_axis ** len(self.free))
-        self._solver = ca.nlpsol("dobopt", "ipopt", {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}, IPOPT_OPTIONS)
+        nlp = {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}
+        self._solver = ca.nlpsol("dobopt", "ipopt", nlp, dict(self.settings.ipopt))
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
@@ -292,48 +285,3 @@ class Nlp:
         params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
         status = stats["return_status"]
         return RawSolution(params, float(z[-1]), status, status in ACCEPTED, int(stats.get("iter_count", -1)))
-
-    def scan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Objective and constraint violation on a log grid of the box (``SCAN_POINTS`` a side).
-
-        Returns ``(points, objective, violation)``; ``points`` are in log
-        space, one row each; NaN (an undefined Routh entry) counts as violated.
-        The epigraph rows are left out of the violation.
-        """
-        per_axis = self._per_axis
-        axes = [np.linspace(math.log(self.bounds[p][0]), math.log(self.bounds[p][1]), per_axis) for p in self.free]
-        pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(self.free), -1)
-        n = pts.shape[1]
-        obj, g = self._scan_map(pts, np.zeros((1, n)), np.tile(self._p[:, None], (1, n)))
-        obj, g = np.asarray(obj).ravel(), np.asarray(g)
-        keep = np.concatenate([np.full(n, not epi) for _, n, epi in self._blocks])
-        lo, hi, g = self._lbg[keep, None], self._ubg[keep, None], g[keep]
-        with np.errstate(invalid="ignore"):
-            viol = np.max(np.maximum(g - hi, lo - g), axis=0)
-        viol = np.where(np.isfinite(viol) & np.isfinite(obj), viol, np.inf)
-        return pts.T, obj, viol
-
-    def starts(self, count: int = 4) -> list[dict[str, float]]:
-        """Deterministic starts from a coarse scan of the box.
-
-        The best feasible scan points that lie at least two grid cells apart
-        (in every direction), up to ``count``; where no scan point is
-        feasible, the least violating ones.
-        """
-        pts, obj, viol = self.scan()
-        per_axis = self._per_axis
-        feasible = viol <= 0
-        self.scan_feasible = int(np.count_nonzero(feasible))  # evidence for an infeasibility verdict
-        order = np.argsort(np.where(feasible, obj, np.inf)) if feasible.any() else np.argsort(viol)
-        cell = np.array(
-            [(math.log(self.bounds[p][1]) - math.log(self.bounds[p][0])) / (per_axis - 1) for p in self.free]
-        )
-        chosen: list[np.ndarray] = []
-        for i in order:
-            if feasible.any() and not feasible[i]:
-                break
-            if all(np.max(np.abs(pts[i] - c) / np.maximum(cell, 1e-300)) >= 2 for c in chosen):
-                chosen.append(pts[i])
-            if len(chosen) == count:
-                break
-        return [{p: math.exp(c[k]) for k, p in enumerate(self.free)} for c in chosen]

@@ -404,12 +404,8 @@ def _summary(data: ReportData) -> list[str]:
         if best
         else "No design meets the spec."
     )
-    fo, adv = rep.get("first-order"), rep.advantage_db()
-    if fo is not None and fo.meets_spec:
-        text = f"First-order optimum: g_dis/g_v = {fo.params['g_dis'] / fo.params['g_v']:.2f}"
-        if adv is not None:
-            text += f", {abs(adv):.2f} dB {'better' if adv >= 0 else 'worse'} than the best conventional design"
-        lines.append(text + ".")
+    if verdict := rep.first_order_verdict():
+        lines.append(verdict[0].upper() + verdict[1:] + ".")
     names = [c.family for c in t.curves]
     if "first-order" in names and "conventional" in names:
         a = t.advantage_db()

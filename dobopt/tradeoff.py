@@ -1,26 +1,20 @@
 """The trade-off curve: best certified low-band suppression against the noise bound.
 
 ``tradeoff(problem, spec, bounds_db, families)`` solves the design problem of
-each family at every noise bound of a sweep. Up the bounds, tightest first,
-each solve starts from the previous bound's optimum, which is feasible for the
-looser bound (warm start: one IPOPT run of a few iterations instead of a
-multi-start scan); a family whose designs are also designs of another
-(``conventional`` inside ``first-order``: the same blocks without the
-ordering) also starts from that family's optimum at the same bound. Every
-``multistart_every``-th bound, the loosest one, and any bound where no warm
-start gives a certified optimum are also solved cold by ``dobopt.optimise``
-(multi-start; it also says whether a bound is reachable at all): continuation
-follows one basin and a better one can open up as the bound loosens. Then,
-down the bounds, each bound is solved again from the looser neighbour's
-design, which carries a better basin back to tighter bounds. Every point is
-certified on the dense grid (``dobopt.certify.evaluate``) against its own bound.
+each family at every noise bound of a sweep with the same code as
+``dobopt.design``: ``dobopt.solve.Search.solve``, one search per family, whose
+scan of the box serves every bound. Up the bounds, tightest first, the
+previous bound's certified design (feasible for the looser bound) and the
+designs of the families it contains (``conventional`` inside
+``first-order``) at this bound are known designs of the search; then, down
+the bounds, the looser neighbour's design is an extra start.
 
 Two properties hold by construction, not by luck of the solver: a looser bound
 never gives a worse optimum, and a family never does worse than a family it
-contains. The certified design of the tighter bound (of the contained family)
-is a candidate at every point; if it beats what the solver found, it is kept
-with status ``feasible`` (certified, but not an IPOPT optimum of that bound),
-so the curve is monotone and ``first-order <= conventional`` exactly.
+contains. A known design is kept when it beats what the search found (status
+``feasible`` unless a local optimum agrees with it), so the curve is monotone
+and ``first-order <= conventional`` exactly. Every point is certified
+(``dobopt.certify``) against its own bound.
 
 Nothing here prints or writes files.
 """
@@ -31,36 +25,27 @@ import dataclasses
 import math
 import re
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .certify import Evaluation, evaluate
-from .designs import INFEASIBLE, MAX_ROUNDS, OPTIMAL, SOLVER_FAILURE, _bounds, optimise
 from .loop import Loop
 from .model import Problem
-from .observers import FAMILIES, Family, get_family
-from .optimize import Nlp, default_grid
+from .observers import FAMILIES, Family, contained_families, get_family, nesting_order
 from .output import json_safe
+from .solve import Search, Solution, SolverSettings, Status, share_nested
 from .spec import Spec, parse_db
 
 __all__ = [
-    "FEASIBLE",
-    "STATUSES",
     "Curve",
     "Limit",
     "Tradeoff",
     "tradeoff",
     "parse_noise_bounds",
-    "contained_families",
 ]
 
-FEASIBLE = "feasible"  # certified, taken over from a tighter bound or a contained family
-STATUSES = (OPTIMAL, FEASIBLE, INFEASIBLE, SOLVER_FAILURE)
-AGREE_DB = 0.01  # a carried design this close to a solver optimum counts as that optimum (as dobopt.designs)
 MAX_BOUNDS = 1000
-REFINE_GAP_DB = 1e-3  # certified figure within this of the NLP's: stop refining (as dobopt.designs)
 
 
 def _readonly(values, dtype=float) -> np.ndarray:
@@ -119,7 +104,7 @@ class Curve:
     @property
     def feasible(self) -> np.ndarray:
         """Where the family has a certified design."""
-        return np.array([s in (OPTIMAL, FEASIBLE) for s in self.status])
+        return np.array([s in (Status.OPTIMAL, Status.FEASIBLE) for s in self.status])
 
     def to_dict(self, timing: bool = True) -> dict:
         out = {
@@ -260,119 +245,7 @@ def parse_noise_bounds(text: str | Iterable[float], name: str = "noise_bounds") 
     return _readonly(sorted(set(values)))
 
 
-# -- which families contain which -----------------------------------------------
-
-
-def contained_families(family: Family, among: Iterable[str]) -> tuple[str, ...]:
-    """Families among ``among`` whose every design is a design of ``family``.
-
-    Same parameters and blocks, and every ordering of ``family`` also one of
-    theirs (``conventional`` is contained in ``first-order``).
-    """
-    out = []
-    for name in among:
-        other = get_family(name)
-        if other.name == family.name or other.build is not family.build or set(other.params) != set(family.params):
-            continue
-        if set(family.ordering) <= set(other.ordering):
-            out.append(other.name)
-    return tuple(out)
-
-
-def _solve_order(names: Sequence[str]) -> list[str]:
-    """Contained families before the families that contain them."""
-    done: list[str] = []
-    pending = list(names)
-    while pending:
-        for n in pending:
-            inner = contained_families(get_family(n), pending)
-            if not [m for m in inner if m not in done]:
-                done.append(n)
-                pending.remove(n)
-                break
-        else:  # a cycle (two families containing each other): keep the given order
-            done += pending
-            break
-    return done
-
-
 # -- one family's sweep -----------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Point:
-    status: str
-    source: str
-    params: dict
-    evaluation: Evaluation | None
-    elapsed: float = 0.0
-    message: str = ""
-
-    @property
-    def disturbance_db(self) -> float:
-        return self.evaluation.disturbance_db if self.evaluation is not None else math.inf
-
-
-class _Sweep:
-    """Warm-started solves of one family, reusing one NLP across bounds."""
-
-    def __init__(self, problem: Problem, family: Family, spec: Spec):
-        self.problem, self.family = problem, family
-        self.box = _bounds(family, problem, spec, {})
-        self.nlp: Nlp | None = None
-
-    def _nlp(self, spec: Spec, hint: Evaluation | None) -> Nlp:
-        """The NLP at this bound, on the default grid plus the start's worst frequencies."""
-        grid = default_grid(spec, self.problem.implementation.nyquist)
-        if hint is not None:
-            grid = grid.refined(disturbance=hint.disturbance_at, noise=hint.noise_at, sensitivity=hint.ms_at)
-        if self.nlp is None:
-            self.nlp = Nlp(self.problem, self.family, spec, grid, self.box, {}, "disturbance")
-        else:
-            # The noise bound enters only the constraint bounds, which set_grid
-            # recomputes from nlp.spec: retarget the built NLP instead of building anew.
-            self.nlp.spec = spec
-            self.nlp.set_grid(grid)
-        return self.nlp
-
-    def in_box(self, params: Mapping[str, float]) -> bool:
-        return all(lo <= params[p] <= hi for p, (lo, hi) in self.box.items())
-
-    def warm(self, spec: Spec, start: _Point) -> _Point | None:
-        """IPOPT from a design, certify, refine the grid where the dense grid disagrees.
-
-        Returns the best certified design found, or None.
-        """
-        nlp = self._nlp(spec, start.evaluation)
-        run = nlp.solve({p: start.params[p] for p in nlp.free})
-        best: tuple[float, dict, Evaluation] | None = None
-        for rounds in range(MAX_ROUNDS + 1):
-            loop = Loop(self.problem, self.family, run.params)
-            if not (run.success and loop.is_stable()):
-                break
-            ev = evaluate(loop, spec)
-            if ev.meets_spec and (best is None or ev.disturbance_db < best[0]):
-                best = (ev.disturbance_db, dict(run.params), ev)
-            if (ev.meets_spec and ev.disturbance_db - run.objective <= REFINE_GAP_DB) or rounds == MAX_ROUNDS:
-                break
-            nlp.set_grid(nlp.grid.refined(disturbance=ev.disturbance_at, noise=ev.noise_at, sensitivity=ev.ms_at))
-            run = nlp.solve(run.params)
-        if best is None:
-            return None
-        return _Point(OPTIMAL, "", best[1], best[2])
-
-
-def _choose(candidates: list[_Point]) -> _Point | None:
-    """The lowest certified figure; ``optimal`` if a solver optimum agrees with it."""
-    ok = [c for c in candidates if c.evaluation is not None and c.evaluation.meets_spec]
-    if not ok:
-        return None
-    best = min(ok, key=lambda c: (c.disturbance_db, c.status != OPTIMAL))
-    if best.status != OPTIMAL:
-        agree = [c for c in ok if c.status == OPTIMAL and c.disturbance_db - best.disturbance_db <= AGREE_DB]
-        if agree:
-            best = dataclasses.replace(best, status=OPTIMAL, source=f"{agree[0].source} (= {best.source})")
-    return best
 
 
 def _bound_text(b: float) -> str:
@@ -384,81 +257,65 @@ def _sweep(
     family: Family,
     spec: Spec,
     bounds: np.ndarray,
-    inner: Mapping[str, list[_Point]],
-    every: int,
+    inner: Mapping[str, list[Solution]],
+    settings: SolverSettings | None,
     tick: Callable[[], None],
-) -> tuple[list[_Point], float | None]:
-    """One family's curve: a continuation up the bounds, one back down, then the monotone carry."""
-    sweep = _Sweep(problem, family, spec)
+) -> list[Solution]:
+    """One family's curve: ``Search.solve`` at every bound, with the neighbours' optima known.
+
+    Up the bounds, the tighter bound's certified design (feasible here) and
+    the contained families' designs at this bound are known designs: kept if
+    no better one is found, so the curve is monotone and never above a
+    contained family's. Then down the bounds, the looser neighbour's design
+    is an extra start (it may lie in a basin the scan ranked lower).
+    """
+    search = Search(problem, family, spec, settings=settings)
     specs = [dataclasses.replace(spec, noise_bound_db=float(b)) for b in bounds]
-    points: list[_Point] = []
-    achievable: float | None = None
-    prev: tuple[float, _Point] | None = None  # last bound with a certified design
-    last = len(bounds) - 1
-    for i, bound in enumerate(bounds):
-        clock = time.perf_counter()
-        candidates: list[_Point] = []
-        # Designs known to be feasible here: the tighter bound's optimum and the
-        # contained families' optima at this bound. Their certified figures
-        # carry over unchanged (only the noise bound differs, and it is looser).
-        known: list[tuple[str, _Point]] = []
-        if prev is not None:
-            known.append((f"from {_bound_text(prev[0])}", prev[1]))
+    points: list[Solution] = []
+    for i in range(len(bounds)):
+        known = []
+        if points and points[-1].evaluation is not None and points[-1].status in (Status.OPTIMAL, Status.FEASIBLE):
+            known.append((f"from {_bound_text(float(bounds[i - 1]))}", points[-1].params, points[-1].evaluation))
         for name, pts in inner.items():
-            if pts[i].status in (OPTIMAL, FEASIBLE) and sweep.in_box(pts[i].params):
-                known.append((f"from {name}", pts[i]))
-        for label, point in known:
-            solved = sweep.warm(specs[i], point)
-            if solved is not None:
-                candidates.append(dataclasses.replace(solved, source=f"warm {label}"))
-            candidates.append(_Point(FEASIBLE, f"carried {label}", dict(point.params), point.evaluation))
-        message = ""
-        status = SOLVER_FAILURE
-        below = achievable is not None and bound < achievable and not known
-        anchor = i % every == 0 or i == last  # multi-start here too: continuation can miss a better basin
-        if (anchor or not any(c.status == OPTIMAL for c in candidates)) and not below:
-            d = optimise(problem, family, specs[i])
-            if d.status == OPTIMAL:
-                candidates.append(_Point(OPTIMAL, "multistart", dict(d.params), d.evaluation))
-            else:
-                status, message = d.status, d.message
-                if d.achievable_noise_db is not None:
-                    achievable = d.achievable_noise_db if achievable is None else min(achievable, d.achievable_noise_db)
-        elif below:
-            status = INFEASIBLE
-            message = f"noise bound {bound:g} dB is below the tightest bound this family reaches, {achievable:.2f} dB"
-        best = _choose(candidates)
-        elapsed = time.perf_counter() - clock
-        if best is None:
-            points.append(_Point(status, "multistart" if not below else "below achievable", {}, None, elapsed, message))
-        else:
-            points.append(dataclasses.replace(best, elapsed=elapsed))
-            prev = (float(bound), best)
+            if pts[i].status in (Status.OPTIMAL, Status.FEASIBLE):
+                known.append((f"from {name}", pts[i].params, pts[i].evaluation))
+        points.append(search.solve(specs[i], known=known))
         tick()
-    # Back down: a looser bound's design may lie in a better basin; start the tighter bound there.
-    for i in range(last - 1, -1, -1):
+    for i in range(len(bounds) - 2, -1, -1):
         here, looser = points[i], points[i + 1]
-        if looser.status not in (OPTIMAL, FEASIBLE) or looser.params == here.params:
+        if looser.status not in (Status.OPTIMAL, Status.FEASIBLE) or looser.params == here.params:
             continue
-        clock = time.perf_counter()
-        solved = sweep.warm(specs[i], looser)
-        if solved is not None and (here.evaluation is None or solved.disturbance_db < here.disturbance_db):
-            source = f"warm from {_bound_text(float(bounds[i + 1]))} (downwards)"
-            points[i] = dataclasses.replace(solved, source=source, elapsed=here.elapsed)
-        points[i] = dataclasses.replace(points[i], elapsed=points[i].elapsed + time.perf_counter() - clock)
-    # Up again without solving: a tighter bound's design is feasible for every looser bound.
-    for i in range(1, last + 1):
-        tighter, here = points[i - 1], points[i]
-        if tighter.status in (OPTIMAL, FEASIBLE) and tighter.disturbance_db < here.disturbance_db:
-            carried = _Point(
-                FEASIBLE,
-                f"carried from {_bound_text(float(bounds[i - 1]))}",
-                dict(tighter.params),
-                tighter.evaluation,
-                here.elapsed,
-            )
-            points[i] = _choose([carried, here] if here.evaluation is not None else [carried])
-    return points, achievable
+        if here.status not in (Status.OPTIMAL, Status.FEASIBLE):
+            continue
+        known = [(here.stats.source if here.stats else "", here.params, here.evaluation)]
+        again = search.solve(specs[i], known=known, starts=[looser.params], basins=False)
+        if again.evaluation is not None and again.evaluation.disturbance_db < here.evaluation.disturbance_db:
+            source = f"from {_bound_text(float(bounds[i + 1]))} (downwards)"
+            stats = dataclasses.replace(again.stats, source=source)
+            points[i] = dataclasses.replace(again, stats=stats, solve_time_s=here.solve_time_s + again.solve_time_s)
+    return points
+
+
+def _carry_up(points: list[Solution], bounds: np.ndarray, agree_db: float) -> list[Solution]:
+    """A tighter bound's design is feasible at every looser bound: keep it where it is better."""
+    out = list(points)
+    for i in range(1, len(out)):
+        tighter, here = out[i - 1], out[i]
+        if not _ok(tighter):
+            continue
+        if _ok(here) and here.evaluation.disturbance_db <= tighter.evaluation.disturbance_db + agree_db:
+            continue
+        source = f"carried from {_bound_text(float(bounds[i - 1]))}"
+        stats = dataclasses.replace(tighter.stats, source=source) if tighter.stats is not None else None
+        message = f"the design of {_bound_text(float(bounds[i - 1]))}, better than any found here"
+        out[i] = dataclasses.replace(
+            tighter, status=Status.FEASIBLE, stats=stats, message=message, solve_time_s=here.solve_time_s
+        )
+    return out
+
+
+def _ok(p: Solution) -> bool:
+    return p.status in (Status.OPTIMAL, Status.FEASIBLE) and p.evaluation is not None
 
 
 def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve | None, n: int) -> Limit:
@@ -475,12 +332,12 @@ def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve
     for i, b in enumerate(bounds):
         spec_i = dataclasses.replace(spec, noise_bound_db=float(b))
         nominal = None
-        if conventional is not None and conventional.status[i] in (OPTIMAL, FEASIBLE):
+        if conventional is not None and conventional.status[i] in (Status.OPTIMAL, Status.FEASIBLE):
             nominal = Loop(problem, get_family("conventional"), conventional.params[i])
         try:
             res = bound_module.bound(problem, spec_i, n=n, nominal=nominal)
         except ValueError as err:  # no stabilising nominal
-            results.append((SOLVER_FAILURE, math.nan, "", str(err), None))
+            results.append((Status.SOLVER_FAILURE, math.nan, "", str(err), None))
             continue
         here = (res.status, _limit_db(res), res.nominal.label, res.message, res.nominal)
         prev = results[-1] if results else None
@@ -500,7 +357,7 @@ def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve
 
 
 def _limit_db(res) -> float:
-    return float(res.bound_db) if res.status == OPTIMAL and res.bound_db is not None else math.nan
+    return float(res.bound_db) if res.status == Status.OPTIMAL and res.bound_db is not None else math.nan
 
 
 def tradeoff(
@@ -508,9 +365,9 @@ def tradeoff(
     spec: Spec | None = None,
     bounds_db: str | Iterable[float] = "-40dB:0dB:2dB",
     families: Iterable[str] | None = None,
-    multistart_every: int = 5,
     progress: Callable[[int, int], None] | None = None,
     limit_n: int | None = None,
+    settings: SolverSettings | None = None,
 ) -> Tradeoff:
     """Best certified low-band suppression of each family against the noise bound.
 
@@ -524,10 +381,6 @@ def tradeoff(
         Noise bounds [dB]: ``"-40dB:0dB:2dB"``, ``"-30dB,-20dB"`` or numbers.
     families : iterable of str, optional
         Default: every family.
-    multistart_every : int
-        Also solve every n-th bound (and the loosest) by multi-start
-        (``dobopt.optimise``): continuation follows one basin, and a better
-        one can open up as the bound loosens. 1: every bound (slowest).
     progress : callable, optional
         ``progress(done, total)`` after each point.
     limit_n : int, optional
@@ -536,6 +389,8 @@ def tradeoff(
         around that bound's certified conventional optimum if the
         ``conventional`` family is swept and has one, else ``bound``'s
         default nominal): ``Tradeoff.limit``. Default: none.
+    settings : SolverSettings, optional
+        The search's settings (``dobopt.solve.SolverSettings``).
 
     Returns
     -------
@@ -554,11 +409,8 @@ def tradeoff(
     for p in spec.bounds:
         if not any(p in FAMILIES[n].params for n in names):
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
-    if isinstance(multistart_every, bool) or not isinstance(multistart_every, int) or multistart_every < 1:
-        raise ValueError(f"multistart_every = {multistart_every!r} must be an integer >= 1")
     if limit_n is not None and (isinstance(limit_n, bool) or not isinstance(limit_n, (int, np.integer)) or limit_n < 1):
         raise ValueError(f"limit_n = {limit_n!r} is out of range: allowed integers >= 1")
-    every = multistart_every
     total, done = len(names) * len(bounds), [0]
 
     def tick():
@@ -567,12 +419,18 @@ def tradeoff(
             progress(done[0], total)
 
     clock = time.perf_counter()
-    solved: dict[str, list[_Point]] = {}
-    achievable: dict[str, float | None] = {}
-    for name in _solve_order(names):
+    solved: dict[str, list[Solution]] = {}
+    for name in nesting_order(names):
         fam = get_family(name)
         inner = {m: solved[m] for m in contained_families(fam, names) if m in solved}
-        solved[name], achievable[name] = _sweep(problem, fam, spec, bounds, inner, every, tick)
+        solved[name] = _sweep(problem, fam, spec, bounds, inner, settings, tick)
+    agree = (settings or SolverSettings()).agree_db
+    for i in range(len(bounds)):
+        shared = share_nested({n: solved[n][i] for n in names}, agree)
+        for n in names:
+            solved[n][i] = shared[n]
+    for n in names:
+        solved[n] = _carry_up(solved[n], bounds, agree)
     curves = []
     for name in names:
         pts = solved[name]
@@ -584,14 +442,16 @@ def tradeoff(
             Curve(
                 family=name,
                 bounds_db=bounds,
-                disturbance_db=col(lambda p: p.evaluation.disturbance_db if p.evaluation else math.nan),
-                noise_db=col(lambda p: p.evaluation.noise_db if p.evaluation else math.nan),
-                ms_db=col(lambda p: p.evaluation.ms_db if p.evaluation else math.nan),
+                disturbance_db=col(lambda p: p.evaluation.disturbance_db if _ok(p) else math.nan),
+                noise_db=col(lambda p: p.evaluation.noise_db if _ok(p) else math.nan),
+                ms_db=col(lambda p: p.evaluation.ms_db if _ok(p) else math.nan),
                 status=tuple(p.status for p in pts),
-                source=tuple(p.source for p in pts),
-                params=tuple(dict(p.params) for p in pts),
-                solve_time_s=col(lambda p: p.elapsed),
-                achievable_noise_db=achievable[name],
+                source=tuple(p.stats.source if p.stats is not None else "" for p in pts),
+                params=tuple(dict(p.params) if _ok(p) else {} for p in pts),
+                solve_time_s=col(lambda p: p.solve_time_s),
+                achievable_noise_db=min(
+                    (p.achievable_noise_db for p in pts if p.achievable_noise_db is not None), default=None
+                ),
                 messages=tuple(p.message for p in pts),
             )
         )

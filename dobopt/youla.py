@@ -42,10 +42,11 @@ from typing import Any
 
 import numpy as np
 
-from .designs import OPTIMAL, Design, optimise
 from .loop import ControllerLoop, Loop, plant_polys
 from .model import Problem
 from .poly import padd, pmul, psub
+from .result import Design
+from .solve import Status, certified_solve
 from .spec import Spec
 
 __all__ = [
@@ -134,7 +135,7 @@ def nominal_controller(problem: Problem, spec: Spec, nominal: Any = None) -> Nom
         if nominal.problem != problem:
             raise ValueError(f"nominal: design {nominal.name!r} belongs to another problem")
         params = ", ".join(f"{k}={v:.6g}" for k, v in nominal.params.items())
-        status = "" if nominal.status in (OPTIMAL, "fixed") else f" [{nominal.status}]"
+        status = "" if nominal.status in (Status.OPTIMAL, Status.FIXED) else f" [{nominal.status}]"
         return _stable_polys(problem, *nominal.loop().k_polys, f"{nominal.name}{status} ({params})", spec)
     if isinstance(nominal, (Loop, ControllerLoop)):
         if not nominal.discrete:
@@ -150,10 +151,13 @@ def nominal_controller(problem: Problem, spec: Spec, nominal: Any = None) -> Nom
             raise ValueError("nominal: give a Design, a Loop, a ControllerLoop or (num, den)") from None
         return _stable_polys(problem, num, den, "given controller", spec)
 
-    conv = optimise(problem, "conventional", spec)
+    conv = certified_solve(problem, "conventional", spec)
     if conv.params and conv.evaluation is not None and conv.evaluation.stable:
         try:
-            return nominal_controller(problem, spec, conv)
+            k = Loop(problem, "conventional", conv.params).k_polys
+            params = ", ".join(f"{p}={v:.6g}" for p, v in conv.params.items())
+            status = "" if conv.status == Status.OPTIMAL else f" [{conv.status}]"
+            return _stable_polys(problem, *k, f"conventional{status} ({params})", spec)
         except ValueError:
             pass
     try:

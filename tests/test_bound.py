@@ -29,8 +29,10 @@ from dobopt.bound import (
     youla_controller,
     youla_maps,
 )
-from dobopt.designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE
 from dobopt.loop import ControllerLoop, char_poly
+from dobopt.solve import Status
+
+INFEASIBLE, OPTIMAL, SOLVER_FAILURE = Status.INFEASIBLE, Status.OPTIMAL, Status.SOLVER_FAILURE
 
 RTOL = 1e-9  # Youla maps against ControllerLoop's response (same arithmetic, other route)
 ATOL = 1e-12  # ... absolute, for maps that vanish (S at low frequency)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from dobopt import Loop, Problem, Spec, evaluate, get_family, optimise
-from dobopt.designs import INFEASIBLE, OPTIMAL
 from dobopt.optimize import Nlp, default_grid
+from dobopt.solve import Search, SolverSettings, Status
 
 TOL_DB = 1e-6  # float slack on a certified dB bound
 AGREE_DB = 0.01  # optima from different starts agree to this
@@ -45,7 +45,7 @@ def test_every_optimum_is_certified_by_python_control(default_report):
     w_dist = np.sort(rng.uniform(*spec.disturbance_band, 3000))
     w_noise = np.sort(rng.uniform(spec.noise_band[0], spec.noise_band[1], 3000))
     w_all = np.sort(np.exp(rng.uniform(np.log(0.1), np.log(spec.noise_band[1]), 6000)))
-    optimal = [d for d in default_report.designs if d.status == OPTIMAL]
+    optimal = [d for d in default_report.designs if d.status == Status.OPTIMAL]
     assert {d.family for d in optimal} >= {"first-order", "conventional", "second-order"}
     for d in optimal:
         (dist, _, _), poles = _pc_closed_loop_db(d, w_dist)
@@ -62,7 +62,7 @@ def test_every_optimum_is_certified_by_python_control(default_report):
 def test_first_order_optimum_puts_g_dis_above_g_v_and_beats_conventional(default_report):
     fo = default_report.get("first-order")
     conv = default_report.get("conventional")
-    assert fo.status == conv.status == OPTIMAL
+    assert fo.status == conv.status == Status.OPTIMAL
     assert fo.params["g_dis"] > 1.1 * fo.params["g_v"]
     assert conv.params["g_dis"] <= conv.params["g_v"] * (1 + 1e-9)
     assert default_report.advantage_db() > 0.5
@@ -89,23 +89,26 @@ def test_optimum_is_locally_optimal_on_the_dense_grid(default_report, problem, f
 
 @pytest.mark.parametrize("family", ["first-order", "conventional", "second-order"])
 def test_same_optimum_from_every_start(problem, family):
+    """IPOPT from feasible scan points all over the box (best, quartiles, worst) reaches the optimum."""
     spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
-    fam = get_family(family)
-    bounds = fam.default_bounds(problem.implementation, problem.nominal.jn)
-    nlp = Nlp(problem, fam, spec, default_grid(spec, problem.implementation.nyquist), bounds)
-    starts = nlp.starts()
-    assert len(starts) >= 3
-    runs = [nlp.solve(s) for s in starts]
+    search = Search(problem, family, spec)
+    scan = search.scan
+    feasible = np.flatnonzero(scan.violation(spec) <= 0)
+    ranked = feasible[np.argsort(scan.disturbance_db[feasible])]
+    picks = ranked[np.linspace(0, len(ranked) - 1, 5).round().astype(int)]
+    grid = default_grid(spec, problem.implementation.nyquist)
+    nlp = Nlp(problem, search.family, spec, grid, search.box)
+    runs = [nlp.solve(scan.params(int(i))) for i in picks]
     best = min((r for r in runs if r.success), key=lambda r: r.objective)
     agreeing = [r for r in runs if r.success and abs(r.objective - best.objective) <= AGREE_DB]
     if family == "second-order":
-        # Two local optima: the better one, and one with g_v at its upper bound.
-        # Multi-start exists for this; the better one must be found more than once.
-        assert len(agreeing) >= 2
+        # Several local optima: no start finds a certified design better than the search's optimum.
+        optimum = optimise(problem, family, spec).evaluation.disturbance_db
         for r in runs:
-            if r not in agreeing:
-                assert r.success and r.params["g_v"] == pytest.approx(bounds["g_v"][1], rel=1e-6)
-                assert r.objective > best.objective + 0.1
+            ev = evaluate(Loop(problem, family, r.params), spec)
+            if r.success and ev.meets_spec:
+                assert optimum <= ev.disturbance_db + AGREE_DB
+        return
     else:
         assert len(agreeing) == len(runs)
     for r in agreeing:
@@ -115,7 +118,7 @@ def test_same_optimum_from_every_start(problem, family):
 
 def test_infeasible_spec_reports_the_achievable_bound(problem):
     d = optimise(problem, "first-order", Spec(noise_bound_db=-60.0))
-    assert d.status == INFEASIBLE and not d.meets_spec
+    assert d.status == Status.INFEASIBLE and not d.meets_spec
     achievable = d.achievable_noise_db
     assert -60.0 < achievable < -50.0
     assert "tightest" in d.message and f"{achievable:.2f}" in d.message
@@ -124,12 +127,12 @@ def test_infeasible_spec_reports_the_achievable_bound(problem):
     assert d.evaluation.noise_db == pytest.approx(achievable)
     # asking for what is achievable (plus a little) succeeds
     ok = optimise(problem, "first-order", Spec(noise_bound_db=achievable + 0.05))
-    assert ok.status == OPTIMAL and ok.meets_spec
+    assert ok.status == Status.OPTIMAL and ok.meets_spec
 
 
 def test_infeasible_margin_says_why(problem):
     d = optimise(problem, "first-order", Spec(noise_bound_db=-20.0, pole_radius=0.99))
-    assert d.status == INFEASIBLE
+    assert d.status == Status.INFEASIBLE
     assert "pole radius <= 0.99" in d.message and "even without the noise bound" in d.message
     # independent check: the slow outer-loop poles (~40 rad/s) sit near exp(-40*Ts) > 0.99
     assert Loop(problem, "first-order", {"g_v": 767.0, "g_dis": 1034.0}).poles().__abs__().max() > 0.99
@@ -138,7 +141,7 @@ def test_infeasible_margin_says_why(problem):
 def test_paper_velocity_based_setting_is_unstable_for_every_d(default_report, problem):
     """The paper's velocity-based setting (g_v, g_disv of the 1st-order optimum) admits no stable d."""
     d = default_report.get("paper-velocity-based")
-    assert d.status == INFEASIBLE
+    assert d.status == Status.INFEASIBLE
     fo = default_report.get("first-order").params
     lo, hi = get_family("velocity-based").default_bounds(problem.implementation, problem.nominal.jn)["d"]
     for dv in np.geomspace(lo, hi, 60):
@@ -157,7 +160,7 @@ def test_paper_velocity_based_setting_is_unstable_for_every_d(default_report, pr
 )
 def test_other_specs_are_met_when_reported_optimal(problem, spec):
     d = optimise(problem, "first-order", spec)
-    assert d.status == OPTIMAL
+    assert d.status == Status.OPTIMAL
     ev = evaluate(Loop(problem, "first-order", d.params), spec)
     assert ev.meets_spec
     if spec.gain_margin_db is not None:
@@ -223,14 +226,18 @@ def test_backward_euler_and_delay_designs_are_certified():
     for impl in (Implementation(method="backward"), Implementation(delay=1), Implementation(dob_input="previous")):
         p = dataclasses.replace(Problem(), implementation=impl)
         d = optimise(p, "first-order", Spec(noise_bound_db=-20.0))
-        assert d.status == OPTIMAL and evaluate(Loop(p, "first-order", d.params), Spec(noise_bound_db=-20.0)).meets_spec
+        ok = evaluate(Loop(p, "first-order", d.params), Spec(noise_bound_db=-20.0)).meets_spec
+        assert d.status == Status.OPTIMAL and ok
 
 
-def test_a_solver_failure_is_not_called_infeasible(problem, monkeypatch):
-    """IPOPT stopped after one iteration proves nothing: the status must be solver-failure."""
-    import dobopt.optimize as optimize_module
-
-    monkeypatch.setitem(optimize_module.IPOPT_OPTIONS, "ipopt.max_iter", 1)
-    d = optimise(problem, "first-order", Spec(noise_bound_db=-20.0))
-    assert d.status == "solver-failure" and not d.meets_spec
-    assert "Maximum_Iterations_Exceeded" in d.message
+def test_a_failing_local_solver_still_returns_the_certified_scan_point(problem):
+    """IPOPT stopped after one iteration: the best certified point of the scan is returned, as feasible."""
+    ipopt = {**SolverSettings().ipopt, "ipopt.max_iter": 1}
+    spec = Spec(noise_bound_db=-20.0)
+    d = optimise(problem, "first-order", spec, settings=SolverSettings(ipopt=ipopt))
+    assert d.status == Status.FEASIBLE and d.meets_spec
+    assert "Maximum_Iterations_Exceeded" in d.message and d.stats.source == "scan point"
+    # it is a certified design, and no better than the real optimum
+    ev = evaluate(Loop(problem, "first-order", d.params), spec)
+    assert ev.meets_spec and ev.disturbance_db == pytest.approx(d.evaluation.disturbance_db, abs=1e-9)
+    assert ev.disturbance_db >= optimise(problem, "first-order", spec).evaluation.disturbance_db - AGREE_DB

@@ -9,8 +9,9 @@ import pytest
 
 import dobopt.tradeoff as tradeoff_module
 from dobopt import Loop, Problem, Spec, evaluate, optimise
-from dobopt.designs import INFEASIBLE, OPTIMAL
-from dobopt.tradeoff import FEASIBLE, contained_families, parse_noise_bounds, tradeoff
+from dobopt.observers import contained_families
+from dobopt.solve import Status
+from dobopt.tradeoff import parse_noise_bounds, tradeoff
 
 BOUNDS = "-40dB:0dB:10dB"
 FAMILIES = ("first-order", "conventional")
@@ -64,7 +65,7 @@ def test_every_point_is_certified_against_its_own_bound(sweep):
     problem = Problem()
     for c in sweep.curves:
         for b, p, d, n, status in zip(c.bounds_db, c.params, c.disturbance_db, c.noise_db, c.status, strict=True):
-            assert status in (OPTIMAL, FEASIBLE)
+            assert status in (Status.OPTIMAL, Status.FEASIBLE)
             ev = evaluate(Loop(problem, c.family, p), Spec(noise_bound_db=float(b)))
             assert ev.meets_spec, (c.family, b, ev.violations)
             np.testing.assert_allclose([ev.disturbance_db, ev.noise_db], [d, n], rtol=0, atol=ATOL_DB)
@@ -72,36 +73,35 @@ def test_every_point_is_certified_against_its_own_bound(sweep):
                 assert p["g_dis"] <= p["g_v"] * (1 + 1e-12)
 
 
-def test_warm_started_points_agree_with_cold_multistart(sweep):
+def test_the_sweep_agrees_with_design_at_equal_bounds(sweep):
+    """The same code: a point of the curve and ``optimise`` at its bound give the same optimum."""
     problem = Problem()
     for family in FAMILIES:
         c = sweep.curve(family)
-        assert any(s.startswith("warm") for s in c.source)  # the continuation is used
         for i in (1, 3):  # -30 dB and -10 dB
             cold = optimise(problem, family, Spec(noise_bound_db=float(c.bounds_db[i])))
-            assert cold.status == OPTIMAL
-            assert c.disturbance_db[i] <= cold.evaluation.disturbance_db + AGREE_DB
+            assert cold.status == Status.OPTIMAL
+            assert abs(c.disturbance_db[i] - cold.evaluation.disturbance_db) <= AGREE_DB, (family, c.bounds_db[i])
 
 
 def test_a_solver_that_lands_worse_is_overruled_by_the_tighter_design(monkeypatch):
     """If the looser bound's solve is worse than the tighter bound's design, the latter is kept."""
-    real = tradeoff_module.optimise
+    real = tradeoff_module.Search.solve
 
-    def worse(problem, family, spec, *args, **kw):
-        d = real(problem, family, spec, *args, **kw)
-        if spec.noise_bound_db <= -40 or d.status != OPTIMAL:
-            return d
-        # a feasible but poor design: the -40 dB optimum's g_v with a low g_dis
+    def worse(self, spec=None, *args, **kw):
+        sol = real(self, spec, *args, **kw)
+        if spec.noise_bound_db <= -40 or sol.status != Status.OPTIMAL:
+            return sol
+        # a feasible but poor design: a low g_dis
         params = {"g_v": 300.0, "g_dis": 40.0}
-        ev = evaluate(Loop(problem, family, params), spec)
+        ev = evaluate(Loop(self.problem, self.family, params), spec)
         assert ev.meets_spec
-        return dataclasses.replace(d, params=params, evaluation=ev)
+        return dataclasses.replace(sol, params=params, evaluation=ev)
 
-    monkeypatch.setattr(tradeoff_module, "optimise", worse)
-    monkeypatch.setattr(tradeoff_module._Sweep, "warm", lambda self, spec, start: None)
+    monkeypatch.setattr(tradeoff_module.Search, "solve", worse)
     c = tradeoff(Problem(), Spec(), "-40dB,-30dB,-20dB", ["conventional"]).curve("conventional")
-    assert c.status[0] == OPTIMAL and c.source[0] == "multistart"
-    assert c.status[1:] == (FEASIBLE, FEASIBLE)
+    assert c.status[0] == Status.OPTIMAL
+    assert c.status[1:] == (Status.FEASIBLE, Status.FEASIBLE)
     assert c.source[1:] == ("carried from -40 dB", "carried from -30 dB")
     assert np.all(np.diff(c.disturbance_db) <= 0.0)
     assert c.params[2] == c.params[0]
@@ -109,12 +109,12 @@ def test_a_solver_that_lands_worse_is_overruled_by_the_tighter_design(monkeypatc
 
 def test_unreachable_bounds_are_infeasible_with_the_achievable_bound():
     c = tradeoff(Problem(), Spec(), "-90dB,-80dB,-30dB", ["conventional"]).curve("conventional")
-    assert c.status[:2] == (INFEASIBLE, INFEASIBLE)
-    assert c.status[2] == OPTIMAL
+    assert c.status[:2] == (Status.INFEASIBLE, Status.INFEASIBLE)
+    assert c.status[2] == Status.OPTIMAL
     assert math.isnan(c.disturbance_db[0]) and c.params[0] == {}
     assert -80.0 < c.achievable_noise_db < -30.0
     assert c.source[1] == "below achievable"  # known unreachable: not solved again
-    assert "tightest bound" in c.messages[1]
+    assert "the tightest theta/eps bound this family achieves" in c.messages[1]
 
 
 def test_to_dict_is_json_and_can_leave_timing_out(sweep):

@@ -10,8 +10,8 @@ import pytest
 
 import dobopt.bound as bound_module
 from dobopt import Problem, Spec
-from dobopt.designs import OPTIMAL
 from dobopt.report import build_report, render_markdown
+from dobopt.solve import Status
 from dobopt.tradeoff import _limit, tradeoff
 
 BOUNDS = "-30dB:-10dB:10dB"
@@ -28,7 +28,7 @@ def sweep():
 def test_the_limit_is_no_worse_than_any_family(sweep):
     lim = sweep.limit
     assert lim.n == N and list(lim.bounds_db) == [-30.0, -20.0, -10.0]
-    assert lim.status == (OPTIMAL,) * 3, lim.messages
+    assert lim.status == (Status.OPTIMAL,) * 3, lim.messages
     assert np.all(np.isfinite(lim.bound_db))
     best = np.nanmin([c.disturbance_db for c in sweep.curves], axis=0)
     assert np.all(lim.bound_db <= best + TOL_DB), (lim.bound_db, best)
@@ -60,14 +60,14 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
         if b == -20.0:
             db = -9.0 if nominal is None else -12.0  # worse than -30 dB's -10 dB, unless around its nominal
             return types.SimpleNamespace(
-                status=OPTIMAL, bound_db=db, nominal=types.SimpleNamespace(label=f"n{db}"), message=""
+                status=Status.OPTIMAL, bound_db=db, nominal=types.SimpleNamespace(label=f"n{db}"), message=""
             )
         if b == -10.0:
             return types.SimpleNamespace(
                 status="infeasible", bound_db=None, nominal=types.SimpleNamespace(label="x"), message="no"
             )
         return types.SimpleNamespace(
-            status=OPTIMAL, bound_db=-10.0, nominal=types.SimpleNamespace(label="n30"), message=""
+            status=Status.OPTIMAL, bound_db=-10.0, nominal=types.SimpleNamespace(label="n30"), message=""
         )
 
     monkeypatch.setattr(bound_module, "bound", fake)
@@ -76,7 +76,7 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
     assert [c[0] for c in calls] == [-30.0, -20.0, -20.0, -10.0, -10.0]
     assert calls[2][1].label == "n30" and calls[4][1].label == "n-12.0"
     assert list(lim.bound_db[:2]) == [-10.0, -12.0] and math.isnan(lim.bound_db[2])
-    assert lim.status == (OPTIMAL, OPTIMAL, "infeasible") and lim.nominal[1] == "n-12.0"
+    assert lim.status == (Status.OPTIMAL, Status.OPTIMAL, "infeasible") and lim.nominal[1] == "n-12.0"
     assert lim.to_dict()["bound_db"][2] is None
 
 

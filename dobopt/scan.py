@@ -1,0 +1,328 @@
+"""The scan of a family's search box: the global part of the certified search.
+
+The box is covered by a log grid (``SolverSettings.scan_points`` a side). At
+every point the closed-loop maps are evaluated exactly, from the same
+polynomials as ``dobopt.loop`` (``controller_polys`` works on arrays of
+parameters as on floats), vectorised over points:
+
+* on a log grid of each band, and
+* at the frequencies of the point's own closed-loop poles, ``|arg z|/ts``:
+  a lightly damped pole puts a sharp peak there, which a fixed frequency grid
+  steps over (a resonant plant moves these poles with every parameter).
+
+Stability and the pole radius come from the eigenvalues of each point's
+companion matrix, the classical margins from the loop gain's crossings on the
+band grid (interpolated). The figures do not depend on the noise bound, so one
+scan serves every bound of a sweep and both nested first-order families; the
+spec only decides which points are feasible (``Scan.violation``).
+
+The scan is a screen, not a certificate: a point it calls feasible is
+certified by ``dobopt.certify.evaluate`` before it is reported. Its value is
+global coverage: feasible points are grouped into basins (grid-local minima of
+the objective over the feasible points) and every basin gets a local solve
+(``dobopt.solve``). See ``docs/search.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .loop import char_poly, controller_polys, plant_polys
+from .model import Problem
+from .observers import Family
+from .spec import Spec
+
+__all__ = ["Scan", "scan_box"]
+
+_BLOCK = 1 << 21  # points x frequencies per vectorised block (memory bound)
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """Figures of every point of a log grid over a search box (worst over the plants).
+
+    Attributes
+    ----------
+    free : tuple of str
+        The scanned parameters, one grid axis each.
+    shape : tuple of int
+        Points per axis.
+    log_points : ndarray, shape (n, len(free))
+        Natural logarithms of the parameters, C order over ``shape``.
+    disturbance_db, noise_db, ms_db : ndarray
+        Worst ``|theta/tau_l|`` over the disturbance band, the noise map over the
+        noise band and ``|S|`` over the whole band [dB]; NaN where undefined.
+    disturbance_at, noise_at, ms_at : ndarray
+        Where each worst case lies [rad/s].
+    pole_radius : ndarray
+        Largest closed-loop pole magnitude.
+    gain_margin_db, phase_margin_deg : ndarray
+        Upper gain margin and the phase margin of least magnitude (``inf``: no crossing).
+    ordered : ndarray of bool
+        The point meets the family's orderings (``g_dis <= g_v``).
+    """
+
+    free: tuple[str, ...]
+    shape: tuple[int, ...]
+    log_points: np.ndarray
+    disturbance_db: np.ndarray
+    disturbance_at: np.ndarray
+    noise_db: np.ndarray
+    noise_at: np.ndarray
+    ms_db: np.ndarray
+    ms_at: np.ndarray
+    pole_radius: np.ndarray
+    gain_margin_db: np.ndarray
+    phase_margin_deg: np.ndarray
+    ordered: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return len(self.log_points)
+
+    def params(self, i: int, fixed: Mapping[str, float] | None = None) -> dict[str, float]:
+        """The parameters of point ``i`` (with the fixed ones)."""
+        return {**dict(fixed or {}), **{p: float(math.exp(self.log_points[i, k])) for k, p in enumerate(self.free)}}
+
+    def objective(self, objective: str) -> np.ndarray:
+        """``disturbance_db`` or ``noise_db``."""
+        return self.disturbance_db if objective == "disturbance" else self.noise_db
+
+    def violation(self, spec: Spec, objective: str = "disturbance") -> np.ndarray:
+        """How far each point is from meeting ``spec`` [dB-like]; <= 0 where it meets it.
+
+        The noise bound counts only for the ``disturbance`` objective. An
+        unstable point (or one outside the pole radius) is violated by at least
+        100 plus its excess radius; a point with undefined figures by ``inf``.
+        """
+        parts = [self.ms_db - spec.ms_db]
+        if objective == "disturbance":
+            parts.append(self.noise_db - spec.noise_bound_db)
+        if spec.gain_margin_db is not None:
+            parts.append(spec.gain_margin_db - self.gain_margin_db)
+        if spec.phase_margin_deg is not None:
+            parts.append((spec.phase_margin_deg - np.abs(self.phase_margin_deg)) / 10)
+        with np.errstate(invalid="ignore"):
+            v = np.max(np.vstack(parts), axis=0)
+            limit = 1.0 if spec.pole_radius is None else spec.pole_radius
+            v = np.where(self.pole_radius < limit, v, np.maximum(v, 0) + 100 + self.pole_radius - limit)
+            v = np.where(self.ordered, v, np.maximum(v, 0) + 1000)
+        bad = ~np.isfinite(v) | ~np.isfinite(self.objective(objective))
+        return np.where(bad, np.inf, v)
+
+    def basins(self, spec: Spec, objective: str = "disturbance", count: int = 6) -> list[int]:
+        """The best point of each basin of the feasible points, best first, at most ``count``.
+
+        A basin's best point is a feasible point no feasible grid neighbour
+        (diagonals included) improves on.
+        """
+        feasible = (self.violation(spec, objective) <= 0).reshape(self.shape)
+        f = np.where(feasible, self.objective(objective).reshape(self.shape), np.inf)
+        padded = np.pad(f, 1, constant_values=np.inf)
+        minimum = feasible.copy()
+        for shift in np.ndindex(*(3,) * len(self.shape)):
+            if all(s == 1 for s in shift):
+                continue
+            nbr = padded[tuple(slice(s, s + n) for s, n in zip(shift, self.shape, strict=True))]
+            minimum &= f <= nbr
+        idx = np.flatnonzero(minimum.ravel())
+        return [int(i) for i in idx[np.argsort(f.ravel()[idx], kind="stable")][:count]]
+
+    def least_violating(self, spec: Spec, objective: str = "disturbance", count: int = 4) -> list[int]:
+        """Points closest to feasibility (starts where the scan found no feasible point)."""
+        v = self.violation(spec, objective)
+        order = np.argsort(v, kind="stable")
+        return [int(i) for i in order[:count] if np.isfinite(v[i])]
+
+
+def _coefficients(polys: Sequence, n: int) -> np.ndarray:
+    """Rows of coefficients, one per point, from a list of per-coefficient arrays or scalars."""
+    return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in polys], axis=1)
+
+
+def _horner(coeffs: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``sum_k coeffs[i, k] * x[i, j]**k`` (Horner, per point i)."""
+    out = np.zeros(x.shape, dtype=complex)
+    for k in range(coeffs.shape[1] - 1, -1, -1):
+        out = out * x + coeffs[:, k : k + 1]
+    return out
+
+
+def _band_grids(spec: Spec, nyquist: float, points: int) -> dict[str, np.ndarray]:
+    lo, hi = spec.disturbance_band
+    nlo, nhi = spec.noise_band
+    return {
+        "disturbance": np.geomspace(lo, hi, max(points // 4, 8)),
+        "noise": np.geomspace(nlo, nhi, max(points // 2, 8)),
+        "sensitivity": np.geomspace(lo / 100, nyquist, points),
+    }
+
+
+def _margins(ell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Upper gain margin [dB] and least-magnitude phase margin [deg] per row of ``ell`` (ascending omega)."""
+    a, b = ell[:, :-1], ell[:, 1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = a.imag / (a.imag - b.imag)
+        cross = (np.sign(a.imag) * np.sign(b.imag) < 0) & np.isfinite(t)
+        re = a.real + t * (b.real - a.real)
+        upper = cross & (re < 0) & (re > -1)
+        gm = np.where(upper, -20 * np.log10(np.abs(re)), np.inf).min(axis=1)
+        ma, mb = np.abs(a) - 1, np.abs(b) - 1
+        s = ma / (ma - mb)
+        gain_cross = (np.sign(ma) * np.sign(mb) < 0) & np.isfinite(s)
+        at = a + s * (b - a)
+        pm = np.degrees(np.angle(at)) + 180.0
+        pm = np.where(pm > 180.0, pm - 360.0, pm)
+        pm = np.where(gain_cross, pm, np.inf)
+    i = np.argmin(np.abs(pm), axis=1)
+    return gm, pm[np.arange(len(pm)), i]
+
+
+def _maps(band: str, channel: str, nk, dk, pe, pdist):
+    """|map|^2 of one band from the controller's and the plant's values at ``x``; and ``den``."""
+    den = dk + pe * nk
+    if band == "disturbance":
+        top = pdist * dk
+    elif band == "noise":
+        top = pe * nk if channel == "position" else nk
+    else:
+        top = dk
+    return _abs2(top) / _abs2(den)
+
+
+def _abs2(z):
+    return z.real * z.real + z.imag * z.imag
+
+
+def _figures(problem: Problem, family: Family, spec: Spec, params: Mapping[str, np.ndarray], n: int, points: int):
+    """Figures of ``n`` parameter points on one plant (see ``Scan``); margins only if ``spec`` limits them."""
+    impl = problem.implementation
+    ts, delay = impl.ts, impl.delay
+    n_k, d_k = controller_polys(problem, family, params, True)
+    cn, cd = _coefficients(n_k, n), _coefficients(d_k, n)
+    char = _coefficients(char_poly(problem, (n_k, d_k), True), n)
+    (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
+    pv = np.polynomial.polynomial.polyval
+
+    # Poles: roots z of sum c[k] z^(m-k), c[0] = 1 (companion matrices, batched).
+    m = char.shape[1] - 1
+    comp = np.zeros((n, m, m))
+    comp[:, 0, :] = -char[:, 1:] / char[:, :1]
+    comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+    poles = np.full((n, m), np.nan, dtype=complex)
+    with np.errstate(all="ignore"):
+        finite = np.all(np.isfinite(comp), axis=(1, 2))
+    if finite.any():
+        poles[finite] = np.linalg.eigvals(comp[finite])
+    radius = np.max(np.abs(poles), axis=1)
+    pole_w = np.abs(np.angle(poles)) / ts  # (n, m): per-point peak frequencies
+
+    grids = _band_grids(spec, impl.nyquist, points)
+    margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
+    powers = np.arange(cn.shape[1])
+    out = {}
+    rows = np.arange(n)
+    for band, w in grids.items():
+        lo, hi = w[0], w[-1]
+        # the band grid, shared by all points: one matrix product per polynomial
+        x = np.exp(-1j * w * ts)
+        xk = x[None, :] ** powers[:, None]
+        with np.errstate(all="ignore"):
+            nk, dk = cn @ xk, cd @ xk
+            pe = pv(x, n_p) / pv(x, d_p) * x**delay
+            g2 = _maps(band, spec.noise_channel, nk, dk, pe, pv(x, n_d) / pv(x, d_d))
+            if band == "sensitivity" and margins:
+                ell = pe * nk / dk
+            # each point's pole frequencies inside the band
+            wp = np.where((pole_w >= lo) & (pole_w <= hi), pole_w, lo)
+            xp = np.exp(-1j * wp * ts)
+            nkp, dkp = _horner(cn, xp), _horner(cd, xp)
+            pep = pv(xp, n_p) / pv(xp, d_p) * xp**delay
+            g2p = _maps(band, spec.noise_channel, nkp, dkp, pep, pv(xp, n_d) / pv(xp, d_d))
+            g2 = np.concatenate([g2, g2p], axis=1)
+            db = 10 * np.log10(g2)
+        db = np.where(np.isfinite(db), db, np.inf)
+        i = np.argmax(db, axis=1)
+        omega = np.concatenate([np.broadcast_to(w, (n, len(w))), wp], axis=1)
+        out[band] = (db[rows, i], omega[rows, i])
+    gm, pm = _margins(ell) if margins else (np.full(n, np.inf), np.full(n, np.inf))
+    return out, radius, gm, pm
+
+
+def scan_box(
+    problem: Problem,
+    family: Family,
+    spec: Spec,
+    bounds: Mapping[str, tuple[float, float]],
+    points: int,
+    fixed: Mapping[str, float] | None = None,
+    plants: Sequence = (),
+    frequencies: int = 256,
+) -> Scan:
+    """Scan the box ``bounds`` of ``family`` on a log grid of ``points`` a side.
+
+    Parameters
+    ----------
+    problem, family, spec
+        What to design; ``spec`` must be resolved (its noise bound is not used).
+    bounds : mapping
+        ``{name: (lo, hi)}`` of the free parameters (their units).
+    points : int
+        Grid points per axis.
+    fixed : mapping, optional
+        Parameters held at given values.
+    plants : sequence, optional
+        A robust set: every figure is the worst over the problem's plant and these.
+    frequencies : int
+        Points of the whole-band frequency grid (the disturbance and noise
+        bands get a quarter and a half of it), besides each point's pole frequencies.
+    """
+    fixed = dict(fixed or {})
+    free = tuple(p for p in family.params if p not in fixed)
+    axes = [np.linspace(math.log(bounds[p][0]), math.log(bounds[p][1]), points) for p in free]
+    shape = (points,) * len(free)
+    log_points = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
+    n = len(log_points)
+    values = {p: np.exp(log_points[:, k]) for k, p in enumerate(free)}
+    all_params = {**{p: np.full(n, v) for p, v in fixed.items()}, **values}
+    ordered = np.ones(n, dtype=bool)
+    for a, b in family.ordering:
+        ordered &= all_params[a] <= all_params[b] * (1 + 1e-12)
+
+    per_block = max(1, _BLOCK // (2 * frequencies))
+    problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
+    worst: dict[str, np.ndarray] = {}
+    for prob in problems:
+        cols: list[list[np.ndarray]] = [[] for _ in range(9)]
+        for start in range(0, n, per_block):
+            sl = slice(start, min(start + per_block, n))
+            chunk = {p: v[sl] for p, v in all_params.items()}
+            bands, radius, gm, pm = _figures(prob, family, spec, chunk, sl.stop - sl.start, frequencies)
+            parts = (*bands["disturbance"], *bands["noise"], *bands["sensitivity"], radius, gm, pm)
+            for col, part in zip(cols, parts, strict=True):
+                col.append(part)
+        got = dict(
+            zip(
+                ("disturbance_db", "disturbance_at", "noise_db", "noise_at", "ms_db", "ms_at", "pole_radius",
+                 "gain_margin_db", "phase_margin_deg"),
+                (np.concatenate(c) for c in cols),
+                strict=True,
+            )
+        )
+        if not worst:
+            worst = got
+            continue
+        for key in ("disturbance", "noise", "ms"):
+            take = got[f"{key}_db"] > worst[f"{key}_db"]
+            for suffix in ("_db", "_at"):
+                worst[key + suffix] = np.where(take, got[key + suffix], worst[key + suffix])
+        worst["pole_radius"] = np.fmax(worst["pole_radius"], got["pole_radius"])
+        worst["gain_margin_db"] = np.fmin(worst["gain_margin_db"], got["gain_margin_db"])
+        take = np.abs(got["phase_margin_deg"]) < np.abs(worst["phase_margin_deg"])
+        worst["phase_margin_deg"] = np.where(take, got["phase_margin_deg"], worst["phase_margin_deg"])
+    return Scan(free, shape, log_points, ordered=ordered, **worst)

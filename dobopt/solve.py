@@ -1,0 +1,587 @@
+"""The certified-solve core: a global scan, a local solve per basin, certification.
+
+Every designing entry point (``dobopt.design``, ``dobopt.optimise``, the
+trade-off sweep, robust designs, the nominal of the Youla bound) goes through
+``Search.solve``:
+
+1. **Scan** the whole box (``dobopt.scan``): exact maps on a frequency grid
+   plus each point's pole frequencies, exact stability. The scan is computed
+   once per search and serves every noise bound.
+2. **Basins**: the feasible scan points' grid-local minima, best first; each
+   is a start, as is every design the caller already knows (a neighbouring
+   bound's optimum, a nested family's optimum).
+3. **Local solves** (``dobopt.optimize.Nlp``, IPOPT) from every start on one
+   constraint grid seeded with the starts' worst frequencies.
+4. **Certify and refine**: in order of the NLP objective, each accepted
+   solution is certified (``dobopt.certify.evaluate``) and, where the dense
+   check disagrees with the grid, the grid is refined at the worst
+   frequencies and the solve repeated; a solution whose grid objective is
+   already worse than the best certified design cannot beat it and is skipped.
+
+Statuses (``Status``) are honest: ``optimal`` is the best certified local
+optimum of all basins and of every known design; ``feasible`` a certified
+design that is not an IPOPT optimum of this problem (a known design or a scan
+point the local solver could not polish): reported whenever one is known, so
+``solver-failure`` never hides a certified design; ``infeasible`` only when
+neither the scan nor any start found a point within the limits. The evidence
+is in ``SolverStats``. See ``docs/search.md``.
+
+Nothing here prints or writes files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from .certify import Evaluation, evaluate, judge
+from .loop import Loop
+from .model import Problem
+from .observers import Family, contained_families, get_family
+from .robust import worst_case
+from .scan import Scan, scan_box
+from .spec import Spec
+
+__all__ = [
+    "Status",
+    "SolverSettings",
+    "SolverStats",
+    "Solution",
+    "Search",
+    "search_box",
+    "certified_solve",
+    "refine_until_certified",
+    "evaluate_worst",
+    "share_nested",
+]
+
+
+class Status(StrEnum):
+    """What a result is; the one status vocabulary of dobopt."""
+
+    OPTIMAL = "optimal"  # best certified local optimum over every basin and known design
+    FEASIBLE = "feasible"  # certified, but not an IPOPT optimum of this problem
+    INFEASIBLE = "infeasible"  # nothing within the limits: scan and every start agree
+    SOLVER_FAILURE = "solver-failure"  # no certified design, yet the box may hold one
+    FIXED = "fixed"  # a given design, only evaluated
+
+
+IPOPT_OPTIONS = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "print_time": False,
+    "ipopt.tol": 1e-9,
+    "ipopt.max_iter": 300,
+    "ipopt.mu_strategy": "adaptive",
+    "ipopt.warm_start_init_point": "yes",  # fewer iterations from scan starts
+}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Every setting of the certified search, in one place.
+
+    Parameters
+    ----------
+    scan_points : mapping of int to int
+        Scan grid points per axis, by the number of free parameters.
+    scan_frequencies : int
+        Whole-band frequency points of the scan (the bands get a quarter and a
+        half of it), besides each point's pole frequencies.
+    basins : int
+        Most basins given a local solve.
+    nlp_grid : (int, int, int)
+        Initial NLP constraint points: disturbance band, noise band, whole band.
+    rounds : int
+        Most grid refinements per solution.
+    agree_db : float
+        Optima within this of each other agree [dB]; the certified figure may
+        exceed the NLP's by this for ``optimal``.
+    refine_gap_db : float
+        Certified figure within this of the NLP's: stop refining [dB].
+    ipopt : mapping
+        Options passed to casadi's ``nlpsol('ipopt')``.
+    """
+
+    scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 14})
+    scan_frequencies: int = 192
+    basins: int = 6
+    nlp_grid: tuple[int, int, int] = (16, 32, 80)
+    rounds: int = 6
+    agree_db: float = 0.01
+    refine_gap_db: float = 1e-3
+    ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
+
+    def __post_init__(self):
+        for name in ("scan_frequencies", "basins", "rounds"):
+            v = getattr(self, name)
+            lo = 0 if name == "rounds" else 1
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"settings.{name} = {v!r} is out of range: allowed integers >= {lo}")
+        pts = dict(self.scan_points)
+        for dim, n in pts.items():
+            if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+                raise ValueError(f"settings.scan_points[{dim}] = {n!r} is out of range: allowed integers >= 2")
+        object.__setattr__(self, "scan_points", pts)
+        grid = self.nlp_grid
+        if len(grid) != 3 or any(isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in grid):
+            raise ValueError(f"settings.nlp_grid = {self.nlp_grid!r}: give three integers >= 2")
+        for name in ("agree_db", "refine_gap_db"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf):
+                raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
+        object.__setattr__(self, "ipopt", dict(self.ipopt))
+
+    def points_per_axis(self, dimension: int) -> int:
+        return self.scan_points.get(dimension, 8)
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """The evidence behind a result.
+
+    ``scan_points``/``scan_feasible``: size of the scan and its points within
+    every limit; ``basins``: basins given a local solve; ``starts``: local
+    solves in all (basins and known designs); ``accepted``: IPOPT accepted;
+    ``agreeing``: certified local optima within ``agree_db`` of the result;
+    ``best_scan_db``: the best feasible scan point's figure (scan grid, not
+    certified); ``source``: where the result came from.
+    """
+
+    scan_points: int
+    scan_feasible: int
+    basins: int
+    starts: int
+    accepted: int
+    agreeing: int
+    best_scan_db: float | None
+    rounds: int
+    iterations: int
+    return_status: str
+    grid_points: int
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """One family's certified result at one spec."""
+
+    status: Status
+    params: dict[str, float]
+    evaluation: Evaluation | None
+    stats: SolverStats | None
+    message: str = ""
+    achievable_noise_db: float | None = None
+    solve_time_s: float = 0.0
+
+
+def search_box(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str, float] = ()) -> dict:
+    """The search box of the free parameters: the family's defaults, overridden by ``spec.bounds``."""
+    box = family.default_bounds(problem.implementation, problem.nominal.jn)
+    box.update({k: v for k, v in spec.bounds.items() if k in family.params})
+    family.check_bounds(box, problem.implementation)
+    return {k: v for k, v in box.items() if k not in dict(fixed)}
+
+
+def evaluate_worst(problems: Sequence[Problem], family: Family, params: Mapping[str, float], spec: Spec) -> Evaluation:
+    """Certified figures of one design, the worst over several problems (a robust set)."""
+    return worst_case([evaluate(Loop(p, family, params), spec) for p in problems])
+
+
+def refine_until_certified(
+    solve: Callable[[object], object | None],
+    certify: Callable[[object], tuple[bool, dict | None]],
+    grid,
+    rounds: int,
+):
+    """Solve on a grid, certify, refine the grid where the dense check disagrees, repeat.
+
+    ``solve(grid)`` returns a candidate or None (failure); ``certify(candidate)``
+    returns ``(done, extra)``: ``done`` when the candidate is certified and the
+    grid agrees with the dense check, else the frequencies to add
+    (``grid.refined(**extra)``; None or empty: nothing to add, stop).
+    Returns ``(last candidate, done, refinements)``.
+    """
+    candidate, done, k = solve(grid), False, 0
+    while candidate is not None:
+        done, extra = certify(candidate)
+        if done or not extra or k == rounds:
+            break
+        k += 1
+        grid = grid.refined(**extra)
+        nxt = solve(grid)
+        if nxt is None:
+            break
+        candidate = nxt
+    return candidate, done, k
+
+
+@dataclass
+class _Found:
+    params: dict
+    evaluation: Evaluation
+    value: float
+    source: str
+    local: bool  # an IPOPT optimum of this problem (refined until the grid agreed)
+
+
+class Search:
+    """The certified search of one family on one problem, reusable across noise bounds.
+
+    Parameters
+    ----------
+    problem, family
+        What to design.
+    spec : Spec
+        Bands, margins, channel and box; ``solve`` may change only the noise bound.
+    fixed : mapping, optional
+        Parameters held at given values.
+    plants : tuple, optional
+        A robust set: every constraint at every plant, the worst objective.
+    settings : SolverSettings, optional
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        family: str | Family,
+        spec: Spec,
+        fixed: Mapping[str, float] | None = None,
+        plants: Sequence = (),
+        settings: SolverSettings | None = None,
+    ):
+        self.problem = problem
+        self.family = get_family(family) if isinstance(family, str) else family
+        self.spec = spec.resolve(problem.implementation)
+        self.fixed = dict(fixed or {})
+        if self.fixed:
+            self.family.check_params({**{p: 1.0 for p in self.family.params}, **self.fixed}, problem.implementation)
+        self.plants = tuple(plants)
+        self.settings = settings or SolverSettings()
+        self.box = search_box(self.family, problem, self.spec, self.fixed)
+        self.problems = (problem, *(dataclasses.replace(problem, plant=p) for p in self.plants))
+        self._scan: Scan | None = None
+        self._nlps: dict = {}
+        self._least_noisy: Solution | None = None  # the noise objective's result: the same at every bound
+
+    # -- pieces ---------------------------------------------------------------
+
+    @property
+    def scan(self) -> Scan:
+        """The scan of the box (computed on first use)."""
+        if self._scan is None:
+            n = self.settings.points_per_axis(len(self.box))
+            self._scan = scan_box(
+                self.problem,
+                self.family,
+                self.spec,
+                self.box,
+                n,
+                self.fixed,
+                self.plants,
+                self.settings.scan_frequencies,
+            )
+        return self._scan
+
+    def _nlp(self, objective: str, spec: Spec, grid):
+        from .optimize import Nlp  # casadi: only where a local solve runs
+
+        nlp = self._nlps.get(objective)
+        if nlp is None:
+            args = (self.box, self.fixed, objective, self.plants, self.settings)
+            nlp = Nlp(self.problem, self.family, spec, grid, *args)
+            self._nlps[objective] = nlp
+        else:
+            nlp.spec = spec  # only the noise bound differs: it enters the constraint bounds alone
+            nlp.set_grid(grid)
+        return nlp
+
+    def evaluate(self, params: Mapping[str, float], spec: Spec) -> Evaluation:
+        """Certified figures, the worst over the plants of a robust set."""
+        return evaluate_worst(self.problems, self.family, params, spec)
+
+    def stable(self, params: Mapping[str, float]) -> bool:
+        return all(Loop(p, self.family, params).is_stable() for p in self.problems)
+
+    def in_box(self, params: Mapping[str, float]) -> bool:
+        ok = all(lo * (1 - 1e-9) <= params[p] <= hi * (1 + 1e-9) for p, (lo, hi) in self.box.items())
+        return ok and all(params[p] == v for p, v in self.fixed.items())
+
+    # -- the search -----------------------------------------------------------
+
+    def solve(
+        self,
+        spec: Spec | None = None,
+        objective: str = "disturbance",
+        known: Iterable[tuple] = (),
+        starts: Iterable[Mapping[str, float]] = (),
+        basins: bool = True,
+    ) -> Solution:
+        """The certified optimum at ``spec`` (default: the search's own).
+
+        Parameters
+        ----------
+        spec : Spec, optional
+            Differs from the search's spec at most in the noise bound.
+        objective : str
+            ``"disturbance"`` (the design problem) or ``"noise"`` (the
+            tightest noise bound under the other limits).
+        known : iterable of (label, params) or (label, params, evaluation)
+            Designs the caller knows (a tighter bound's optimum, a nested
+            family's): certified here (or their evaluation, from a spec that
+            differs at most in the noise bound, judged again), kept if
+            better, and starts.
+        starts : iterable of params
+            Extra starts (a looser bound's optimum), not candidates themselves.
+        basins : bool
+            Also start from every basin of the scan (False: only from
+            ``known`` and ``starts``, a polish).
+        """
+        clock = time.perf_counter()
+        spec = self.spec if spec is None else spec.resolve(self.problem.implementation)
+        known = list(known)
+        if objective == "disturbance" and basins and not known and (low := self._least_noisy) is not None:
+            below = low.achievable_noise_db is not None and spec.noise_bound_db < low.achievable_noise_db
+            if below and not np.any(self.scan.violation(spec) <= 0):
+                sol = self._infeasible(spec, low, low.stats, "below achievable")
+                return dataclasses.replace(sol, solve_time_s=time.perf_counter() - clock)
+        sol = self._solve(spec, objective, known, list(starts), basins)
+        if basins and objective == "disturbance" and sol.status not in (Status.OPTIMAL, Status.FEASIBLE):
+            sol = self._unsolved(spec, sol, list(known))
+        return dataclasses.replace(sol, solve_time_s=time.perf_counter() - clock)
+
+    def _meets(self, ev: Evaluation, objective: str) -> bool:
+        return ev.meets_spec if objective == "disturbance" else ev.meets_all_but("noise")
+
+    def _value(self, ev: Evaluation, objective: str) -> float:
+        return ev.disturbance_db if objective == "disturbance" else ev.noise_db
+
+    def _solve(self, spec: Spec, objective: str, known: list, extra_starts: list, basins: bool = True) -> Solution:
+        from .optimize import default_grid
+
+        s = self.settings
+        scan = self.scan
+        violation = scan.violation(spec, objective)
+        feasible = violation <= 0
+        values = scan.objective(objective)
+        best_scan = float(values[feasible].min()) if feasible.any() else None
+        basin_idx = scan.basins(spec, objective, s.basins) if basins else []
+        scan_starts = (basin_idx or scan.least_violating(spec, objective, min(s.basins, 4))) if basins else []
+
+        found: list[_Found] = []
+        for label, params, *given in known:
+            params = {p: float(params[p]) for p in self.family.params}
+            if not self.in_box(params):
+                continue
+            ev = judge(given[0], spec) if given and given[0] is not None else self.evaluate(params, spec)
+            if self._meets(ev, objective):
+                found.append(_Found(params, ev, self._value(ev, objective), label, False))
+
+        # Starts: the known designs first, then a looser neighbour's, then each basin's best point.
+        starts = [f.params for f in found] + [dict(p) for p in extra_starts if self.in_box(p)]
+        starts += [scan.params(i, self.fixed) for i in scan_starts]
+        hints = {"disturbance": [], "noise": [], "sensitivity": []}
+        for i in scan_starts:
+            hints["disturbance"].append(scan.disturbance_at[i])
+            hints["noise"].append(scan.noise_at[i])
+            hints["sensitivity"].append(scan.ms_at[i])
+        for f in found:
+            ev = f.evaluation
+            hints["disturbance"].append(ev.disturbance_at)
+            hints["noise"].append(ev.noise_at)
+            hints["sensitivity"].append(ev.ms_at)
+        grid = default_grid(spec, self.problem.implementation.nyquist, *s.nlp_grid).refined(
+            **{b: np.asarray([w for w in v if np.isfinite(w)]) for b, v in hints.items()}
+        )
+        nlp = self._nlp(objective, spec, grid)
+        runs = [nlp.solve({p: st[p] for p in nlp.free}) for st in starts]
+        iterations = sum(r.iterations for r in runs)
+        accepted = [r for r in runs if r.success]
+        rounds_used = 0
+
+        # Certify in order of the NLP objective; one that is already worse than a certified design is skipped.
+        for run in sorted(accepted, key=lambda r: r.objective):
+            incumbent = min((f.value for f in found), default=math.inf)
+            if run.objective > incumbent + s.agree_db:
+                break
+            last = {}
+
+            def solve_on(grid, run=run, last=last):
+                nonlocal iterations
+                if "run" in last:
+                    nlp.set_grid(grid)
+                    r = nlp.solve(last["run"].params)
+                    iterations += r.iterations
+                    if not r.success:
+                        return None
+                else:
+                    r = run
+                last["run"] = r
+                return r
+
+            def certify(r, last=last):
+                if not self.stable(r.params):
+                    last["ev"] = None
+                    return False, None
+                ev = self.evaluate(r.params, spec)
+                last["ev"] = ev
+                gap = self._value(ev, objective) - r.objective
+                done = self._meets(ev, objective) and gap <= s.refine_gap_db
+                return done, {"disturbance": ev.disturbance_at, "noise": ev.noise_at, "sensitivity": ev.ms_at}
+
+            r, done, k = refine_until_certified(solve_on, certify, nlp.grid, s.rounds)
+            rounds_used += k
+            ev = last.get("ev")
+            if r is not None and ev is not None and self._meets(ev, objective):
+                value = self._value(ev, objective)
+                local = self._value(ev, objective) - r.objective <= s.agree_db
+                found.append(_Found(dict(r.params), ev, value, "local solve", local))
+
+        # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
+        if not found and basins and feasible.any():
+            order = np.argsort(np.where(feasible, values, np.inf), kind="stable")
+            for i in [*basin_idx, *order[: 2 * s.basins]][: 2 * s.basins]:
+                params = scan.params(int(i), self.fixed)
+                ev = self.evaluate(params, spec)
+                if self._meets(ev, objective):
+                    found.append(_Found(params, ev, self._value(ev, objective), "scan point", False))
+                    break
+
+        status_text = (min(accepted, key=lambda r: r.objective) if accepted else (runs[0] if runs else None))
+        return_status = status_text.return_status if status_text is not None else "no start"
+
+        def stats(agreeing: int, source: str) -> SolverStats:
+            return SolverStats(
+                scan.size,
+                int(np.count_nonzero(feasible)),
+                len(basin_idx),
+                len(starts),
+                len(accepted),
+                agreeing,
+                best_scan,
+                rounds_used,
+                iterations,
+                return_status,
+                nlp.grid.size,
+                source,
+            )
+
+        if not found:
+            reasons = sorted({r.return_status for r in runs})
+            return Solution(Status.SOLVER_FAILURE, {}, None, stats(0, ""), ", ".join(reasons) or "no start")
+        best = min(found, key=lambda f: (f.value, not f.local))
+        agreeing = sum(f.local and f.value - best.value <= s.agree_db for f in found)
+        status = Status.OPTIMAL if agreeing else Status.FEASIBLE
+        source = best.source
+        if not best.local and agreeing:
+            source = f"{best.source} (= a local optimum)"
+        message = ""
+        if status == Status.FEASIBLE:
+            message = (
+                f"certified {best.source}; the local solver found no optimum as good"
+                f" ({', '.join(sorted({r.return_status for r in runs})) or 'no start'})"
+            )
+        return Solution(status, best.params, best.evaluation, stats(agreeing, source), message)
+
+    def _unsolved(self, spec: Spec, sol: Solution, known: list) -> Solution:
+        """No certified design: is the spec reachable at all? (the tightest noise bound, itself certified)."""
+        if self._least_noisy is None:
+            low = self._solve(spec, "noise", known, [])
+            achievable = low.evaluation.noise_db if low.evaluation is not None and low.params else None
+            self._least_noisy = dataclasses.replace(low, achievable_noise_db=achievable)
+        low = self._least_noisy
+        achievable = low.achievable_noise_db
+        if achievable is not None and achievable <= spec.noise_bound_db + 1e-9:
+            # Reachable after all: the least-noisy design is itself certified within the spec; start from it.
+            again = self._solve(spec, "disturbance", [("least-noisy design", low.params)], [])
+            if again.status in (Status.OPTIMAL, Status.FEASIBLE):
+                return again
+            ev = self.evaluate(low.params, spec)
+            if ev.meets_spec:
+                return Solution(Status.FEASIBLE, low.params, ev, low.stats, "certified least-noisy design")
+        return self._infeasible(spec, low, sol.stats, sol.message)
+
+    def _infeasible(self, spec: Spec, low: Solution, stats: SolverStats | None, reason: str) -> Solution:
+        """The verdict when no design was certified: ``low`` is the least-noisy search's result."""
+        achievable = low.achievable_noise_db
+        if achievable is not None:
+            channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
+            msg = (
+                f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.ms:.3g}: "
+                f"the tightest {channel} bound this family achieves is {achievable:.2f} dB"
+                f" (at {_params_text(low.params)})"
+            )
+            if stats is not None and reason == "below achievable":
+                stats = dataclasses.replace(stats, source=reason)
+            ev = judge(low.evaluation, spec)
+            return Solution(Status.INFEASIBLE, low.params, ev, stats, msg, achievable)
+        limits = [f"|S| <= {spec.ms:.3g}", "stability"]
+        if spec.gain_margin_db is not None:
+            limits.append(f"gain margin >= {spec.gain_margin_db:g} dB")
+        if spec.phase_margin_deg is not None:
+            limits.append(f"phase margin >= {spec.phase_margin_deg:g} deg")
+        if spec.pole_radius is not None:
+            limits.append(f"pole radius <= {spec.pole_radius:g}")
+        box = ", ".join(f"{p} in [{lo:.4g}, {hi:.4g}]" for p, (lo, hi) in self.box.items())
+        held = ", ".join(f"{p}={v:.4g}" for p, v in self.fixed.items())
+        msg = (
+            f"no design meets {' and '.join(limits)} even without the noise bound "
+            f"(search box {box}{'; fixed ' + held if held else ''})"
+        )
+        if low.stats is not None and low.stats.scan_feasible == 0:
+            msg += f"; no feasible point among {low.stats.scan_points} scan points"
+            msg += f" and none from {low.stats.starts} starts"
+            return Solution(Status.INFEASIBLE, {}, None, stats, msg)
+        msg = f"no certified design ({reason}), though the scan found points within the limits"
+        return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg)
+
+
+def share_nested(found: Mapping[str, Solution], agree_db: float) -> dict[str, Solution]:
+    """Results of nested families made consistent.
+
+    ``found`` maps family names to their results. Where a family's certified
+    design meets the orderings of a family it contains (the first-order
+    optimum with ``g_dis <= g_v``) and beats that family's result, it is that
+    family's result too: the optimum over the larger set, inside the smaller.
+    """
+    out = dict(found)
+    for name, outer in found.items():
+        if outer.evaluation is None or outer.status not in (Status.OPTIMAL, Status.FEASIBLE):
+            continue
+        for m in contained_families(get_family(name), found):
+            inner = out[m]
+            if not get_family(m).admits(outer.params):
+                continue
+            ok = inner.evaluation is not None and inner.status in (Status.OPTIMAL, Status.FEASIBLE)
+            if ok and inner.evaluation.disturbance_db <= outer.evaluation.disturbance_db + agree_db:
+                continue
+            note = f"the {name} optimum, which meets {m}'s ordering"
+            stats = dataclasses.replace(outer.stats, source=note) if outer.stats is not None else None
+            out[m] = dataclasses.replace(outer, stats=stats)
+    return out
+
+
+def _params_text(params: Mapping[str, float]) -> str:
+    return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
+
+
+def certified_solve(
+    problem: Problem,
+    family: str | Family,
+    spec: Spec,
+    fixed: Mapping[str, float] | None = None,
+    plants: Sequence = (),
+    known: Iterable[tuple[str, Mapping[str, float]]] = (),
+    settings: SolverSettings | None = None,
+) -> Solution:
+    """``Search(problem, family, spec, fixed, plants, settings).solve(known=known)``."""
+    return Search(problem, family, spec, fixed, plants, settings).solve(known=known)
