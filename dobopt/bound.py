@@ -47,9 +47,9 @@ import numpy as np
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
 from .loop import ControllerLoop
 from .model import Problem
-from .optimize import BACKOFF_DB, default_grid
+from .optimize import BACKOFF_DB, Grid, default_grid
 from .result import Design
-from .solve import Status
+from .solve import Status, refine_until_certified
 from .spec import Spec
 from .youla import AffineMap as AffineMap
 from .youla import NominalController as NominalController
@@ -188,24 +188,7 @@ def gap_to_bound_db(design: Design, bound: Bound) -> float | None:
 # -- the cone program ------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Grid:
-    disturbance: np.ndarray
-    noise: np.ndarray
-    sensitivity: np.ndarray
-
-    def refined(self, extra: dict[str, np.ndarray]) -> _Grid:
-        return _Grid(*(np.unique(np.r_[getattr(self, b), extra.get(b, [])]) for b in _BANDS))
-
-    @property
-    def size(self) -> int:
-        return sum(len(getattr(self, b)) for b in _BANDS)
-
-
-_BANDS = ("disturbance", "noise", "sensitivity")
-
-
-def _initial_grid(spec: Spec, nyquist: float, n: int) -> _Grid:
+def _initial_grid(spec: Spec, nyquist: float, n: int) -> Grid:
     """``default_grid`` (denser) plus ``LINEAR_PER_TAP*n`` linear points per band.
 
     An FIR filter of length ``n`` has features about ``2*pi/(n*ts)`` rad/s
@@ -216,16 +199,16 @@ def _initial_grid(spec: Spec, nyquist: float, n: int) -> _Grid:
     lo, hi = spec.disturbance_band
     nlo, nhi = spec.noise_band
     m = LINEAR_PER_TAP * n
-    return _Grid(
+    return Grid(
         np.unique(np.r_[g.disturbance, np.linspace(lo, hi, m)]),
         np.unique(np.r_[g.noise, np.linspace(nlo, nhi, m)]),
         np.unique(np.r_[g.sensitivity, np.geomspace(lo / 100, lo / 10, 8), np.linspace(lo, nyquist, 2 * m)]),
     )
 
 
-def _dense_grid(spec: Spec, nyquist: float) -> _Grid:
+def _dense_grid(spec: Spec, nyquist: float) -> Grid:
     """The frequencies ``dobopt.certify.evaluate`` checks (its own construction)."""
-    return _Grid(*dense_grid(spec, nyquist, True))
+    return Grid(*dense_grid(spec, nyquist, True))
 
 
 @dataclass(frozen=True)
@@ -257,7 +240,7 @@ def _whitening(gain: np.ndarray) -> np.ndarray:
     return vt[keep].T / sv[keep]
 
 
-def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: _Grid, n: int, scale: float) -> list:
+def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: Grid, n: int, scale: float) -> list:
     """Real cone rows ``(offset, gain)`` per band, each divided by its level (O(1) data)."""
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
     dist = youla_maps(problem, nominal, grid.disturbance, n).disturbance
@@ -297,7 +280,7 @@ def _local_peaks(values: np.ndarray, level: float) -> np.ndarray:
     return np.nonzero(peak)[0]
 
 
-def _refinement(loop: ControllerLoop, spec: Spec, dense: _Grid, objective_db: float) -> dict[str, np.ndarray]:
+def _refinement(loop: ControllerLoop, spec: Spec, dense: Grid, objective_db: float) -> dict[str, np.ndarray]:
     """Dense-grid frequencies where the controller exceeds its gridded levels."""
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
     ms_db = 20 * math.log10(spec.effective_ms())
@@ -365,24 +348,27 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     # The objective rows keep the nominal's scale in every round: rescaling
     # them to the current optimum triples Clarabel's iterations on re-solves.
     scale = float(np.max(np.abs(youla_maps(problem, nom, grid.disturbance, 0).disturbance.offset)))
-    blocks = _blocks(problem, spec, nom, grid, n, scale)
-    white = _whitening(np.vstack([g for _, g in blocks]))  # from the first grid; refinement adds few rows
-    solver_time, rounds, loop, q, objective = 0.0, 0, None, None, None
-    while True:
-        sol = _solve(blocks, white, options)
+    first = _blocks(problem, spec, nom, grid, n, scale)
+    white = _whitening(np.vstack([g for _, g in first]))  # from the first grid; refinement adds few rows
+    solver_time = 0.0
+
+    def solve_on(g):
+        nonlocal solver_time
+        sol = _solve(first if g is grid else _blocks(problem, spec, nom, g, n, scale), white, options)
         solver_time += sol.solve_time_s
-        if sol.q is None:
-            break
-        q, objective = sol.q, sol.objective * scale
-        loop = ControllerLoop(problem, *youla_controller(problem, nom, q))
-        if sol.status != cp.OPTIMAL:
-            break
-        extra = _refinement(loop, spec, dense, 20 * math.log10(objective))
-        if not extra or rounds == MAX_ROUNDS:
-            break
-        rounds += 1
-        grid = grid.refined(extra)
-        blocks = _blocks(problem, spec, nom, grid, n, scale)
+        loop = ControllerLoop(problem, *youla_controller(problem, nom, sol.q)) if sol.q is not None else None
+        return g, sol, loop
+
+    def certify(candidate):
+        _, sol, loop = candidate
+        if loop is None or sol.status != cp.OPTIMAL:
+            return False, None
+        extra = _refinement(loop, spec, dense, 20 * math.log10(sol.objective * scale))
+        return not extra, extra
+
+    (grid, sol, loop), _, rounds = refine_until_certified(solve_on, certify, grid, MAX_ROUNDS)
+    q = sol.q
+    objective = sol.objective * scale if q is not None else None
 
     def result(status, message, evaluation=None, grid_db=None):
         num, den = (loop.num, loop.den) if loop is not None and evaluation is not None else ((), ())
