@@ -9,9 +9,13 @@ On the default problem (``Problem()``, ``Spec(noise_bound_db=-20)``) this measur
    as BLAS threads slow it on a busy machine), and of ``import dobopt``;
 3. a brute-force first-order design on a 400x400 log grid of (g_v, g_dis) in plain
    numpy, feasible on the optimiser's constraint grid (``default_grid``) and on
-   certify's dense grid, each refined on 200x200 nearby, against the optimiser.
+   certify's dense grid, each refined on 200x200 nearby, against the optimiser;
+4. the corpus: on N seeded random problems (``dobopt.corpus``, seed 2026), per
+   problem and family, ``dobopt.design``'s optimum and time against
+   ``dobopt.reference.brute_force`` (fine grid, zoom polish, certified).
 
-Run:  /work/venv/bin/python benchmarks/design_speed.py [--quick]   (--quick: 2 repeats, not 7)
+Run:  .venv/bin/python benchmarks/design_speed.py [--quick] [--corpus N | --corpus-only]
+(--quick: 2 repeats, not 7; --corpus 0 skips part 4)
 Times are wall-clock medians (time.perf_counter), printed against targets, never asserted.
 """
 
@@ -30,10 +34,13 @@ from paper_common import median_time
 
 import dobopt
 from dobopt.certify import DENSE_POINTS, TOLERANCE_DB, evaluate
+from dobopt.corpus import random_problems
 from dobopt.loop import Loop
 from dobopt.model import Problem
 from dobopt.observers import FAMILIES, get_family
 from dobopt.optimize import Grid, Nlp, default_grid
+from dobopt.reference import brute_force
+from dobopt.solve import Search
 from dobopt.spec import Spec
 
 TARGET_SOLVE_S = 0.050  # first-order IPOPT solves, all starts
@@ -200,7 +207,8 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         clock = [time.perf_counter()]
         nlp = Nlp(problem, get_family("first-order"), spec, coarse, bounds)
         clock.append(time.perf_counter())
-        points = nlp.starts()
+        search = Search(problem, "first-order", spec)
+        points = [search.scan.params(i) for i in search.scan.basins(spec)]
         clock.append(time.perf_counter())
         runs = [nlp.solve(p) for p in points]
         clock.append(time.perf_counter())
@@ -212,7 +220,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         f"{len(coarse.sensitivity)} points): {len(runs)} starts, {len(accepted)} accepted "
         f"({', '.join(sorted({r.return_status for r in runs}))}), iterations {[r.iterations for r in runs]}"
     )
-    names = ("build (casadi + IPOPT)", "scan (starts())", "solve, all starts", "total")
+    names = ("build (casadi + IPOPT)", "scan of the box and basins", "solve, all basins", "total")
     print(
         table([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
     )
@@ -325,10 +333,54 @@ def bench_brute_force(problem, spec, box, coarse, dense, nlp_best, opt):
     return coarse_obj, certified, t_grid, t_check
 
 
+def bench_corpus(count: int, seed: int) -> bool:
+    """Part 4: the search against the brute force (dobopt.reference) on a random corpus, problem by problem."""
+    rows = [("problem", "family", "status", "dobopt dB", "time s", "brute dB", "brute s", "dobopt - brute")]
+    worse, failures, times, brute_times = [], [], [], []
+    for cp in random_problems(count, seed):
+        report = dobopt.design(cp.problem, cp.spec, include_baselines=False)
+        for d in report.designs:
+            ref = brute_force(cp.problem, d.family, cp.spec)
+            value = d.evaluation.disturbance_db if d.meets_spec else math.inf
+            gap = value - ref.disturbance_db if ref.evaluation is not None and d.meets_spec else math.nan
+            if ref.evaluation is not None and d.status not in ("optimal", "feasible"):
+                failures.append((cp.label, d.family, d.status))
+            if d.status == "optimal" and gap > TARGET_GAP_DB:
+                worse.append((cp.label, d.family, gap))
+            times.append(d.solve_time_s)
+            brute_times.append(ref.time_s)
+            rows.append(
+                (
+                    cp.label.split(" ")[0],
+                    d.family,
+                    d.status,
+                    f"{value:.3f}" if d.meets_spec else "-",
+                    f"{d.solve_time_s:.2f}",
+                    f"{ref.disturbance_db:.3f}" if ref.evaluation is not None else "-",
+                    f"{ref.time_s:.1f}",
+                    f"{gap:+.4f}" if math.isfinite(gap) else "-",
+                )
+            )
+        print(f"  {cp.label}", file=sys.stderr)
+    print(f"\n4. corpus: {count} random problems (dobopt.corpus, seed {seed}) against dobopt.reference.brute_force")
+    print(table(rows))
+    print(
+        f"optimal results worse than the brute force by > {TARGET_GAP_DB:g} dB: {len(worse)} {worse}; "
+        f"no certified design where the brute force has one: {len(failures)} {failures}; "
+        f"median time per family: dobopt {np.median(times):.2f} s, brute force {np.median(brute_times):.1f} s"
+    )
+    return not worse and not failures
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 repeats instead of 7")
-    repeats = 2 if parser.parse_args().quick else 7
+    parser.add_argument("--corpus", type=int, default=20, metavar="N", help="random problems in part 4 (0: none)")
+    parser.add_argument("--corpus-only", action="store_true", help="only part 4")
+    args = parser.parse_args()
+    repeats = 2 if args.quick else 7
+    if args.corpus_only:
+        return 0 if bench_corpus(args.corpus, 2026) else 1
     problem = Problem()
     spec = Spec(noise_bound_db=-20).resolve(problem.implementation)
     bounds = get_family("first-order").default_bounds(problem.implementation, problem.nominal.jn)
@@ -349,6 +401,7 @@ def main() -> int:
         problem, spec, box, coarse, dense_grid(spec, problem.implementation.nyquist), nlp_best, opt
     )
     nlp_total = build + scan + solve
+    corpus_ok = bench_corpus(args.corpus, 2026) if args.corpus else True
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
     for text, met, detail in [
         (
@@ -386,6 +439,11 @@ def main() -> int:
             t_grid / t_opt >= TARGET_SPEEDUP,
             f"{t_grid / t_opt:.1f}x: grid {t_grid:.3f} s (+ dense check {t_check:.3f} s) vs optimise() {t_opt:.3f} s;"
             f" NLP alone {nlp_total:.3f} s, {t_grid / nlp_total:.1f}x",
+        ),
+        (
+            "every optimal corpus result within the gap of the brute force; none missing",
+            corpus_ok,
+            f"{args.corpus} problems" if args.corpus else "not run",
         ),
     ]:
         print(f"target {text}: {'met' if met else 'missed'} ({detail})")

@@ -1,0 +1,122 @@
+"""The global search on problems that are not the paper's, against an independent brute force.
+
+A seeded corpus of 50 random axes (``dobopt.corpus``: rigid and two-inertia,
+delay 0-2, current lag, J/Jn 0.5-2, Tustin and backward Euler, Ts 50 us-1 ms,
+noise bounds -30..-5 dB). On each, ``dobopt.design`` is checked against
+``dobopt.reference.brute_force`` (a fine grid screened on the certification's
+dense grid, polished by zooming, certified; it shares only the loop model with
+the search) and against invariants that must hold: nested families, no
+solver-failure or infeasible verdict where a certified design exists, and the
+trade-off sweep monotone and equal to ``design`` at equal bounds.
+
+The two-parameter families are checked on every problem, the
+three-parameter families on every fourth (the brute force over three
+parameters is the slow part).
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dobopt import Loop, design, evaluate, get_family
+from dobopt.corpus import random_problems
+from dobopt.reference import brute_force
+from dobopt.solve import Status
+from dobopt.tradeoff import tradeoff
+
+CORPUS = random_problems(50, seed=2026)
+AGREE_DB = 0.01  # an optimum may lie this far above the brute force's best certified point
+SAME_DB = 1e-9  # shared results are the same design
+TWO, THREE = ("first-order", "conventional"), ("second-order", "velocity-based")
+BRUTE = {2: {"points": 40, "frequencies": 800}, 3: {"points": 12, "frequencies": 800}}
+SWEEP = range(0, 50, 10)  # problems whose trade-off sweep is checked
+
+
+def _families(index: int) -> tuple[str, ...]:
+    return TWO + (THREE if index % 4 == 0 else ())
+
+
+@pytest.fixture(scope="module")
+def reports():
+    cache = {}
+
+    def get(index):
+        if index not in cache:
+            cp = CORPUS[index]
+            cache[index] = design(cp.problem, cp.spec, _families(index), include_baselines=False)
+        return cache[index]
+
+    return get
+
+
+def _value(d) -> float:
+    return d.evaluation.disturbance_db if d.meets_spec else math.inf
+
+
+def test_the_corpus_is_varied():
+    labels = " ".join(c.label for c in CORPUS)
+    for word in ("two-inertia", "inertia,", "tustin", "backward", "delay 0", "delay 1", "delay 2", "lag 0 us"):
+        assert word in labels
+    ratios = [c.problem.plant.j / c.problem.nominal.jn for c in CORPUS]
+    ts = [c.problem.implementation.ts for c in CORPUS]
+    assert min(ratios) < 0.7 and max(ratios) > 1.5 and min(ts) < 1e-4 and max(ts) > 5e-4
+
+
+@pytest.mark.parametrize("index", range(len(CORPUS)))
+def test_search_matches_brute_force(reports, index):
+    cp = CORPUS[index]
+    report = reports(index)
+    for d in report.designs:
+        ref = brute_force(cp.problem, d.family, cp.spec, **BRUTE[len(get_family(d.family).params)])
+        if ref.evaluation is not None:
+            # a certified design exists: the verdict cannot be infeasible or a solver failure
+            assert d.status in (Status.OPTIMAL, Status.FEASIBLE), (cp.label, d.family, d.status, d.message)
+            assert d.meets_spec
+            if d.status == Status.OPTIMAL:
+                assert _value(d) <= ref.disturbance_db + AGREE_DB, (cp.label, d.family, _value(d), ref.params)
+        if d.meets_spec:  # an independent re-certification of what is reported
+            ev = evaluate(Loop(cp.problem, d.family, d.params), cp.spec)
+            assert ev.meets_spec and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= SAME_DB
+
+
+@pytest.mark.parametrize("index", range(len(CORPUS)))
+def test_nested_families_share_their_optimum(reports, index):
+    report = reports(index)
+    fo, conv = report.get("first-order"), report.get("conventional")
+    if conv.meets_spec:
+        assert fo.meets_spec and _value(fo) <= _value(conv) + SAME_DB
+        assert conv.params["g_dis"] <= conv.params["g_v"]
+    if fo.meets_spec and fo.params["g_dis"] <= fo.params["g_v"]:
+        assert conv.meets_spec and conv.params == fo.params
+        assert "coincide" in report.first_order_verdict()
+    elif fo.meets_spec and conv.meets_spec:
+        assert "better than the best conventional design" in report.first_order_verdict()
+
+
+@pytest.mark.parametrize("index", SWEEP)
+def test_the_sweep_is_monotone_and_agrees_with_design(reports, index):
+    cp = CORPUS[index]
+    b = cp.spec.noise_bound_db
+    bounds = [b - 6.0, b - 3.0, b]
+    sweep = tradeoff(cp.problem, cp.spec, bounds, TWO)
+    report = reports(index)
+    for c in sweep.curves:
+        for i in range(len(bounds) - 1):  # a looser bound is never worse, nor infeasible where a tighter is not
+            if c.feasible[i]:
+                assert c.feasible[i + 1] and c.disturbance_db[i + 1] <= c.disturbance_db[i] + SAME_DB, (cp.label, c)
+        d = report.get(c.family)
+        if d.meets_spec:
+            assert c.feasible[-1]
+            assert abs(c.disturbance_db[-1] - d.evaluation.disturbance_db) <= AGREE_DB, (cp.label, c.family)
+        else:
+            assert not c.feasible[-1]
+        for i, bound in enumerate(bounds):  # every point certified against its own bound
+            if c.feasible[i]:
+                spec = dataclasses.replace(cp.spec, noise_bound_db=bound)
+                assert evaluate(Loop(cp.problem, c.family, c.params[i]), spec).meets_spec
+    fo, conv = sweep.curve("first-order"), sweep.curve("conventional")
+    both = fo.feasible & conv.feasible
+    assert np.all(fo.disturbance_db[both] <= conv.disturbance_db[both] + SAME_DB)
+    assert np.all(fo.feasible[conv.feasible])
