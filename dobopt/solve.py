@@ -77,7 +77,7 @@ IPOPT_OPTIONS = {
     "ipopt.sb": "yes",
     "print_time": False,
     "ipopt.tol": 1e-9,
-    "ipopt.max_iter": 300,
+    "ipopt.max_iter": 150,  # a well-posed solve takes 10-60; a start that needs more is in a poor basin
     "ipopt.mu_strategy": "adaptive",
     "ipopt.warm_start_init_point": "yes",  # fewer iterations from scan starts
 }
@@ -375,7 +375,11 @@ class Search:
         values = scan.objective(objective)
         best_scan = float(values[feasible].min()) if feasible.any() else None
         basin_idx = scan.basins(spec, objective, s.basins) if basins else []
-        scan_starts = (basin_idx or scan.least_violating(spec, objective, min(s.basins, 4))) if basins else []
+        scan_starts = basin_idx
+        if basins and not basin_idx and objective == "noise":
+            # Nothing within the margin on the scan's grid: the least violating points, where the grid may be coarse.
+            # (For the design objective the least-noisy search decides whether the bound is reachable at all.)
+            scan_starts = scan.least_violating(spec, objective, 2)
 
         found: list[_Found] = []
         for label, params, *given in known:
@@ -402,7 +406,7 @@ class Search:
         grid = default_grid(spec, self.problem.implementation.nyquist, *s.nlp_grid).refined(
             **{b: np.asarray([w for w in v if np.isfinite(w)]) for b, v in hints.items()}
         )
-        nlp = self._nlp(objective, spec, grid)
+        nlp = self._nlp(objective, spec, grid) if starts else None
         runs = [nlp.solve({p: st[p] for p in nlp.free}) for st in starts]
         iterations = sum(r.iterations for r in runs)
         accepted = [r for r in runs if r.success]
@@ -471,7 +475,7 @@ class Search:
                 rounds_used,
                 iterations,
                 return_status,
-                nlp.grid.size,
+                nlp.grid.size if nlp is not None else grid.size,
                 source,
             )
 
