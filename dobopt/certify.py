@@ -1,10 +1,34 @@
 """Independent check of a design against a specification.
 
-Every reported figure comes from here, not from the optimiser: the maps on a
-dense grid (at least 4000 points up to Nyquist, band edges included), the
-closed-loop poles from python-control's state-space interconnection of the
-blocks, and the margins from the exact frequency response with crossings
-refined by root finding.
+Every reported figure comes from here, not from the optimiser: the worst
+cases of the maps computed exactly (below), the closed-loop poles from
+python-control's state-space interconnection of the blocks, and the margins
+from the exact frequency response with every crossing found as a root of a
+polynomial on the axis (``Loop.margins``).
+
+How a peak is computed (``peak``). A map is a ratio ``G = N/D`` of
+polynomials in ``x = z^-1`` (``x = s`` in continuous time), so on the unit
+circle ``|G|^2 = A(c)/B(c)`` with ``A = |N|^2``, ``B = |D|^2`` polynomials in
+``c = cos(wT)`` (Chebyshev series; polynomials in ``w`` on the imaginary
+axis). The maximum over a band is at a band edge or at a stationary point,
+a real root of ``A'*B - A*B'`` in the band. The candidates are
+
+- the band edges;
+- the near-real roots of ``A'*B - A*B'`` (eigenvalues of the colleague or
+  companion matrix);
+- a stencil across every pole of G within 1e-2 (relative) of the axis, a
+  lightly damped resonance whose peak is narrower than any grid (the roots
+  of D, the plant's poles from its realisation and, in ``evaluate``, the
+  closed loop's from python-control: near ``z = 1`` the roots of a
+  polynomial in x are inaccurate);
+- every local maximum of the dense grid (``dense_grid``);
+
+and each is polished on the exact response (``Loop.response``) by a
+vectorised zoom that keeps its best point, so a candidate never gets worse.
+The reported peak is the largest value over the grid and the polished
+candidates: a lower bound by construction, and the true maximum whenever the
+roots are within a peak's width of the stationary points (the tests check it
+against a brute-force search to 1e-6 dB on lightly damped plants).
 """
 
 from __future__ import annotations
@@ -13,12 +37,21 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from .loop import ControllerLoop, Loop
 from .spec import Spec
 
-__all__ = ["Evaluation", "evaluate", "evaluation_dict", "dense_grid", "DENSE_POINTS", "TOLERANCE_DB", "KINDS"]
+__all__ = [
+    "Evaluation",
+    "evaluate",
+    "evaluation_dict",
+    "dense_grid",
+    "peak",
+    "peaks",
+    "DENSE_POINTS",
+    "TOLERANCE_DB",
+    "KINDS",
+]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
 
@@ -94,27 +127,142 @@ def dense_grid(
     return w_dist, w_noise, w_all
 
 
-def _peak(loop, name: str, omega: np.ndarray) -> tuple[float, float]:
-    """``(frequency, dB)`` of the largest value of a map over ``omega``'s range.
+_STENCIL = np.linspace(-1.0, 1.0, 65)  # the zoom: 65 points across +-h, then +-h/32 around the best
+_SHRINK = 32.0
+_RESOLUTION = 1e-15  # relative half-width at which the zoom stops
+_GRID_SEEDS = 32  # grid maxima polished (the largest; narrow peaks have their own seeds)
+_GRID_DEPTH_DB = 20.0  # ... within this of the grid's largest value
 
-    The grid's largest point is refined by a bounded scalar search on the
-    exact response between its neighbours (in log frequency), so a sharp peak
-    between grid points is not underestimated.
+
+def _db(maps, name: str) -> np.ndarray:
+    """One map in dB; NaN (0*inf at a pole) counts as -inf."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        v = maps.db(name)
+    return np.where(np.isnan(v), -np.inf, v)
+
+
+def _response(loop, omega: np.ndarray):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return loop.response(omega)
+
+
+def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Polish maxima: around each centre, the best of 65 points over +-half, then shrink by 32.
+
+    Seed ``i`` is a maximum of map ``names[i]`` within ``[lo[i], hi[i]]``.
+    The centre is one of the points, so no value gets worse. Every seed of
+    every map is polished in one response evaluation per round. Returns
+    ``(omega, dB)`` per seed.
     """
-    values = loop.response(omega).db(name)
-    i = int(np.argmax(values))
-    lo, hi = omega[max(i - 1, 0)], omega[min(i + 1, len(omega) - 1)]
-    best_w, best = float(omega[i]), float(values[i])
-    if hi > lo:
-        res = minimize_scalar(
-            lambda lw: -float(loop.response(np.array([math.exp(lw)])).db(name)[0]),
-            bounds=(math.log(lo), math.log(hi)),
-            method="bounded",
-            options={"xatol": 1e-10},
-        )
-        if -res.fun > best:
-            best_w, best = math.exp(res.x), -float(res.fun)
-    return best_w, best
+    c = np.clip(centre, lo, hi)
+    h = np.minimum(np.maximum(half, 0.0), 0.5 * c)
+    ratio = float(np.max(h / c)) if c.size else 0.0
+    rounds = min(int(math.ceil(math.log(ratio / _RESOLUTION, _SHRINK))), 16) if ratio > _RESOLUTION else 0
+    groups = {n: np.flatnonzero(np.asarray(names) == n) for n in dict.fromkeys(names)}
+
+    def values(w):
+        maps, out = _response(loop, w.ravel()), np.empty(w.shape)
+        for n, rows in groups.items():
+            out[rows] = _db(maps, n).reshape(w.shape)[rows]
+        return out
+
+    value = values(c[:, None])[:, 0]
+    rows = np.arange(c.size)
+    for _ in range(rounds):
+        w = np.clip(c[:, None] + h[:, None] * _STENCIL, lo[:, None], hi[:, None])
+        v = values(w)
+        j = np.argmax(v, axis=1)
+        c, value = w[rows, j], v[rows, j]
+        h = h / _SHRINK
+    return c, value
+
+
+def _seeds(loop, name: str, lo: float, hi: float, grid: np.ndarray, values: np.ndarray, poles: np.ndarray):
+    """``(centre, half-width)`` of the candidates for the maximum of one map (module docstring)."""
+    num, den = loop.map_polys(name)
+    axis = loop.axis_polynomials(math.sqrt(max(lo, 1e-6 * hi) * hi))
+    a, b = axis.square(num), axis.square(den)
+    roots = axis.roots(a.deriv() * b - a * b.deriv(), lo, hi)
+    w_p, sigma = (np.concatenate(x) for x in zip(axis.poles(den), axis.place(poles), strict=True))
+    keep = (w_p >= lo) & (w_p <= hi) & (sigma <= 1e-2 * w_p)
+    interior = np.flatnonzero((values[1:-1] >= values[:-2]) & (values[1:-1] >= values[2:])) + 1
+    interior = interior[values[interior] >= values.max() - _GRID_DEPTH_DB]
+    interior = interior[np.argsort(values[interior])[::-1][:_GRID_SEEDS]]
+    step = np.diff(grid)
+    centre = np.concatenate([[grid[0], hi], roots, w_p[keep], grid[interior]])
+    half = np.concatenate(
+        [
+            [0.0, 0.0],
+            1e-6 * roots,
+            np.maximum(4.0 * sigma[keep], 1e-12 * w_p[keep]),
+            np.maximum(step[interior - 1], step[interior]),
+        ]
+    )
+    return centre, half
+
+
+def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float, float]]:
+    """``peak`` for several ``(name, band, grid)`` at once (one zoom for all).
+
+    ``poles`` are the closed loop's poles if known (z, or s in continuous
+    time; ``evaluate`` passes python-control's); the plant's come from its
+    realisation. Near ``z = 1`` these are far more accurate than the roots
+    of the maps' polynomials, so a lightly damped resonance at low frequency
+    still gets its seed. Returns ``(frequency [rad/s], dB)`` per request, in
+    order.
+    """
+    plant = loop.problem.plant_state_space(loop.discrete)
+    known = np.concatenate([np.linalg.eigvals(plant.A), np.zeros(0) if poles is None else np.ravel(poles)])
+    names, centres, halves, los, his, best = [], [], [], [], [], []
+    for name, band, grid in requests:
+        lo, hi = float(band[0]), float(band[1])
+        if not (0.0 <= lo < hi and math.isfinite(hi)):
+            raise ValueError(f"band: need 0 <= lo < hi < inf, got {tuple(band)!r}")
+        if loop.discrete:
+            hi = min(hi, loop.problem.implementation.nyquist)
+        floor = lo if lo > 0 else hi * 1e-12  # where an open band is evaluated
+        grid = np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float)
+        grid = np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]]))
+        values = _db(_response(loop, grid), name)
+        i = int(np.argmax(values))
+        best.append((float(grid[i]), float(values[i])))
+        centre, half = _seeds(loop, name, lo, hi, grid, values, known)
+        names += [name] * centre.size
+        centres.append(centre)
+        halves.append(half)
+        los.append(np.full(centre.size, floor))
+        his.append(np.full(centre.size, hi))
+    w, v = _zoom(loop, names, *(np.concatenate(x) for x in (centres, halves, los, his)))
+    out, start = [], 0
+    for r, centre in enumerate(centres):
+        k = start + int(np.argmax(v[start : start + centre.size]))
+        out.append((float(w[k]), float(v[k])) if v[k] > best[r][1] else best[r])
+        start += centre.size
+    return out
+
+
+def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid: np.ndarray | None = None):
+    """``(frequency [rad/s], dB)`` of the largest value of a map over a band, exactly.
+
+    See the module docstring for the method: band edges, the stationary
+    points of ``|G|^2`` as roots of a polynomial on the axis, stencils across
+    lightly damped poles and the grid's local maxima, each polished on the
+    exact response; the largest of these and of the grid.
+
+    Parameters
+    ----------
+    loop : Loop or ControllerLoop
+        Discrete (the unit circle) or continuous (the imaginary axis).
+    name : str
+        A map of ``loop.response`` (``dobopt.loop.MAP_NAMES``).
+    band : (float, float)
+        ``(lo, hi)`` [rad/s], ``0 <= lo < hi``; a lower edge of 0 is open.
+        In discrete time ``hi`` is at most Nyquist.
+    grid : array, optional
+        Frequencies in the band to seed the search and bound it from below
+        (default: 2000 log-spaced points, edges included).
+    """
+    return peaks(loop, [(name, band, grid)])[0]
 
 
 def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
@@ -124,9 +272,6 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)
 
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
-    dist_at, dist_db = _peak(loop, "disturbance", w_dist)
-    noise_at, noise_db = _peak(loop, noise_map, w_noise)
-    ms_at, ms_db = _peak(loop, "sensitivity", w_all)
 
     # Poles of the minimal state-space interconnection: the product P*K as one
     # transfer function has high-order factors near z = 1 whose roots are
@@ -134,6 +279,15 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     poles = np.asarray(loop.closed_loop().poles())
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
+    (dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db) = peaks(
+        loop,
+        [
+            ("disturbance", (w_dist[0], w_dist[-1]), w_dist),
+            (noise_map, (w_noise[0], w_noise[-1]), w_noise),
+            ("sensitivity", (0.0, w_all[-1]), w_all),  # |S| over (0, top]
+        ],
+        poles,
+    )
     m = loop.margins(w_all)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 

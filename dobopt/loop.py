@@ -18,6 +18,16 @@ With ``P = theta/u`` (ZOH, delay ``z^-d``) and ``Pd = theta/(-tau_l)``:
     theta/tau_l = -Pd*S,  theta/eps = -T,  u/eps = -K*S.
 
 The continuous loop is the paper's ideal one: no hold and no delay.
+
+Each map is also available as one ratio of polynomials in x
+(``map_polys``). On the unit circle ``x = e^{-jwT}`` a product ``P(x)*Q(1/x)``
+of real polynomials is a trigonometric polynomial, so its real part, its
+imaginary part divided by ``sin(wT)`` and ``|P|^2`` are polynomials in
+``c = cos(wT)`` (Chebyshev series); on the imaginary axis they are
+polynomials in ``w``. ``margins`` finds the gain and phase crossings as real
+roots of such polynomials (``Im(N*conj(D)) = 0``, ``|N|^2 - |D|^2 = 0`` for
+``L = N/D``) and adds them to the grid that brackets them, so a crossing
+pair between two grid points is not missed.
 """
 
 from __future__ import annotations
@@ -29,7 +39,6 @@ from functools import cached_property
 
 import control
 import numpy as np
-from scipy.optimize import brentq
 
 from .model import Problem
 from .observers import Family, get_family
@@ -47,7 +56,11 @@ __all__ = [
     "ControllerLoop",
     "Maps",
     "Margins",
+    "MAP_NAMES",
+    "AxisPolynomials",
 ]
+
+MAP_NAMES = ("disturbance", "noise", "torque_noise", "sensitivity", "complementary", "loop", "controller")
 
 
 def _substitution(problem: Problem, discrete: bool) -> tuple[float, float, float, float]:
@@ -200,6 +213,107 @@ class Margins:
     crossover_rad_s: float
 
 
+class AxisPolynomials:
+    """Real polynomials in a frequency variable on the unit circle or the imaginary axis.
+
+    Discrete time (``x = e^{-jwT}``): the variable is ``c = cos(wT)`` and the
+    polynomials are Chebyshev series; continuous time (``x = jw``): the
+    variable is ``w/scale`` and they are power series. For real polynomials
+    ``P``, ``Q`` in x, ``Re(P*conj(Q))`` and ``|P|^2`` are polynomials in the
+    variable, and so is ``Im(P*conj(Q))`` divided by ``sin(wT)`` (by nothing
+    in continuous time); their real roots are frequencies.
+
+    Parameters
+    ----------
+    discrete : bool
+    ts : float
+        Sampling period [s] (discrete time).
+    scale : float
+        Frequency scale [rad/s] of the continuous variable (conditioning only).
+    """
+
+    def __init__(self, discrete: bool, ts: float, scale: float = 1.0):
+        self.discrete, self.ts, self.scale = bool(discrete), float(ts), float(scale)
+        self.kind = np.polynomial.Chebyshev if self.discrete else np.polynomial.Polynomial
+
+    def product(self, p, q):
+        """``(Re, Im)`` of ``P*conj(Q)`` on the axis (Im divided by ``sin(wT)`` in discrete time)."""
+        p, q = np.asarray(p, float), np.asarray(q, float)
+        if not self.discrete:
+            k = np.arange(max(len(p), len(q)))
+            jk = (1j**k) * self.scale**k
+            pc = np.concatenate([p, np.zeros(len(k) - len(p))]) * jk
+            qc = np.concatenate([q, np.zeros(len(k) - len(q))]) * jk
+            pr, pi, qr, qi = (self.kind(v) for v in (pc.real, pc.imag, qc.real, qc.imag))
+            return pr * qr + pi * qi, pi * qr - pr * qi
+        # P(x)*Q(1/x) = sum h_k x^k, k = -(len(q)-1) .. len(p)-1; x^k = cos(k wT) - j sin(k wT)
+        h, m = np.convolve(p, q[::-1]), len(q) - 1
+        n = max(len(p), len(q))
+        hk = np.zeros(2 * n + 1)  # hk[n + k] = h_k
+        hk[n - m : n - m + len(h)] = h
+        pos, neg = hk[n:], hk[n::-1]
+        re = np.concatenate([[pos[0]], pos[1:] + neg[1:]])
+        # -Im/sin(wT) = sum_{k>=1} (h_k - h_-k) U_{k-1}(c); U_j = 2*(T_j + T_{j-2} + ...), T_0 once
+        u = pos[1:] - neg[1:]
+        im = np.zeros(n)
+        for j, uj in enumerate(u):
+            im[j % 2 : j + 1 : 2] += 2.0 * uj
+            if j % 2 == 0:
+                im[0] -= uj
+        return self.kind(re), self.kind(-im)
+
+    def square(self, p):
+        """``|P|^2`` on the axis."""
+        return self.product(p, p)[0]
+
+    def omega(self, v: np.ndarray) -> np.ndarray:
+        """Frequencies [rad/s] of real values of the variable."""
+        v = np.asarray(v, float)
+        return np.arccos(np.clip(v, -1.0, 1.0)) / self.ts if self.discrete else v * self.scale
+
+    def roots(self, poly, lo: float, hi: float, slack: float = 0.05) -> np.ndarray:
+        """Frequencies in ``[lo, hi]`` of the (near-)real roots of ``poly``.
+
+        Roots within ``slack`` of the real axis count (a real double root may
+        come out as a complex pair); they are candidates to be checked on the
+        exact response, not results.
+        """
+        c = np.asarray(poly.coef, float)
+        scale = np.max(np.abs(c)) if c.size else 0.0
+        if not np.isfinite(scale) or scale == 0.0:
+            return np.zeros(0)
+        c = np.trim_zeros(c / scale, "b")
+        if c.size < 2:
+            return np.zeros(0)
+        r = self.kind(c).roots()
+        if self.discrete:
+            r = r[(np.abs(r.imag) <= slack) & (np.abs(r.real) <= 1.0 + slack)]
+        else:
+            r = r[(np.abs(r.imag) <= slack * np.abs(r)) & (r.real > 0)]
+        w = self.omega(r.real)
+        return np.sort(w[(w >= lo) & (w <= hi)])
+
+    def poles(self, den) -> tuple[np.ndarray, np.ndarray]:
+        """``place`` of the roots of ``den`` (ascending in x)."""
+        den = np.trim_zeros(np.asarray(den, float), "b")
+        if den.size < 2:
+            return np.zeros(0), np.zeros(0)
+        r = np.polynomial.polynomial.polyroots(den)
+        return self.place(1.0 / r[np.abs(r) > 0] if self.discrete else r)
+
+    def place(self, poles) -> tuple[np.ndarray, np.ndarray]:
+        """``(frequency, distance to the axis)`` [rad/s] of poles (z in discrete time, s in continuous).
+
+        A pole ``z`` gives ``|angle(z)|/T`` and ``|ln|z||/T``; a pole ``s``
+        gives ``|Im s|`` and ``|Re s|``.
+        """
+        p = np.asarray(poles, complex).ravel()
+        if not self.discrete:
+            return np.abs(p.imag), np.abs(p.real)
+        p = p[np.abs(p) > 0]
+        return np.abs(np.angle(p)) / self.ts, np.abs(np.log(np.abs(p))) / self.ts
+
+
 class _ClosedLoop:
     """Analysis shared by every closed loop: needs ``problem``, ``discrete`` and ``k_polys``."""
 
@@ -267,6 +381,64 @@ class _ClosedLoop:
         s = 1.0 / (1.0 + ell)
         return Maps(np.asarray(omega, float), -pdist * s, -ell * s, -k * s, s, ell * s, ell, k)
 
+    def map_polys(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """One map of ``response`` (magnitude; ``loop`` exactly) as ``(num, den)`` in x.
+
+        Products of the plant's and the controller's polynomials, not
+        cancelled, so their roots include the cancelled pairs; the magnitude
+        on the axis is that of the map. ``name`` is one of ``MAP_NAMES``.
+        """
+        if name not in MAP_NAMES:
+            raise ValueError(f"map {name!r}: one of {', '.join(MAP_NAMES)}")
+        (n_p, d_p), (n_d, d_d) = self.plant_polys
+        n_k, d_k = self.k_polys
+        delay = [0.0] * self.problem.implementation.delay + [1.0] if self.discrete else [1.0]
+        ell, ell_den = pmul(delay, pmul(n_p, n_k)), pmul(d_p, d_k)
+        char = padd(ell_den, ell)
+        num, den = {
+            "disturbance": (pmul(n_d, ell_den), pmul(d_d, char)),
+            "noise": (ell, char),
+            "torque_noise": (pmul(n_k, d_p), char),
+            "sensitivity": (ell_den, char),
+            "complementary": (ell, char),
+            "loop": (ell, ell_den),
+            "controller": (n_k, d_k),
+        }[name]
+        return np.asarray(num, float), np.asarray(den, float)
+
+    def axis_polynomials(self, scale: float = 1.0) -> AxisPolynomials:
+        """Polynomials on this loop's frequency axis (see ``AxisPolynomials``)."""
+        return AxisPolynomials(self.discrete, self.problem.implementation.ts, scale)
+
+    def crossing_candidates(self, lo: float, hi: float) -> np.ndarray:
+        """Frequencies in ``[lo, hi]`` that separate every crossing of L.
+
+        The near-real roots of ``Im(N*conj(D))`` (phase crossings) and
+        ``|N|^2 - |D|^2`` (gain crossings) for ``L = N/D``, each with points at
+        relative offsets 1e-12, 1e-9 and 1e-6 on either side, and a fine
+        stencil across every lightly damped pole of L (within 1e-2 of the axis,
+        relative to its frequency; the roots of D and the plant's poles from
+        its realisation). Added to a bracketing grid, consecutive
+        points hold at most one crossing unless the roots are off by more than
+        these offsets.
+        """
+        num, den = self.map_polys("loop")
+        axis = self.axis_polynomials(math.sqrt(lo * hi) if lo > 0 else hi)
+        re_im = axis.product(num, den)[1]
+        gain = axis.square(num) - axis.square(den)
+        roots = np.concatenate([axis.roots(re_im, lo, hi), axis.roots(gain, lo, hi)])
+        offsets = np.array([1e-12, -1e-12, 1e-9, -1e-9, 1e-6, -1e-6])
+        points = [(roots[:, None] * (1.0 + offsets)).ravel()]
+        # the plant's poles from its realisation: near z = 1 the roots of den are not accurate
+        plant = axis.place(np.linalg.eigvals(self.problem.plant_state_space(self.discrete).A))
+        w_p, sigma = (np.concatenate(x) for x in zip(axis.poles(den), plant, strict=True))
+        keep = (w_p >= lo) & (w_p <= hi) & (sigma <= 1e-2 * w_p)
+        if keep.any():
+            width = np.maximum(sigma[keep], 1e-12 * w_p[keep])
+            points.append((w_p[keep, None] + width[:, None] * np.linspace(-8.0, 8.0, 33)).ravel())
+        w = np.concatenate(points)
+        return np.unique(w[(w >= lo) & (w <= hi)])
+
     @cached_property
     def char_poly(self) -> list:
         """Characteristic polynomial in x (see ``char_poly``)."""
@@ -286,31 +458,34 @@ class _ClosedLoop:
         """Gain and phase margins of L from its exact frequency response.
 
         Crossings are bracketed on ``omega`` (default: 4000 log-spaced points
-        up to Nyquist) and refined with Brent's method. The upper gain margin
+        up to Nyquist) joined with ``crossing_candidates`` over its range (the
+        crossings as roots of polynomials on the axis, so none is missed
+        between grid points) and refined by vectorised bisection to 1e-15
+        (relative) on the exact response. The upper gain margin
         is the smallest factor > 1 the loop gain may grow by, the lower the
         largest factor < 1 it may shrink by (``-inf`` if none); the phase
         margin is the one of smallest magnitude over the gain crossings.
         """
         top = self.problem.implementation.nyquist * (1.0 if self.discrete else 100.0)
         omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float)
-
-        def ell(w):
-            return self.response(np.atleast_1d(w)).loop[0]
+        omega = np.union1d(omega, self.crossing_candidates(float(omega.min()), float(omega.max())))
 
         resp = self.response(omega).loop
-        gms, pms, wgs = [], [], []
-        im = resp.imag
-        for i in np.nonzero(np.sign(im[:-1]) * np.sign(im[1:]) < 0)[0]:
-            w = brentq(lambda v: ell(v).imag, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
-            value = ell(w)
-            if value.real < 0:
-                gms.append(-20 * math.log10(abs(value.real)))
-        mag = np.abs(resp) - 1.0
-        for i in np.nonzero(np.sign(mag[:-1]) * np.sign(mag[1:]) < 0)[0]:
-            w = brentq(lambda v: abs(ell(v)) - 1.0, omega[i], omega[i + 1], xtol=1e-12 * omega[i])
-            pm = math.degrees(np.angle(ell(w))) + 180.0
-            pms.append(pm - 360.0 if pm > 180.0 else pm)
-            wgs.append(w)
+        # brackets of sign changes: kind 0 phase crossings (Im L), kind 1 gain crossings (|L| - 1)
+        lo, hi, kind = [], [], []
+        for k, f in enumerate((resp.imag, np.abs(resp) - 1.0)):
+            i = np.flatnonzero(np.sign(f[:-1]) * np.sign(f[1:]) < 0)
+            lo.append(omega[i])
+            hi.append(omega[i + 1])
+            kind.append(np.full(i.size, k))
+        w = _bisect_crossings(self.response, *(np.concatenate(x) for x in (lo, hi, kind)))
+        value = self.response(w).loop if w.size else np.zeros(0, complex)
+        kind = np.concatenate(kind)
+        phase = value[(kind == 0) & (value.real < 0)]
+        gms = list(-20 * np.log10(np.abs(phase.real)))
+        pm = np.degrees(np.angle(value[kind == 1])) + 180.0
+        pms = list(np.where(pm > 180.0, pm - 360.0, pm))
+        wgs = list(w[kind == 1])
         gms = np.array(gms)
         upper, lower = gms[gms > 0], gms[gms < 0]
         i = int(np.argmin(np.abs(pms))) if pms else None
@@ -386,6 +561,26 @@ class ControllerLoop(_ClosedLoop):
     @property
     def k_polys(self) -> tuple[list, list]:
         return list(self.num), list(self.den)
+
+
+def _bisect_crossings(response, lo: np.ndarray, hi: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """Zeros of ``Im L`` (``kind`` 0) or ``|L| - 1`` (``kind`` 1) in brackets ``[lo, hi]`` with a sign change.
+
+    Every bracket is cut into 16 per round, all in one response evaluation,
+    keeping the first part with a sign change, until its width is 1e-15 of
+    its frequency. Returns the midpoints.
+    """
+    if lo.size == 0:
+        return lo
+    rows, cuts = np.arange(lo.size), np.linspace(0.0, 1.0, 17)
+    ratio = float(np.max((hi - lo) / lo))
+    for _ in range(max(int(math.ceil(math.log(max(ratio, 1.0) / 1e-15, 16.0))), 0)):
+        w = lo[:, None] + (hi - lo)[:, None] * cuts
+        ell = response(w.ravel()).loop.reshape(w.shape)
+        f = np.where(kind[:, None] == 0, ell.imag, np.abs(ell) - 1.0)
+        j = np.argmax(np.sign(f[:, :-1]) * np.sign(f[:, 1:]) <= 0, axis=1)
+        lo, hi = w[rows, j], w[rows, j + 1]
+    return 0.5 * (lo + hi)
 
 
 def _to_tf(num: list, den: list, dt) -> control.TransferFunction:
