@@ -21,7 +21,10 @@ a real root of ``A'*B - A*B'`` in the band. The candidates are
   of D, the plant's poles from its realisation and, in ``evaluate``, the
   closed loop's from python-control: near ``z = 1`` the roots of a
   polynomial in x are inaccurate);
-- every local maximum of the dense grid (``dense_grid``);
+- the dense grid's (``dense_grid``) local maxima, the 32 largest within
+  20 dB of its largest value (a peak hidden deeper between grid points is
+  narrower than the grid's spacing, so it has a pole within 1e-2 of the
+  axis and a stencil);
 
 and each is polished on the exact response (``Loop.response``) by a
 vectorised zoom that keeps its best point, so a candidate never gets worse.
@@ -129,7 +132,7 @@ def dense_grid(
 
 _STENCIL = np.linspace(-1.0, 1.0, 65)  # the zoom: 65 points across +-h, then +-h/32 around the best
 _SHRINK = 32.0
-_RESOLUTION = 1e-15  # relative half-width at which the zoom stops
+_RESOLUTION = 1e-13  # relative half-width at which the zoom stops
 _GRID_SEEDS = 32  # grid maxima polished (the largest; narrow peaks have their own seeds)
 _GRID_DEPTH_DB = 20.0  # ... within this of the grid's largest value
 
@@ -202,17 +205,26 @@ def _seeds(loop, name: str, lo: float, hi: float, grid: np.ndarray, values: np.n
 
 
 def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float, float]]:
-    """``peak`` for several ``(name, band, grid)`` at once (one zoom for all).
+    """``peak`` for several maps at once, all polished in one zoom.
 
-    ``poles`` are the closed loop's poles if known (z, or s in continuous
-    time; ``evaluate`` passes python-control's); the plant's come from its
-    realisation. Near ``z = 1`` these are far more accurate than the roots
-    of the maps' polynomials, so a lightly damped resonance at low frequency
-    still gets its seed. Returns ``(frequency [rad/s], dB)`` per request, in
-    order.
+    Parameters
+    ----------
+    loop : Loop or ControllerLoop
+    requests : sequence of (str, (float, float), array or None)
+        ``(name, band, grid)`` as the arguments of ``peak``.
+    poles : array, optional
+        The closed loop's poles if known (z, or s in continuous time;
+        ``evaluate`` passes python-control's); the plant's come from its
+        realisation. Near ``z = 1`` they are far more accurate than the roots
+        of the maps' polynomials, so a lightly damped resonance at low
+        frequency still gets its stencil.
+
+    Returns
+    -------
+    list of (float, float)
+        ``(frequency [rad/s], dB)`` per request, in order.
     """
-    plant = loop.problem.plant_state_space(loop.discrete)
-    known = np.concatenate([np.linalg.eigvals(plant.A), np.zeros(0) if poles is None else np.ravel(poles)])
+    known = np.concatenate([loop.plant_poles, np.zeros(0) if poles is None else np.ravel(poles)])
     names, centres, halves, los, his, best = [], [], [], [], [], []
     for name, band, grid in requests:
         lo, hi = float(band[0]), float(band[1])

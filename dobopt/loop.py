@@ -291,7 +291,7 @@ class AxisPolynomials:
         else:
             r = r[(np.abs(r.imag) <= slack * np.abs(r)) & (r.real > 0)]
         w = self.omega(r.real)
-        return np.sort(w[(w >= lo) & (w <= hi)])
+        return np.sort(w[(w >= lo) & (w <= hi) & (w > 0)])
 
     def poles(self, den) -> tuple[np.ndarray, np.ndarray]:
         """``place`` of the roots of ``den`` (ascending in x)."""
@@ -381,6 +381,18 @@ class _ClosedLoop:
         s = 1.0 / (1.0 + ell)
         return Maps(np.asarray(omega, float), -pdist * s, -ell * s, -k * s, s, ell * s, ell, k)
 
+    @cached_property
+    def plant_poles(self) -> np.ndarray:
+        """The plant's poles (z, or s in continuous time) from its realisation.
+
+        ``exp(s*T)`` of the continuous eigenvalues (exact under the ZOH);
+        accurate near ``z = 1``, where the roots of the plant's polynomials in
+        x are not.
+        """
+        sys = self.problem.plant.state_space(self.problem.nominal.ktn)
+        lam = np.linalg.eigvals(sys.A) if sys.A.size else np.zeros(0, complex)
+        return np.exp(lam * self.problem.implementation.ts) if self.discrete and not sys.dt else lam
+
     def map_polys(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """One map of ``response`` (magnitude; ``loop`` exactly) as ``(num, den)`` in x.
 
@@ -429,8 +441,7 @@ class _ClosedLoop:
         roots = np.concatenate([axis.roots(re_im, lo, hi), axis.roots(gain, lo, hi)])
         offsets = np.array([1e-12, -1e-12, 1e-9, -1e-9, 1e-6, -1e-6])
         points = [(roots[:, None] * (1.0 + offsets)).ravel()]
-        # the plant's poles from its realisation: near z = 1 the roots of den are not accurate
-        plant = axis.place(np.linalg.eigvals(self.problem.plant_state_space(self.discrete).A))
+        plant = axis.place(self.plant_poles)
         w_p, sigma = (np.concatenate(x) for x in zip(axis.poles(den), plant, strict=True))
         keep = (w_p >= lo) & (w_p <= hi) & (sigma <= 1e-2 * w_p)
         if keep.any():

@@ -28,7 +28,8 @@ LIGHT = 0.05  # poles within this (relative to their frequency) of the axis get 
 # The issue's reproducer: a lightly damped two-inertia plant, backward Euler,
 # two samples of delay, the paper's Butterworth baseline, Ms <= 9 dB. The
 # dense grid alone sees |S| below 3 dB; the resonance near 32,586 rad/s
-# (Nyquist 78,540 rad/s) takes it to 17.3 dB.
+# (Nyquist 78,540 rad/s) takes it to 17.3 dB. (The issue gives the plant's damping,
+# method and delay but not the rest; this problem fails the same way.)
 REPRO_PLANT = dict(j_motor=2.72e-5, j_load=1e-5, stiffness=32591.0**2 * 2.72e-5 * 1e-5 / 3.72e-5, damping=4.3e-6)
 REPRO_IMPL = dict(ts=4e-5, method="backward", delay=2)
 BUTTERWORTH = ("second-order", {"g_v": 500.0, "k1": 1e6, "k2": math.sqrt(2) * 1000.0})
