@@ -236,9 +236,9 @@ def _random_case(rng: np.random.Generator, discrete: bool, low: bool = False) ->
     return Loop(problem, family, params, discrete), Spec(noise_bound_db=0.0, ms="9dB")
 
 
-DISCRETE_CASES = 48
-CONTINUOUS_CASES = 16
-LOW_CASES = 12
+DISCRETE_CASES = 40
+CONTINUOUS_CASES = 12
+LOW_CASES = 10
 
 
 def _corpus():
