@@ -1,8 +1,9 @@
 """Independent check of a design against a specification.
 
 Every reported figure comes from here, not from the optimiser: the worst
-cases of the maps computed exactly (below), the closed-loop poles from
-python-control's state-space interconnection of the blocks, and the margins
+cases of the maps computed exactly (below), the closed-loop poles from the
+state-space interconnection of plant, delay and controller
+(``Loop.closed_loop_poles``, checked against python-control's), and the margins
 from the exact frequency response with every crossing found as a root of a
 polynomial on the axis (``Loop.margins``).
 
@@ -287,10 +288,7 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
 
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
 
-    # Poles of the minimal state-space interconnection: the product P*K as one
-    # transfer function has high-order factors near z = 1 whose roots are
-    # ill-conditioned.
-    poles = np.asarray(loop.closed_loop().poles())
+    poles = loop.closed_loop_poles()  # of the state-space interconnection (well conditioned near z = 1)
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
     (dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db) = peaks(

@@ -85,10 +85,13 @@ def _nested(
     """
     plants = robust.members(problem) if robust is not None else ()
     found: dict[str, Solution] = {}
+    searches: dict[str, Search] = {}
     for name in nesting_order(names):
         inner = [m for m in contained_families(get_family(name), names) if m in found]
         known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
-        found[name] = Search(problem, name, spec, None, plants, settings).solve(known=known)
+        searches[name] = search = Search(problem, name, spec, None, plants, settings)
+        any(search.share_scan(searches[m]) for m in inner)
+        found[name] = search.solve(known=known)
     found = share_nested(found, (settings or SolverSettings()).agree_db)
     return [_from_solution(found[n], n, n, "optimal", problem) for n in names]
 

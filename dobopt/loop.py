@@ -363,6 +363,58 @@ class _ClosedLoop:
             name="closed_loop",
         )
 
+    def closed_loop_poles(self) -> np.ndarray:
+        """Closed-loop poles: eigenvalues of the state-space interconnection (as ``closed_loop().poles()``).
+
+        The plant's realisation (exactly ZOH-discretised), the delay as a
+        shift register and K in controllable canonical form, closed in numpy:
+        the product P*K as one transfer function has high-order factors near
+        z = 1 whose roots are ill-conditioned, the state space does not.
+        """
+        sys = self.problem.plant_state_space(self.discrete)
+        ap, bp, cp, dp = (np.asarray(m, float) for m in (sys.A, sys.B[:, :1], sys.C, sys.D[:, :1]))
+        num, den = (np.asarray(p, float) for p in self.k_polys)
+        if not self.discrete:  # ascending in s: to descending, monic
+            num, den = num[::-1], den[::-1]
+        k = len(den) - 1
+        num, den = num / den[0], den / den[0]  # descending powers, den[0] = 1
+        ak = np.zeros((k, k))
+        ak[0, :] = -den[1:]
+        ak[np.arange(1, k), np.arange(k - 1)] = 1.0
+        bk = np.zeros((k, 1))
+        if k:
+            bk[0, 0] = 1.0
+        ck = (num[1:] - num[0] * den[1:])[None, :]
+        dk = num[0]
+        d = self.problem.implementation.delay if self.discrete else 0
+        # states [plant, delay line, controller]; u = -(ck xk + dk theta), theta = cp xp + dp u_applied
+        n_p = ap.shape[0]
+        n = n_p + d + k
+        a = np.zeros((n, n))
+        a[:n_p, :n_p] = ap
+        if d:
+            a[:n_p, n_p + d - 1 : n_p + d] = bp  # u_applied = last register
+            theta_x = cp  # theta = cp xp + dp r_d
+            a[n_p + 1 : n_p + d, n_p : n_p + d - 1] = np.eye(d - 1)
+            # r_1' = u = -(ck xk + dk (cp xp + dp r_d))
+            a[n_p, :n_p] = -dk * theta_x[0]
+            a[n_p, n_p + d - 1] += -dk * dp[0, 0]
+            a[n_p, n_p + d :] = -ck[0]
+            # controller: xk' = ak xk + bk theta
+            a[n_p + d :, :n_p] = bk @ cp
+            a[n_p + d :, n_p + d - 1 : n_p + d] += bk * dp[0, 0]
+            a[n_p + d :, n_p + d :] = ak
+        else:
+            # u = -(ck xk + dk cp xp)/(1 + dk dp): the algebraic loop through the plant's feed-through
+            g = 1.0 / (1.0 + dk * dp[0, 0])
+            u_x, u_k = -g * dk * cp, -g * ck  # u as a row over [xp], [xk]
+            a[:n_p, :n_p] += bp @ u_x
+            a[:n_p, n_p:] = bp @ u_k
+            theta_x, theta_k = cp + dp @ u_x, dp @ u_k
+            a[n_p:, :n_p] = bk @ theta_x
+            a[n_p:, n_p:] = ak + bk @ theta_k
+        return np.linalg.eigvals(a) if n else np.zeros(0, complex)
+
     @cached_property
     def plant_polys(self) -> tuple[tuple[list, list], tuple[list, list]]:
         """Plant ``theta/u`` and ``theta/(-tau_l)`` as (num, den) in x."""

@@ -89,6 +89,12 @@ class Scan:
         """The parameters of point ``i`` (with the fixed ones)."""
         return {**dict(fixed or {}), **{p: float(math.exp(self.log_points[i, k])) for k, p in enumerate(self.free)}}
 
+    def ordered_for(self, family: Family, fixed: Mapping[str, float] | None = None) -> Scan:
+        """The same scan with ``family``'s orderings (a family of the same blocks and parameters)."""
+        values = {**{p: np.full(self.size, v) for p, v in dict(fixed or {}).items()}}
+        values.update({p: np.exp(self.log_points[:, k]) for k, p in enumerate(self.free)})
+        return dataclasses.replace(self, ordered=_ordered(family, values, self.size))
+
     def objective(self, objective: str) -> np.ndarray:
         """``disturbance_db`` or ``noise_db``."""
         return self.disturbance_db if objective == "disturbance" else self.noise_db
@@ -254,6 +260,13 @@ def _figures(problem: Problem, family: Family, spec: Spec, params: Mapping[str, 
     return out, radius, gm, pm
 
 
+def _ordered(family: Family, params: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+    ordered = np.ones(n, dtype=bool)
+    for a, b in family.ordering:
+        ordered &= params[a] <= params[b] * (1 + 1e-12)
+    return ordered
+
+
 def scan_box(
     problem: Problem,
     family: Family,
@@ -290,9 +303,7 @@ def scan_box(
     n = len(log_points)
     values = {p: np.exp(log_points[:, k]) for k, p in enumerate(free)}
     all_params = {**{p: np.full(n, v) for p, v in fixed.items()}, **values}
-    ordered = np.ones(n, dtype=bool)
-    for a, b in family.ordering:
-        ordered &= all_params[a] <= all_params[b] * (1 + 1e-12)
+    ordered = _ordered(family, all_params, n)
 
     per_block = max(1, _BLOCK // (2 * frequencies))
     problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))

@@ -292,6 +292,20 @@ class Search:
             )
         return self._scan
 
+    def _scan_key(self) -> tuple:
+        """Everything the scan depends on but the family's orderings."""
+        spec = self.spec
+        margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
+        bands = (spec.disturbance_band, spec.noise_band, spec.noise_channel, margins)
+        return (self.problem, self.box, self.fixed, self.plants, self.settings, bands)
+
+    def share_scan(self, other: Search) -> bool:
+        """Take ``other``'s scan if it covers the same box with the same blocks (a nested family's); True if so."""
+        same = other.family.build is self.family.build and other._scan_key() == self._scan_key()
+        if same and self._scan is None:
+            self._scan = other.scan.ordered_for(self.family, self.fixed)
+        return same
+
     def _nlp(self, objective: str, spec: Spec, grid):
         from .optimize import Nlp  # casadi: only where a local solve runs
 

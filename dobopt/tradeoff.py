@@ -260,7 +260,8 @@ def _sweep(
     inner: Mapping[str, list[Solution]],
     settings: SolverSettings | None,
     tick: Callable[[], None],
-) -> list[Solution]:
+    inner_searches: Iterable[Search] = (),
+) -> tuple[list[Solution], Search]:
     """One family's curve: ``Search.solve`` at every bound, with the neighbours' optima known.
 
     Up the bounds, the tighter bound's certified design (feasible here) and
@@ -270,6 +271,7 @@ def _sweep(
     is an extra start (it may lie in a basin the scan ranked lower).
     """
     search = Search(problem, family, spec, settings=settings)
+    any(search.share_scan(other) for other in inner_searches)
     specs = [dataclasses.replace(spec, noise_bound_db=float(b)) for b in bounds]
     points: list[Solution] = []
     for i in range(len(bounds)):
@@ -293,7 +295,7 @@ def _sweep(
             source = f"from {_bound_text(float(bounds[i + 1]))} (downwards)"
             stats = dataclasses.replace(again.stats, source=source)
             points[i] = dataclasses.replace(again, stats=stats, solve_time_s=here.solve_time_s + again.solve_time_s)
-    return points
+    return points, search
 
 
 def _carry_up(points: list[Solution], bounds: np.ndarray, agree_db: float) -> list[Solution]:
@@ -420,10 +422,13 @@ def tradeoff(
 
     clock = time.perf_counter()
     solved: dict[str, list[Solution]] = {}
+    searches: dict[str, Search] = {}
     for name in nesting_order(names):
         fam = get_family(name)
         inner = {m: solved[m] for m in contained_families(fam, names) if m in solved}
-        solved[name] = _sweep(problem, fam, spec, bounds, inner, settings, tick)
+        solved[name], searches[name] = _sweep(
+            problem, fam, spec, bounds, inner, settings, tick, [searches[m] for m in inner]
+        )
     agree = (settings or SolverSettings()).agree_db
     for i in range(len(bounds)):
         shared = share_nested({n: solved[n][i] for n in names}, agree)

@@ -305,3 +305,24 @@ def test_equal_product_gives_equal_noise():
     predicted_db = [20 * math.log10(g_v * g_dis + kv * g_v + kp) for g_v, g_dis in designs]
     assert abs(noise_db[0] - noise_db[1]) < SAME_NOISE_DB
     assert abs((noise_db[0] - noise_db[1]) - (predicted_db[0] - predicted_db[1])) < KV_TERM_DB
+
+
+@pytest.mark.parametrize("discrete", [True, False])
+def test_closed_loop_poles_are_python_controls_interconnection(discrete):
+    """The numpy interconnection the certification uses has the poles of python-control's."""
+    from dobopt.corpus import random_problems
+
+    for cp in random_problems(8, seed=5):
+        jn = cp.problem.nominal.jn
+        for family, params in [
+            ("first-order", {"g_v": 500.0, "g_dis": 1200.0}),
+            ("second-order", {"g_v": 500.0, "k1": 1e6, "k2": 1414.0}),
+            ("velocity-based", {"g_v": 500.0, "g_disv": 300.0, "d": 100 * jn}),
+        ]:
+            loop = Loop(cp.problem, family, params, discrete)
+            mine = loop.closed_loop_poles()
+            theirs = np.asarray(loop.closed_loop().poles())
+            assert len(mine) == len(theirs)
+            scale = max(1.0, float(np.max(np.abs(theirs))))
+            for p in mine:
+                assert np.min(np.abs(theirs - p)) <= 1e-9 * scale, (cp.label, family)
