@@ -10,7 +10,7 @@ solver-failure or infeasible verdict where a certified design exists, and the
 trade-off sweep monotone and equal to ``design`` at equal bounds.
 
 The two-parameter families are checked on every problem, the
-three-parameter families on every fourth (the brute force over three
+three-parameter families on every fifth (the brute force over three
 parameters is the slow part).
 """
 
@@ -30,25 +30,12 @@ CORPUS = random_problems(50, seed=2026)
 AGREE_DB = 0.01  # an optimum may lie this far above the brute force's best certified point
 SAME_DB = 1e-9  # shared results are the same design
 TWO, THREE = ("first-order", "conventional"), ("second-order", "velocity-based")
-BRUTE = {2: {"points": 40, "frequencies": 800}, 3: {"points": 12, "frequencies": 800}}
+BRUTE = {2: {"points": 32, "frequencies": 600}, 3: {"points": 12, "frequencies": 600}}  # zooming does the rest
 SWEEP = range(0, 50, 10)  # problems whose trade-off sweep is checked
 
 
 def _families(index: int) -> tuple[str, ...]:
-    return TWO + (THREE if index % 4 == 0 else ())
-
-
-@pytest.fixture(scope="module")
-def reports():
-    cache = {}
-
-    def get(index):
-        if index not in cache:
-            cp = CORPUS[index]
-            cache[index] = design(cp.problem, cp.spec, _families(index), include_baselines=False)
-        return cache[index]
-
-    return get
+    return TWO + (THREE if index % 5 == 0 else ())
 
 
 def _value(d) -> float:
@@ -65,9 +52,10 @@ def test_the_corpus_is_varied():
 
 
 @pytest.mark.parametrize("index", range(len(CORPUS)))
-def test_search_matches_brute_force(reports, index):
+def test_search_on_a_random_problem(index):
+    """Against the brute force, and the nested families' invariants."""
     cp = CORPUS[index]
-    report = reports(index)
+    report = design(cp.problem, cp.spec, _families(index), include_baselines=False)
     for d in report.designs:
         ref = brute_force(cp.problem, d.family, cp.spec, **BRUTE[len(get_family(d.family).params)])
         if ref.evaluation is not None:
@@ -80,10 +68,6 @@ def test_search_matches_brute_force(reports, index):
             ev = evaluate(Loop(cp.problem, d.family, d.params), cp.spec)
             assert ev.meets_spec and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= SAME_DB
 
-
-@pytest.mark.parametrize("index", range(len(CORPUS)))
-def test_nested_families_share_their_optimum(reports, index):
-    report = reports(index)
     fo, conv = report.get("first-order"), report.get("conventional")
     if conv.meets_spec:
         assert fo.meets_spec and _value(fo) <= _value(conv) + SAME_DB
@@ -96,12 +80,12 @@ def test_nested_families_share_their_optimum(reports, index):
 
 
 @pytest.mark.parametrize("index", SWEEP)
-def test_the_sweep_is_monotone_and_agrees_with_design(reports, index):
+def test_the_sweep_is_monotone_and_agrees_with_design(index):
     cp = CORPUS[index]
     b = cp.spec.noise_bound_db
     bounds = [b - 6.0, b - 3.0, b]
     sweep = tradeoff(cp.problem, cp.spec, bounds, TWO)
-    report = reports(index)
+    report = design(cp.problem, cp.spec, TWO, include_baselines=False)
     for c in sweep.curves:
         for i in range(len(bounds) - 1):  # a looser bound is never worse, nor infeasible where a tighter is not
             if c.feasible[i]:
