@@ -194,7 +194,7 @@ def _summary(report) -> str:
     if verdict := report.first_order_verdict():
         lines.append(verdict)
     lines.append(
-        "figures: certified on a dense grid; dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
+        "figures: certified (exact worst cases); dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
     )
     if report.validation is not None:
         lines.append(f"sim: {report.validation.describe()}")
