@@ -422,8 +422,8 @@ def _summary(data: ReportData) -> list[str]:
     s = data.simulation
     lines.append(f"Simulation: {s.description} ({'quantised encoder' if s.quantised else 'ideal sensing'}).")
     lines.append(
-        "Figures are certified (exact worst cases, not grid samples): dist = max |theta/tau_l| over the disturbance band "
-        "[dB re rad/Nm], noise = max noise map over the noise band [dB]."
+        "Figures are certified (exact worst cases, not grid samples): dist = max |theta/tau_l| over the "
+        "disturbance band [dB re rad/Nm], noise = max noise map over the noise band [dB]."
     )
     return lines
 
