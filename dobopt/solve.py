@@ -465,9 +465,13 @@ class Search:
                 found.append(_Found(dict(r.params), ev, value, "local solve", local))
 
         # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
-        if not found and basins and feasible.any():
+        # With margin limits always: the NLP imposes them through the sensitivity circle (sufficient, not
+        # necessary), the scan checks the margins themselves, so a scan point can beat every local optimum.
+        margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
+        incumbent = min((f.value for f in found), default=math.inf)
+        if basins and feasible.any() and (not found or (margins and best_scan < incumbent - s.agree_db)):
             order = np.argsort(np.where(feasible, values, np.inf), kind="stable")
-            for i in [*basin_idx, *order[: 2 * s.basins]][: 2 * s.basins]:
+            for i in [*basin_idx, *order[: 2 * s.basins]][: 2 * s.basins if not found else 3]:
                 params = scan.params(int(i), self.fixed)
                 ev = self.evaluate(params, spec)
                 if self._meets(ev, objective):
