@@ -30,12 +30,12 @@ import control
 import numba
 import numpy as np
 
+from .checks import check_fields, check_int, check_range
 from .loop import Loop, discrete_blocks
-from .model import check_range
 from .observers import get_family
 from .plants import Plant
 from .poly import pscale
-from .simulate import DIVERGENCE_RAD, tdf2
+from .simulate import DIVERGENCE_RAD, duration_steps, tdf2
 
 __all__ = [
     "BilateralScenario",
@@ -47,8 +47,7 @@ __all__ = [
 ]
 
 
-def _finite(name, v):
-    return check_range(name, v, -math.inf, math.inf, lo_open=True, hi_open=True)
+MAX_SUBSTEPS = 100  # plant substeps per sample
 
 
 @dataclass(frozen=True)
@@ -110,21 +109,21 @@ class BilateralScenario:
 
     def __post_init__(self):
         p = "scenario.bilateral"
+        check_fields(self, p)
         for f in ("kf", "k_operator", "d_operator", "k_environment", "d_environment"):
             check_range(f"{p}.{f}", getattr(self, f), 0, math.inf, hi_open=True)
         for f in ("g_reac", "arm", "duration", "window", "steady"):
             check_range(f"{p}.{f}", getattr(self, f), 0, math.inf, lo_open=True, hi_open=True)
-        for f in ("contact", "target"):
-            _finite(f"{p}.{f}", getattr(self, f))
         check_range(f"{p}.step_time", self.step_time, 0, self.duration, hi_open=True)
         if self.steady >= self.duration:
             raise ValueError(f"{p}.steady must be shorter than the duration")
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
-            raise ValueError(f"{p}.substeps = {self.substeps!r} must be an integer >= 1")
+        object.__setattr__(self, "substeps", check_int(f"{p}.substeps", self.substeps, 1, MAX_SUBSTEPS))
         if len(self.initial_velocity) != 2:
             raise ValueError(f"{p}.initial_velocity must be [master, slave]")
-        for v in self.initial_velocity:
-            _finite(f"{p}.initial_velocity", v)
+
+    def steps(self, ts: float) -> int:
+        """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many."""
+        return duration_steps("scenario.bilateral.duration", self.duration, ts, self.substeps)
 
     def torque_model(self) -> tuple[float, float, float, float]:
         """``(K_h, D_h, K_e, D_e)`` in Nm/rad and Nm s/rad (``K*arm^2``)."""
@@ -456,7 +455,7 @@ def simulate_bilateral(
         )
     impl = problem.implementation
     ts = impl.ts
-    steps = int(round(scenario.duration / ts))
+    steps = scenario.steps(ts)
     ac, bc, cc, dc, ap, bp, cp = _matrices(loops, scenario)
     nc = ac.shape[1]
     quantum = np.full(len(loops), impl.quantum if quantise else 0.0)
@@ -493,5 +492,7 @@ def simulate_bilateral(
                 None,
             )
         )
+    if not series:  # memory grows with the steps only for a series
+        return out, {}
     t = np.arange(steps) * ts
-    return out, {i: BilateralSeries(t, *buf[i]) for i in range(len(loops))} if series else {}
+    return out, {i: BilateralSeries(t, *buf[i]) for i in range(len(loops))}

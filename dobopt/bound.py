@@ -45,6 +45,7 @@ import cvxpy as cp
 import numpy as np
 
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
+from .checks import MAX_FIR, check_int
 from .designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE, Design
 from .loop import ControllerLoop
 from .model import Problem
@@ -334,7 +335,7 @@ def bound(
     problem : Problem
     spec : Spec
     n : int
-        FIR length (number of Youla coefficients), >= 1. The controller has
+        FIR length (number of Youla coefficients), in [1, MAX_FIR = 256]. The controller has
         order about ``n + `` the nominal's order.
     nominal : optional
         See ``nominal_controller``; default the conventional optimum.
@@ -348,9 +349,7 @@ def bound(
         Never raises for an infeasible spec or a solver failure: see
         ``Bound.status``.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"n = {n!r} is out of range: allowed integers >= 1")
-    n = int(n)
+    n = check_int("n", n, 1, MAX_FIR)
     spec = spec.resolve(problem.implementation)
     clock = time.perf_counter()
     nom = nominal_controller(problem, spec, nominal)
@@ -449,8 +448,7 @@ def bound_sweep(
     """
     ns = list(ns)
     for n in ns:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"ns: n = {n!r} is out of range: allowed integers >= 1")
+        check_int("ns: n", n, 1, MAX_FIR)
     spec = spec.resolve(problem.implementation)
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})

@@ -31,8 +31,9 @@ import control
 import numpy as np
 from scipy.optimize import brentq
 
+from .checks import check_type
 from .model import Problem
-from .observers import Family, get_family
+from .observers import FAMILIES, Family, get_family
 from .poly import mobius, padd, pmul, pscale, psub
 
 __all__ = [
@@ -342,6 +343,10 @@ class Loop(_ClosedLoop):
     discrete: bool = True
 
     def __post_init__(self):
+        check_type("problem", self.problem, Problem, "a dobopt.Problem")
+        check_type("family", self.family, (str, Family), f"a family name ({', '.join(FAMILIES)}) or a dobopt.Family")
+        check_type("params", self.params, Mapping, "a mapping of parameter names to values")
+        check_type("discrete", self.discrete, bool, "True or False")
         fam = get_family(self.family) if isinstance(self.family, str) else self.family
         object.__setattr__(self, "family", fam)
         object.__setattr__(self, "params", fam.check_params(self.params, self.problem.implementation))
@@ -376,6 +381,7 @@ class ControllerLoop(_ClosedLoop):
     discrete: bool = True
 
     def __post_init__(self):
+        check_type("problem", self.problem, Problem, "a dobopt.Problem")
         num, den = (tuple(float(c) for c in p) for p in (self.num, self.den))
         if not all(np.isfinite(num + den)) or not any(den):
             raise ValueError("controller: coefficients must be finite and the denominator nonzero")

@@ -12,9 +12,8 @@ from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import control
-import numpy as np
 
-from .checks import check_range
+from .checks import check_int, check_physical, check_range
 from .plants import LtiPlant, Plant, TwoInertiaPlant, as_plant
 
 __all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "Nominal", "Outer", "Implementation", "Problem", "check_range"]
@@ -23,11 +22,16 @@ METHODS = ("tustin", "backward")
 DOB_INPUTS = ("current", "previous")
 
 
+# Limits on the implementation: a sampling period whose Nyquist frequency and
+# search boxes stay finite, and bounded work (the loop's order grows with the delay).
+TS_RANGE = (1e-7, 0.1)
+MAX_DELAY = 32
+MAX_COUNTS = 2**32
+
+
 def _positive(obj, *names: str, prefix: str) -> None:
     for n in names:
-        object.__setattr__(
-            obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
-        )
+        object.__setattr__(obj, n, check_physical(f"{prefix}.{n}", getattr(obj, n)))
 
 
 @dataclass(frozen=True)
@@ -60,7 +64,7 @@ class Outer:
 
     def __post_init__(self):
         _positive(self, "kp", prefix="controller")
-        object.__setattr__(self, "kv", check_range("controller.kv", self.kv, 0, math.inf, hi_open=True))
+        object.__setattr__(self, "kv", check_physical("controller.kv", self.kv, zero=True))
 
 
 @dataclass(frozen=True)
@@ -70,13 +74,13 @@ class Implementation:
     Parameters
     ----------
     ts : float
-        Sampling period [s], > 0.
+        Sampling period [s], in [1e-7, 0.1] (``TS_RANGE``).
     method : str
         Discretisation of every filter: ``"tustin"`` or ``"backward"`` (Euler).
     delay : int
-        Computation delay in samples between computing u and applying it, >= 0.
+        Computation delay in samples between computing u and applying it, in [0, 32] (``MAX_DELAY``).
     counts_per_rev : int
-        Encoder resolution [counts/rev], >= 1.
+        Encoder resolution [counts/rev], in [1, 2**32].
     dob_input : str
         ``"current"``: the observer sees this step's u (the algebraic loop is
         solved exactly); ``"previous"``: it sees the previous step's u.
@@ -93,19 +97,16 @@ class Implementation:
     torque_limit: float = math.inf
 
     def __post_init__(self):
-        _positive(self, "ts", prefix="implementation")
+        object.__setattr__(self, "ts", check_range("implementation.ts", self.ts, *TS_RANGE))
         object.__setattr__(
             self,
             "torque_limit",
             check_range("implementation.torque_limit", self.torque_limit, 0, math.inf, lo_open=True),
         )
-        for name, lo in (("delay", 0), ("counts_per_rev", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise ValueError(f"implementation.{name} = {v!r} is out of range: allowed integers >= {lo}")
-            object.__setattr__(self, name, int(v))
+        for name, lo, hi in (("delay", 0, MAX_DELAY), ("counts_per_rev", 1, MAX_COUNTS)):
+            object.__setattr__(self, name, check_int(f"implementation.{name}", getattr(self, name), lo, hi))
         for name, allowed in (("method", METHODS), ("dob_input", DOB_INPUTS)):
-            if getattr(self, name) not in allowed:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise ValueError(
                     f"implementation.{name} = {getattr(self, name)!r} is not allowed: one of {', '.join(allowed)}"
                 )

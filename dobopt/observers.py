@@ -19,7 +19,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from .model import Implementation, check_range
+from .checks import check_range, check_type
+from .model import Implementation
 
 __all__ = ["Blocks", "Family", "FAMILIES", "get_family", "baselines", "Baseline"]
 
@@ -153,6 +154,7 @@ FAMILIES: dict[str, Family] = {
 
 def get_family(name: str) -> Family:
     """Family by name; ValueError listing the known ones otherwise."""
+    check_type("family", name, str, f"a family name ({', '.join(FAMILIES)})")
     try:
         return FAMILIES[name]
     except KeyError:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from .checks import check_range
+from .checks import check_physical
 
 __all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "PLANT_MODELS", "plant_from_table", "as_plant"]
 
@@ -29,14 +29,12 @@ _IO = {"inputs": ["u", "tau_l"], "outputs": ["theta"]}
 
 def _positive(obj, *names: str, prefix: str = "plant") -> None:
     for n in names:
-        object.__setattr__(
-            obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
-        )
+        object.__setattr__(obj, n, check_physical(f"{prefix}.{n}", getattr(obj, n)))
 
 
 def _nonnegative(obj, *names: str, prefix: str = "plant") -> None:
     for n in names:
-        object.__setattr__(obj, n, check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, hi_open=True))
+        object.__setattr__(obj, n, check_physical(f"{prefix}.{n}", getattr(obj, n), zero=True))
 
 
 def _with_lag(a: np.ndarray, b_torque: np.ndarray, b_load: np.ndarray, c: np.ndarray, gain: float, lag: float):

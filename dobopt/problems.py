@@ -13,10 +13,13 @@ default.
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .checks import check_type
 from .model import Implementation, Nominal, Outer, Problem
 from .plants import plant_from_table
 from .robust import RobustSet, parse_robust
@@ -47,11 +50,12 @@ class ProblemFile:
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
+    check_type("data", data, Mapping, "a parsed TOML document (a mapping of sections)")
     unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust"})
     if unknown:
         allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
-    for name in ("plant", *SECTIONS, "spec", "bounds", "scenario"):
+    for name in ("plant", *SECTIONS, "spec", "bounds", "scenario", "robust"):
         if not isinstance(data.get(name, {}), dict):
             raise ValueError(f"{source}: {name} must be a table [{name}]")
     for name, table in data.get("scenario", {}).items():
@@ -75,6 +79,8 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
         raise ValueError(f"{source}: unknown key spec.{', '.join(bad)}; allowed: {', '.join(SPEC_KEYS)}")
     spec_from_settings(settings)  # validate now, so errors name the file
     scenarios = parse_scenarios(data.get("scenario", {}), source)
+    given = [n for n in data.get("scenario", {}) if n != "validate"]
+    scenarios.check(parts["implementation"].ts, given)  # durations against the sampling period, before any work
     robust = parse_robust(data["robust"], source) if "robust" in data else None
     return ProblemFile(Problem(**parts), settings, source, scenarios, robust)
 
@@ -83,11 +89,15 @@ def load_problem(path: str | Path | None = None) -> ProblemFile:
     """Read a problem file; ``None`` gives the built-in default (the paper's position control)."""
     if path is None:
         return ProblemFile(Problem(), {}, DEFAULT_PROBLEM_NAME)
-    p = Path(path)
+    p = Path(check_type("path", path, (str, os.PathLike), "a file name (str or path) or None"))
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ValueError(f"problem file {str(p)!r}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"problem file {str(p)!r}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at {exc.start})"
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

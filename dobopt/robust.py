@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .certify import Evaluation
-from .checks import check_range
+from .checks import check_int, check_pair, check_range, check_type
 from .loop import Loop
 from .model import Problem
 from .plants import Plant, as_plant
@@ -51,11 +51,12 @@ class RobustSet:
 
     def __post_init__(self):
         for name in ("j_ratio", "kt_ratio"):
-            lo, hi = getattr(self, name)
-            check_range(f"robust.{name} lower", lo, 0, math.inf, lo_open=True, hi_open=True)
-            check_range(f"robust.{name} upper", hi, lo, math.inf, hi_open=True)
-        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or not 1 <= self.samples <= 20:
-            raise ValueError(f"robust.samples = {self.samples!r} must be an integer in [1, 20]")
+            lo, hi = check_pair(f"robust.{name}", getattr(self, name))
+            lo = check_range(f"robust.{name} lower", lo, 0, math.inf, lo_open=True, hi_open=True)
+            hi = check_range(f"robust.{name} upper", hi, lo, math.inf, hi_open=True)
+            object.__setattr__(self, name, (lo, hi))
+        object.__setattr__(self, "samples", check_int("robust.samples", self.samples, 1, 20))
+        check_type("robust.plants", self.plants, (list, tuple), "a list of plants")
         object.__setattr__(self, "plants", tuple(as_plant(p) for p in self.plants))
 
     def members(self, problem: Problem) -> tuple:
@@ -167,6 +168,7 @@ def j_ratio_interval(loop: Loop, spec: Spec, lo: float = 1e-2, hi: float = 1e2, 
 
 def parse_robust(table: dict, source: str = "<dict>") -> RobustSet:
     """A RobustSet from a problem file's ``[robust]`` table."""
+    check_type("robust", table, Mapping, "a table [robust]")
     names = {"j_ratio", "kt_ratio", "samples"}
     bad = sorted(set(table) - names)
     if bad:

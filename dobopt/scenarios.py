@@ -21,9 +21,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from .bilateral import BilateralScenario
+from .checks import check_fields, check_pair, check_range
 from .loop import Loop
-from .model import check_range
-from .simulate import Disturbance, Reference, Scenario, Windows, simulate
+from .simulate import Disturbance, Reference, Scenario, Windows, duration_steps, simulate
 
 __all__ = ["PositionScenario", "SineScenario", "StepScenario", "ScenarioSet", "SCENARIOS", "parse_scenarios"]
 
@@ -37,8 +37,16 @@ def _positive(obj, *names, prefix):
         check_range(f"{prefix}.{n}", getattr(obj, n), 0, math.inf, lo_open=True, hi_open=True)
 
 
+class _Timed:
+    """What every scenario shares: its number of samples, with the duration checked against the work limit."""
+
+    def steps(self, ts: float) -> int:
+        """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many."""
+        return duration_steps(f"scenario.{self.name}.duration", self.duration, ts)
+
+
 @dataclass(frozen=True)
-class PositionScenario:
+class PositionScenario(_Timed):
     """Position control with a load pulse (paper section V-B) [rad, rad/s, Nm, s]."""
 
     offset: float = -0.5
@@ -54,9 +62,10 @@ class PositionScenario:
     name = "position"
 
     def __post_init__(self):
+        check_fields(self, "scenario.position")
         _positive(self, "duration", prefix="scenario.position")
-        for f in ("offset", "amplitude", "omega", "load"):
-            check_range(f"scenario.position.{f}", getattr(self, f), -math.inf, math.inf, lo_open=True, hi_open=True)
+        for w in ("error_window", "chatter_window"):
+            check_pair(f"scenario.position.{w}", getattr(self, w))
         if not 0 <= self.load_start <= self.load_end <= self.duration:
             raise ValueError("scenario.position: need 0 <= load_start <= load_end <= duration")
         for w in ("error_window", "chatter_window"):
@@ -79,7 +88,7 @@ class PositionScenario:
 
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
-        n = _steps(self.duration, ts)
+        n = self.steps(ts)
         win = Windows(
             tuple(_steps(t, ts) for t in self.error_window),
             tuple(_steps(t, ts) for t in self.chatter_window),
@@ -91,7 +100,7 @@ class PositionScenario:
 
 
 @dataclass(frozen=True)
-class SineScenario:
+class SineScenario(_Timed):
     """Sinusoidal load torque at several frequencies (paper Fig. 11) [Nm, Hz, s]."""
 
     load: float = 0.05
@@ -102,6 +111,7 @@ class SineScenario:
     name = "sine"
 
     def __post_init__(self):
+        check_fields(self, "scenario.sine")
         _positive(self, "duration", "load", prefix="scenario.sine")
         if not self.frequencies_hz:
             raise ValueError("scenario.sine.frequencies_hz must list at least one frequency")
@@ -124,7 +134,7 @@ class SineScenario:
 
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
-        n = _steps(self.duration, ts)
+        n = self.steps(ts)
         nyq_hz = loop.problem.implementation.nyquist / (2 * math.pi)
         out = []
         for f in self.frequencies_hz:
@@ -140,7 +150,7 @@ class SineScenario:
 
 
 @dataclass(frozen=True)
-class StepScenario:
+class StepScenario(_Timed):
     """A load-torque step [Nm, s]; steady state over the last ``steady`` seconds."""
 
     load: float = 0.05
@@ -151,8 +161,8 @@ class StepScenario:
     name = "step"
 
     def __post_init__(self):
+        check_fields(self, "scenario.step")
         _positive(self, "duration", "steady", prefix="scenario.step")
-        check_range("scenario.step.load", self.load, -math.inf, math.inf, lo_open=True, hi_open=True)
         if not 0 <= self.start < self.duration - self.steady:
             raise ValueError("scenario.step: need 0 <= start < duration - steady")
 
@@ -170,7 +180,7 @@ class StepScenario:
 
     def scenarios(self, loop: Loop, quantise: bool = True) -> list[tuple[dict, Scenario]]:
         ts = loop.problem.implementation.ts
-        n = _steps(self.duration, ts)
+        n = self.steps(ts)
         k0 = _steps(self.start, ts)
         win = Windows((k0, n), (0, k0) if k0 > 1 else (0, n), (n - _steps(self.steady, ts), n))
         return [({}, Scenario(loop, n, Reference(), Disturbance(step=(self.load, k0)), win, quantise))]
@@ -197,8 +207,13 @@ class ScenarioSet:
     def __post_init__(self):
         self.get(self.validate)
 
+    def check(self, ts: float, names=tuple(SCENARIOS)) -> None:
+        """Refuse, before any work, a scenario with more samples at ``ts`` than a simulation may take."""
+        for name in names:
+            self.get(name).steps(ts)
+
     def get(self, name: str):
-        if name not in SCENARIOS:
+        if not isinstance(name, str) or name not in SCENARIOS:
             raise ValueError(f"scenario {name!r} is unknown: one of {', '.join(SCENARIOS)}")
         return getattr(self, name)
 
@@ -217,7 +232,7 @@ def parse_scenarios(table: Mapping, source: str = "<dict>") -> ScenarioSet:
         raise ValueError(f"{source}: scenario must be a table of [scenario.NAME] tables")
     table = dict(table)
     validate = table.pop("validate", "position")
-    if validate not in SCENARIOS:
+    if not isinstance(validate, str) or validate not in SCENARIOS:
         raise ValueError(f"{source}: scenario.validate = {validate!r} is unknown: one of {', '.join(SCENARIOS)}")
     unknown = sorted(set(table) - set(SCENARIOS))
     if unknown:

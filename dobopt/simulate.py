@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from .checks import check_int, check_range, check_type
 from .loop import Loop, feedback_numerator
-from .model import check_range
 from .poly import pmul, pscale
 
 __all__ = [
@@ -40,9 +40,27 @@ __all__ = [
     "tdf2",
     "simulate",
     "DIVERGENCE_RAD",
+    "MAX_STEPS",
+    "duration_steps",
 ]
 
 DIVERGENCE_RAD = 1e3  # |theta - theta_cmd| beyond this, or non-finite, is divergence
+MAX_STEPS = 10_000_000  # plant steps per simulated scenario: bounds the work (memory does not grow with it)
+
+
+def duration_steps(name: str, duration: float, ts: float, substeps: int = 1) -> int:
+    """Samples of ``duration`` seconds at ``ts``; ValueError naming the field and its range.
+
+    ``substeps`` plant steps per sample count against ``MAX_STEPS``.
+    """
+    limit = MAX_STEPS // substeps * ts
+    check_range(name, duration, 0, math.inf, lo_open=True, hi_open=True)
+    if duration > limit:
+        raise ValueError(
+            f"{name} = {duration:g} s is out of range: allowed (0, {limit:g}] s "
+            f"(at most {MAX_STEPS} plant steps of {ts / substeps:g} s)"
+        )
+    return int(round(duration / ts))
 
 
 @dataclass(frozen=True)
@@ -134,8 +152,7 @@ class Scenario:
     def __post_init__(self):
         if not isinstance(self.loop, Loop) or not self.loop.discrete:
             raise ValueError("scenario.loop must be a discrete dobopt.Loop")
-        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
-            raise ValueError(f"scenario.steps = {self.steps!r} must be an integer >= 1")
+        object.__setattr__(self, "steps", check_int("scenario.steps", self.steps, 1, MAX_STEPS))
         if self.windows is None:
             object.__setattr__(self, "windows", Windows((0, self.steps), (0, self.steps), (0, self.steps)))
         self.windows.check(self.steps)
@@ -376,16 +393,18 @@ def simulate(
     series : dict
         ``{index: Series}`` for the requested indices.
     """
-    scenarios = list(scenarios)
+    scenarios = list(check_type("scenarios", scenarios, Sequence, "a sequence of dobopt.simulate.Scenario"))
+    for i, sc in enumerate(scenarios):
+        check_type(f"scenarios[{i}]", sc, Scenario, "a dobopt.simulate.Scenario")
+    check_type("series", series, (Sequence, set, frozenset, np.ndarray), "a sequence of scenario indices")
+    chunk = check_int("chunk", chunk, 1, 2**31)
     if not scenarios:
         return [], {}
     steps, ts = scenarios[0].steps, scenarios[0].loop.problem.implementation.ts
     for sc in scenarios:
         if sc.steps != steps or sc.loop.problem.implementation.ts != ts:
             raise ValueError("simulate: every scenario of a batch needs the same steps and sampling period")
-    wanted = sorted(set(int(i) for i in series))
-    if any(i < 0 or i >= len(scenarios) for i in wanted):
-        raise ValueError(f"simulate: series indices must lie in [0, {len(scenarios) - 1}]")
+    wanted = sorted({check_int("series index", i, 0, len(scenarios) - 1) for i in series})
 
     real = [controller_realisation(sc.loop) for sc in scenarios]
     discretised = {}  # one exact ZOH per distinct problem, not per scenario
@@ -416,7 +435,7 @@ def simulate(
         index[i] = row
     buf = np.full((len(wanted), 5, steps), np.nan)
     arrays = (ac, bc, cc, dc, ap, bp, cp, delay, quantum, limit, ref, dist)
-    step = len(scenarios) if progress is None else max(int(chunk), 1)
+    step = len(scenarios) if progress is None else chunk
     for first in range(0, len(scenarios), step):
         part = slice(first, min(first + step, len(scenarios)))
         # fmt: off
@@ -433,6 +452,6 @@ def simulate(
             results.append(SimResult(None, None, None, None, True, k * ts))
         else:
             results.append(SimResult(float(m[0]), float(m[1]), float(m[2]), float(m[3]), False, None))
-    t = np.arange(steps) * ts
+    t = np.arange(steps) * ts if wanted else None  # memory grows with the steps only for a series
     out = {i: Series(t, *buf[row]) for row, i in enumerate(wanted)}
     return results, out

@@ -12,7 +12,8 @@ import re
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
-from .model import Implementation, check_range
+from .checks import check_pair, check_range, check_type
+from .model import Implementation
 
 __all__ = [
     "Spec",
@@ -26,6 +27,8 @@ __all__ = [
 ]
 
 CHANNELS = ("position", "torque")
+DB_RANGE = (-400.0, 400.0)  # any level or margin in dB: finite, and 10**(dB/20) too
+POLE_RADIUS_RANGE = (1e-3, 1.0)  # [lo, hi): radius**-order stays finite in the stability constraint
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _FREQ_UNITS = {"rad/s": 1.0, "krad/s": 1e3, "hz": 2 * math.pi, "khz": 2e3 * math.pi}
@@ -39,13 +42,13 @@ def _split(text: str, name: str) -> tuple[float, str]:
 
 
 def parse_db(text: str | float, name: str = "noise_bound") -> float:
-    """Decibels from ``"-20dB"`` (a bare number is taken as dB)."""
+    """Decibels from ``"-20dB"`` (a bare number is taken as dB), in ``DB_RANGE``."""
     if isinstance(text, (int, float)):
-        return check_range(name, text)
+        return check_range(name, text, *DB_RANGE)
     value, unit = _split(text, name)
     if unit.lower() not in ("db", ""):
         raise ValueError(f"{name} = {text!r}: unit must be dB")
-    return check_range(name, value)
+    return check_range(name, value, *DB_RANGE)
 
 
 def parse_frequency(text: str | float, name: str = "frequency") -> float:
@@ -61,10 +64,7 @@ def parse_frequency(text: str | float, name: str = "frequency") -> float:
 
 def parse_band(text, name: str) -> tuple[float, float | None]:
     """A band ``"LO:HI"`` [rad/s]; ``HI`` may be ``nyquist`` (returned as None)."""
-    if isinstance(text, (list, tuple)):
-        parts = list(text)
-    else:
-        parts = str(text).split(":")
+    parts = list(text) if isinstance(text, (list, tuple)) else str(text).split(":")
     if len(parts) != 2:
         raise ValueError(f"{name} = {text!r}: write LO:HI, e.g. 1rad/s:100rad/s or 3000rad/s:nyquist")
     lo = parse_frequency(parts[0], f"{name} lower edge")
@@ -80,7 +80,7 @@ def parse_ms(text: str | float, name: str = "ms") -> float:
     else:
         value, unit = _split(text, name)
         if unit.lower() == "db":
-            value = 10 ** (value / 20)
+            value = 10 ** (check_range(f"{name} [dB]", value, *DB_RANGE) / 20)
         elif unit:
             raise ValueError(f"{name} = {text!r}: write an absolute value (2.0) or dB (6dB)")
     return check_range(name, value, 1.0, math.inf, lo_open=True, hi_open=True)
@@ -110,7 +110,7 @@ class Spec:
     gain_margin_db, phase_margin_deg : float, optional
         Lower limits on the classical margins.
     pole_radius : float, optional
-        Every closed-loop pole |z| <= pole_radius (< 1).
+        Every closed-loop pole |z| <= pole_radius, in [1e-3, 1).
     bounds : mapping
         Per-parameter search boxes ``{name: (lo, hi)}`` overriding the defaults.
     """
@@ -126,20 +126,22 @@ class Spec:
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self):
-        object.__setattr__(self, "noise_bound_db", check_range("noise_bound", self.noise_bound_db, -400, 400))
+        object.__setattr__(self, "noise_bound_db", check_range("noise_bound", self.noise_bound_db, *DB_RANGE))
         lo, hi = (
             check_range(f"disturbance_band {e}", v, 0, math.inf, lo_open=True, hi_open=True)
-            for e, v in zip(("lower edge", "upper edge"), self.disturbance_band, strict=True)
+            for e, v in zip(
+                ("lower edge", "upper edge"), check_pair("disturbance_band", self.disturbance_band), strict=True
+            )
         )
         if hi <= lo:
             raise ValueError(f"disturbance_band = {lo:g}:{hi:g} rad/s: the upper edge must exceed the lower")
         object.__setattr__(self, "disturbance_band", (lo, hi))
-        nlo = check_range("noise_band lower edge", self.noise_band[0], 0, math.inf, lo_open=True, hi_open=True)
-        nhi = self.noise_band[1]
+        nlo, nhi = check_pair("noise_band", self.noise_band)
+        nlo = check_range("noise_band lower edge", nlo, 0, math.inf, lo_open=True, hi_open=True)
         if nhi is not None:
             nhi = check_range("noise_band upper edge", nhi, nlo, math.inf, lo_open=True, hi_open=True)
         object.__setattr__(self, "noise_band", (nlo, nhi))
-        if self.noise_channel not in CHANNELS:
+        if not isinstance(self.noise_channel, str) or self.noise_channel not in CHANNELS:
             raise ValueError(f"noise_channel = {self.noise_channel!r} is not allowed: one of {', '.join(CHANNELS)}")
         object.__setattr__(self, "ms", parse_ms(self.ms))
         if self.gain_margin_db is not None:
@@ -153,10 +155,16 @@ class Spec:
                 check_range("phase_margin", self.phase_margin_deg, 0, 90, lo_open=True, hi_open=True),
             )
         if self.pole_radius is not None:
-            object.__setattr__(
-                self, "pole_radius", check_range("pole_radius", self.pole_radius, 0, 1, lo_open=True, hi_open=True)
-            )
-        object.__setattr__(self, "bounds", {k: (float(v[0]), float(v[1])) for k, v in dict(self.bounds).items()})
+            object.__setattr__(self, "pole_radius", _pole_radius(self.pole_radius))
+        check_type("bounds", self.bounds, Mapping, "a mapping {name: (lo, hi)}")
+        object.__setattr__(
+            self,
+            "bounds",
+            {
+                k: tuple(check_range(f"bounds.{k}", v) for v in check_pair(f"bounds.{k}", p))
+                for k, p in self.bounds.items()
+            },
+        )
 
     @property
     def ms_db(self) -> float:
@@ -209,6 +217,10 @@ class Spec:
         }
 
 
+def _pole_radius(value) -> float:
+    return check_range("pole_radius", value, *POLE_RADIUS_RANGE, hi_open=True)
+
+
 SPEC_KEYS = (
     "noise_bound",
     "disturbance_band",
@@ -245,6 +257,7 @@ def spec_from_settings(settings: Mapping) -> Spec:
     ``gain_margin`` ("6dB"), ``phase_margin`` (degrees), ``pole_radius``,
     ``bounds`` ({name: [lo, hi]}). Missing keys take the defaults.
     """
+    check_type("settings", settings, Mapping, "a mapping of spec keys to values")
     unknown = sorted(set(settings) - set(SPEC_KEYS))
     if unknown:
         raise ValueError(f"spec: unknown key {', '.join(unknown)}; allowed: {', '.join(SPEC_KEYS)}")
@@ -254,8 +267,8 @@ def spec_from_settings(settings: Mapping) -> Spec:
     for key in ("disturbance_band", "noise_band"):
         if settings.get(key) is not None:
             kw[key] = parse_band(settings[key], key)
-    if key := settings.get("noise_channel"):
-        kw["noise_channel"] = key
+    if settings.get("noise_channel") is not None:
+        kw["noise_channel"] = settings["noise_channel"]
     if settings.get("ms") is not None:
         kw["ms"] = parse_ms(settings["ms"])
     if settings.get("gain_margin") is not None:
@@ -265,7 +278,7 @@ def spec_from_settings(settings: Mapping) -> Spec:
             "phase_margin", settings["phase_margin"], 0, 90, lo_open=True, hi_open=True
         )
     if settings.get("pole_radius") is not None:
-        kw["pole_radius"] = check_range("pole_radius", settings["pole_radius"], 0, 1, lo_open=True, hi_open=True)
+        kw["pole_radius"] = _pole_radius(settings["pole_radius"])
     if settings.get("bounds") is not None:
         kw["bounds"] = _parse_bounds(settings["bounds"])
     if kw.get("disturbance_band") and kw["disturbance_band"][1] is None:

@@ -36,7 +36,7 @@ def test_model_fields_are_named(make, field):
 
 
 def test_range_is_in_the_message():
-    with pytest.raises(ValueError, match=r"allowed \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"allowed \[1e-12, 1e\+12\]"):
         Plant(j=-1)
 
 
