@@ -12,6 +12,7 @@ import json
 import os
 import sys
 
+from .checks import MAX_FIR, check_int
 from .output import check_target, comparison_rows, fmt, json_safe, write_atomic
 
 __all__ = ["main"]
@@ -237,8 +238,10 @@ def _design(args) -> int:
     spec = _spec(pf, args)
     check_target(args.json, "--json")
     validation = None if args.no_simulation else pf.scenarios.validation
-    if args.bound is not None and not 1 <= args.bound <= 256:
-        raise ValueError(f"--bound N = {args.bound}: allowed 1..256")
+    if validation is not None:
+        validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
+    if args.bound is not None:
+        check_int("--bound", args.bound, 1, MAX_FIR)
     report = design(
         pf.problem,
         spec,
@@ -380,12 +383,13 @@ def _export(args) -> int:
     from .problems import load_problem
 
     pf = load_problem(args.problem)
+    check_target(args.output, "--output")
     ex = export_design(_parse_design(args.design, pf.problem))
     if args.format == "json":
         text = json.dumps(ex.to_dict(), indent=2, allow_nan=False) + "\n"
     else:
         text = ex.c_header(args.precision, args.name)
-    if args.output:
+    if args.output is not None:
         write_atomic(args.output, lambda fh: fh.write(text), option="--output")
     else:
         sys.stdout.write(text)
@@ -404,8 +408,8 @@ def _bound_cmd(args) -> int:
         ns = tuple(int(v) for v in str(args.n).split(","))
     except ValueError:
         raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
-    if any(not 1 <= n <= 256 for n in ns):
-        raise ValueError(f"--n {args.n!r}: each length must lie in 1..256")
+    for n in ns:
+        check_int("--n", n, 1, MAX_FIR)
     families = [optimise(pf.problem, f, spec) for f in ("first-order", "conventional", "second-order")]
     conv = families[1] if families[1].meets_spec else None
     bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
@@ -461,6 +465,8 @@ def _report(args) -> int:
 
     pf = load_problem(args.problem)
     spec = _spec(pf, args)
+    if args.limit_n is not None:
+        check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     progress = _progress if sys.stdout.isatty() else None
     data = write_report(
         args.out,
@@ -490,6 +496,8 @@ def _tradeoff_cmd(args) -> int:
     args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")
+    if args.limit_n is not None:
+        check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     progress = _progress if sys.stdout.isatty() else None
     t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress, limit_n=args.limit_n)
     rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]

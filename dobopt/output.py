@@ -8,12 +8,22 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["json_safe", "check_target", "write_atomic", "fmt", "params_text", "comparison_rows"]
+__all__ = [
+    "json_safe",
+    "output_path",
+    "check_writable",
+    "check_target",
+    "write_atomic",
+    "fmt",
+    "params_text",
+    "comparison_rows",
+]
 
 
 def json_safe(obj):
@@ -29,33 +39,75 @@ def json_safe(obj):
     return obj
 
 
-def check_target(path: str | os.PathLike | None, option: str) -> None:
-    """Refuse an output path before the work: a directory, or in a missing directory."""
+def output_path(path: str | os.PathLike, option: str) -> Path:
+    """The absolute path an output goes to, symlinks followed; ValueError naming the option if it is empty."""
+    if not isinstance(path, (str, os.PathLike)) or not os.fspath(path):
+        raise ValueError(f"{option} {path!r}: give a file name")
+    target = Path(os.path.realpath(path))
+    if target.is_symlink():  # realpath stops at a loop
+        raise ValueError(f"{option} {str(path)!r} is a symlink loop")
+    return target
+
+
+def check_writable(directory: Path, option: str, path) -> None:
+    """Refuse, before the work, a directory a new file cannot be made in (by trying it)."""
+    if not directory.is_dir():
+        raise ValueError(f"{option} {str(path)!r}: directory {str(directory)!r} does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(dir=directory, prefix=".dobopt-probe.")
+    except OSError as exc:
+        raise ValueError(f"{option} {str(path)!r}: cannot write in {str(directory)!r} ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_target(path: str | os.PathLike | None, option: str) -> Path | None:
+    """Refuse an output file before the work; returns where it will be written.
+
+    A symlink is followed (the file it names is written); a directory, a
+    device, a FIFO or any other non-regular file is refused, as is a
+    directory that does not exist or cannot be written in.
+    """
     if path is None:
-        return
-    target = Path(path)
+        return None
+    target = output_path(path, option)
     if target.is_dir():
         raise ValueError(f"{option} {str(path)!r} is a directory")
-    if not target.resolve().parent.is_dir():
-        raise ValueError(f"{option} {str(path)!r}: directory {str(target.parent)!r} does not exist")
+    if target.exists() and not target.is_file():
+        raise ValueError(
+            f"{option} {str(path)!r} is not a regular file (a device, FIFO or socket); refusing to replace it"
+        )
+    check_writable(target.parent, option, path)
+    return target
 
 
 def write_atomic(path: str | os.PathLike, write, mode: str = "w", option: str = "--json") -> None:
     """Write through a temporary file in the same directory and a rename.
 
     ``write(fh)`` writes the content; a failure leaves no file behind and an
-    existing one untouched.
+    existing one untouched. A symlink is written through: the file it names is
+    replaced, keeping its permissions. An OSError becomes a ValueError naming
+    the option.
     """
-    check_target(path, option)
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.resolve().parent, prefix=f".{target.name}.", suffix=".tmp")
+    target = check_target(path, option)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise ValueError(f"{option} {str(path)!r}: cannot write ({exc.strerror})") from None
     try:
         with os.fdopen(fd, mode, **({"encoding": "utf-8"} if "b" not in mode else {})) as fh:
             write(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a user expects the usual mode
+        if target.exists():
+            perms = stat.S_IMODE(target.stat().st_mode)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            perms = 0o666 & ~umask  # mkstemp makes 0600; a user expects the usual mode
+        os.chmod(tmp, perms)
         os.replace(tmp, target)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise ValueError(f"{option} {str(path)!r}: cannot write ({exc.strerror})") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -39,12 +39,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import MAX_FIR, check_int
 from .designs import DesignReport, design
 from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
-from .output import comparison_rows, fmt, json_safe, params_text
+from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .spec import Spec
-from .tradeoff import Tradeoff, tradeoff
+from .tradeoff import Tradeoff, parse_noise_bounds, tradeoff
 
 __all__ = [
     "BodeData",
@@ -317,9 +318,13 @@ def build_report(
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = (spec or pf.spec()).resolve(pf.problem.implementation)
+    bounds_db = parse_noise_bounds(bounds_db)  # every argument checked before the work
+    if limit_n is not None:
+        check_int("limit_n", limit_n, 1, MAX_FIR)
     kind = pf.scenarios.validation
     if kind.name not in ("position", "bilateral"):
         kind = pf.scenarios.position
+    kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
     report = design(pf.problem, spec, families=families, include_baselines=include_baselines)
     report, sim = _simulate(report, kind, quantise)
@@ -583,13 +588,25 @@ def _replaceable(target: Path) -> bool:
 
 
 def _check_out_dir(out_dir: str | os.PathLike, option: str) -> Path:
-    """The absolute target, if a report may be written there; ValueError naming the option otherwise."""
-    target = Path(out_dir).absolute()
-    if not target.parent.is_dir():
-        raise ValueError(f"{option} {str(out_dir)!r}: directory {str(target.parent)!r} does not exist")
+    """The absolute target (symlinks followed) if a report may go there; ValueError naming the option otherwise.
+
+    The current directory and its ancestors are refused: replacing one would
+    pull the directory out from under the shell that runs dobopt.
+    """
+    target = output_path(out_dir, option)
+    cwd = Path.cwd().resolve()
+    if target == cwd or target in cwd.parents:
+        raise ValueError(
+            f"{option} {str(out_dir)!r} is the current directory or holds it; give a new directory, e.g. --out report"
+        )
     if target.exists() and not target.is_dir():
         raise ValueError(f"{option} {str(out_dir)!r} exists and is not a directory")
-    if target.is_dir() and not _replaceable(target):
+    check_writable(target.parent, option, out_dir)
+    try:
+        replaceable = not target.is_dir() or _replaceable(target)
+    except OSError as exc:
+        raise ValueError(f"{option} {str(out_dir)!r}: cannot read it ({exc.strerror})") from None
+    if not replaceable:
         raise ValueError(
             f"{option} {str(out_dir)!r} holds files dobopt did not write; refusing to replace it "
             "(give a new or empty directory)"
