@@ -28,6 +28,9 @@ from .simulate import Disturbance, Reference, Scenario, Windows, duration_steps,
 __all__ = ["PositionScenario", "SineScenario", "StepScenario", "ScenarioSet", "SCENARIOS", "parse_scenarios"]
 
 
+MAX_FREQUENCIES = 100  # sine runs per design: bounds the work with the duration
+
+
 def _steps(t: float, ts: float) -> int:
     return int(round(t / ts))
 
@@ -113,8 +116,11 @@ class SineScenario(_Timed):
     def __post_init__(self):
         check_fields(self, "scenario.sine")
         _positive(self, "duration", "load", prefix="scenario.sine")
-        if not self.frequencies_hz:
-            raise ValueError("scenario.sine.frequencies_hz must list at least one frequency")
+        if not 1 <= len(self.frequencies_hz) <= MAX_FREQUENCIES:
+            raise ValueError(
+                f"scenario.sine.frequencies_hz lists {len(self.frequencies_hz)} frequencies: "
+                f"allowed 1 to {MAX_FREQUENCIES}"
+            )
         for f in self.frequencies_hz:
             check_range("scenario.sine.frequencies_hz", f, 0, math.inf, lo_open=True, hi_open=True)
         if not 0 <= self.settle < self.duration:

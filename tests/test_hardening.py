@@ -232,6 +232,12 @@ def test_extreme_arguments_are_named(argv, field):
         ("[scenario.sine]\nduration = 1e6", "sine", "scenario.sine.duration", "(0, 2000] s"),
         ("[scenario.bilateral]\nsubsteps = 1000", "bilateral", "scenario.bilateral.substeps", "[1, 100]"),
         ("[scenario.bilateral]\nduration = 500", "bilateral", "scenario.bilateral.duration", "(0, 200] s"),
+        (
+            "[scenario.sine]\nfrequencies_hz = [" + "10.0, " * 101 + "]",
+            "sine",
+            "scenario.sine.frequencies_hz",
+            "allowed 1 to 100",
+        ),
     ],
 )
 def test_work_limits_are_stated_as_ranges(tmp_path, text, scenario, field, allowed):
