@@ -45,7 +45,7 @@ import cvxpy as cp
 import numpy as np
 
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
-from .checks import MAX_FIR, check_int
+from .checks import MAX_FIR, check_int, check_type
 from .designs import INFEASIBLE, OPTIMAL, SOLVER_FAILURE, Design
 from .loop import ControllerLoop
 from .model import Problem
@@ -349,6 +349,8 @@ def bound(
         Never raises for an infeasible spec or a solver failure: see
         ``Bound.status``.
     """
+    check_type("problem", problem, Problem, "a dobopt.Problem")
+    check_type("spec", spec, Spec, "a dobopt.Spec")
     n = check_int("n", n, 1, MAX_FIR)
     spec = spec.resolve(problem.implementation)
     clock = time.perf_counter()

@@ -1,8 +1,10 @@
 """Validation of user values: one message format for every field.
 
-``check_range`` for numbers, ``check_int`` for counts, ``check_pair`` for
-``[lo, hi]`` pairs and ``check_type`` for the arguments of library calls.
-Each names the field (or argument) and what it takes.
+``check_range`` for numbers, ``check_physical`` for physical values (one
+range, ``PHYSICAL``), ``check_int`` for counts, ``check_pair`` for ``[lo, hi]``
+pairs, ``check_fields`` for the numbers of a settings dataclass and
+``check_type`` for the arguments of library calls. Each names the field (or
+argument) and what it takes; ``MAX_FIR`` is the one work limit shared by modules.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ The continuous loop is the paper's ideal one: no hold and no delay.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -31,7 +31,7 @@ import control
 import numpy as np
 from scipy.optimize import brentq
 
-from .checks import check_type
+from .checks import check_range, check_type
 from .model import Problem
 from .observers import FAMILIES, Family, get_family
 from .poly import mobius, padd, pmul, pscale, psub
@@ -182,8 +182,9 @@ class Maps:
     controller: np.ndarray  # K
 
     def db(self, name: str) -> np.ndarray:
-        """Magnitude of one map in dB."""
-        return 20 * np.log10(np.abs(getattr(self, name)))
+        """Magnitude of one map in dB (-inf where it vanishes, without a warning)."""
+        with np.errstate(divide="ignore"):
+            return 20 * np.log10(np.abs(getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -382,7 +383,13 @@ class ControllerLoop(_ClosedLoop):
 
     def __post_init__(self):
         check_type("problem", self.problem, Problem, "a dobopt.Problem")
-        num, den = (tuple(float(c) for c in p) for p in (self.num, self.den))
+        num, den = (
+            tuple(
+                check_range(f"{name}[{i}]", c)
+                for i, c in enumerate(check_type(name, p, (Sequence, np.ndarray), "a sequence of numbers"))
+            )
+            for name, p in (("num", self.num), ("den", self.den))
+        )
         if not all(np.isfinite(num + den)) or not any(den):
             raise ValueError("controller: coefficients must be finite and the denominator nonzero")
         n = max(len(num), len(den))

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checks import MAX_FIR, check_int
+from .checks import MAX_FIR, check_int, check_type
 from .designs import DesignReport, design
 from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
@@ -317,7 +317,8 @@ def build_report(
         (``dobopt.tradeoff.tradeoff``'s ``limit_n``). Default: none.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
-    spec = (spec or pf.spec()).resolve(pf.problem.implementation)
+    spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
+    spec = spec.resolve(pf.problem.implementation)
     bounds_db = parse_noise_bounds(bounds_db)  # every argument checked before the work
     if limit_n is not None:
         check_int("limit_n", limit_n, 1, MAX_FIR)

@@ -23,12 +23,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import dobopt
+import dobopt.bound
 import dobopt.designs
 import dobopt.report
 import dobopt.tradeoff
 from dobopt import Implementation, Loop, Nominal, Outer, Plant, Problem, Spec, load_problem, spec_from_settings
 from dobopt.bilateral import BilateralScenario, simulate_bilateral
 from dobopt.cli import main
+from dobopt.loop import ControllerLoop
 from dobopt.robust import RobustSet
 from dobopt.scenarios import PositionScenario, SineScenario, StepScenario
 from dobopt.simulate import Scenario, simulate
@@ -423,7 +425,7 @@ def test_library_misuse_in_the_optimisation_core(call, name):
 
 SEEDED = settings(
     derandomize=True,
-    max_examples=150,
+    max_examples=300,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.too_slow],
@@ -710,6 +712,12 @@ LIBRARY_CALLS = [
     (lambda v: load_problem(v), st.one_of(st.integers(), st.lists(st.text())), "path"),
     (lambda v: spec_from_settings(v), st.one_of(st.integers(), st.lists(st.integers(), min_size=1)), "settings"),
     (lambda v: dobopt.get_family(v), st.one_of(st.integers(), st.none(), st.lists(st.text())), "family"),
+    (lambda v: ControllerLoop(PROBLEM, v, (1.0, -1.0)), st.one_of(st.integers(), st.lists(JUNK, min_size=1)), "num"),
+    (lambda v: dobopt.bound.bound(PROBLEM, Spec(), n=v), bad_int(1, 256), "n"),
+    (lambda v: dobopt.bound.bound(v, Spec()), JUNK, "problem"),
+    (lambda v: dobopt.report.build_report(None, v), JUNK, "spec"),
+    (lambda v: dobopt.report.build_report(None, Spec(), limit_n=v), bad_int(1, 256), "limit_n"),
+    (lambda v: dobopt.report.build_report(None, Spec(), bounds_db=v), DB_TEXT, "noise_bounds"),
 ]
 
 
@@ -718,6 +726,6 @@ LIBRARY_CALLS = [
 def test_generated_library_calls(data):
     call, values, name = data.draw(st.sampled_from(LIBRARY_CALLS))
     value = data.draw(values)
-    with pytest.raises((TypeError, ValueError)) as info:
+    with no_work(), pytest.raises((TypeError, ValueError)) as info:
         call(value)
     assert name in str(info.value), (value, str(info.value))
