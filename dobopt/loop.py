@@ -33,15 +33,16 @@ pair between two grid points is not missed.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
 import control
 import numpy as np
 
+from .checks import check_range, check_type
 from .model import Problem
-from .observers import Family, get_family
+from .observers import FAMILIES, Family, get_family
 from .poly import mobius, padd, pmul, pscale, psub
 
 __all__ = [
@@ -194,8 +195,9 @@ class Maps:
     controller: np.ndarray  # K
 
     def db(self, name: str) -> np.ndarray:
-        """Magnitude of one map in dB."""
-        return 20 * np.log10(np.abs(getattr(self, name)))
+        """Magnitude of one map in dB (-inf where it vanishes, without a warning)."""
+        with np.errstate(divide="ignore"):
+            return 20 * np.log10(np.abs(getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -580,6 +582,10 @@ class Loop(_ClosedLoop):
     discrete: bool = True
 
     def __post_init__(self):
+        check_type("problem", self.problem, Problem, "a dobopt.Problem")
+        check_type("family", self.family, (str, Family), f"a family name ({', '.join(FAMILIES)}) or a dobopt.Family")
+        check_type("params", self.params, Mapping, "a mapping of parameter names to values")
+        check_type("discrete", self.discrete, bool, "True or False")
         fam = get_family(self.family) if isinstance(self.family, str) else self.family
         object.__setattr__(self, "family", fam)
         object.__setattr__(self, "params", fam.check_params(self.params, self.problem.implementation))
@@ -614,7 +620,14 @@ class ControllerLoop(_ClosedLoop):
     discrete: bool = True
 
     def __post_init__(self):
-        num, den = (tuple(float(c) for c in p) for p in (self.num, self.den))
+        check_type("problem", self.problem, Problem, "a dobopt.Problem")
+        num, den = (
+            tuple(
+                check_range(f"{name}[{i}]", c)
+                for i, c in enumerate(check_type(name, p, (Sequence, np.ndarray), "a sequence of numbers"))
+            )
+            for name, p in (("num", self.num), ("den", self.den))
+        )
         if not all(np.isfinite(num + den)) or not any(den):
             raise ValueError("controller: coefficients must be finite and the denominator nonzero")
         n = max(len(num), len(den))

@@ -19,7 +19,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .model import Implementation, check_range
+from .checks import check_range, check_type
+from .model import Implementation
 
 __all__ = [
     "Blocks",
@@ -166,6 +167,7 @@ FAMILIES: dict[str, Family] = {
 
 def get_family(name: str) -> Family:
     """Family by name; ValueError listing the known ones otherwise."""
+    check_type("family", name, str, f"a family name ({', '.join(FAMILIES)})")
     try:
         return FAMILIES[name]
     except KeyError:
