@@ -43,6 +43,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from .checks import check_int, check_type
 from .loop import ControllerLoop, Loop
 from .spec import Spec
 
@@ -282,6 +283,9 @@ def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid
 
 def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
+    check_type("loop", loop, (Loop, ControllerLoop), "a dobopt.Loop or ControllerLoop")
+    check_type("spec", spec, Spec, "a dobopt.Spec")
+    points = check_int("points", points, 100, 10**6)
     impl = loop.problem.implementation
     spec = spec.resolve(impl)
     w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)

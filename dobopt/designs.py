@@ -14,6 +14,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .checks import check_type
 from .model import Plant, Problem
 from .observers import FAMILIES, Family, baselines, contained_families, get_family, nesting_order
 from .result import Design
@@ -229,7 +230,8 @@ def design(
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
     """
-    problem = problem or Problem()
+    problem = Problem() if problem is None else check_type("problem", problem, Problem, "a dobopt.Problem")
+    spec = None if spec is None else check_type("spec", spec, Spec, "a dobopt.Spec")
     if plant is not None:
         problem = dataclasses.replace(problem, plant=plant)
     spec = (spec or Spec()).resolve(problem.implementation)

@@ -263,8 +263,16 @@ class Search:
         self.family = get_family(family) if isinstance(family, str) else family
         self.spec = spec.resolve(problem.implementation)
         self.fixed = dict(fixed or {})
-        if self.fixed:
-            self.family.check_params({**{p: 1.0 for p in self.family.params}, **self.fixed}, problem.implementation)
+        unknown = sorted(set(self.fixed) - set(self.family.params))
+        if unknown:
+            raise ValueError(f"fixed: family {self.family.name!r} has no parameter {', '.join(unknown)}")
+        impl = problem.implementation
+        for p, value in self.fixed.items():
+            try:
+                checked = self.family.check_params({**{q: 1.0 for q in self.family.params}, p: value}, impl)
+            except ValueError as err:
+                raise ValueError(f"fixed: {err}") from None
+            self.fixed[p] = checked[p]
         self.plants = tuple(plants)
         self.settings = settings or SolverSettings()
         self.box = search_box(self.family, problem, self.spec, self.fixed)

@@ -384,31 +384,24 @@ def test_simulate_checks_series_and_chunk():
         simulate([sc], chunk=0)
 
 
-OWNED = "the check belongs in {} (reserved to the issue's items 1-2); see the hardening report"
-
-
 @pytest.mark.parametrize(
     "call, name",
     [
         pytest.param(
             lambda: dobopt.design(problem="x"),
             "problem",
-            marks=pytest.mark.xfail(strict=True, reason=OWNED.format("dobopt/designs.py")),
         ),
         pytest.param(
             lambda: dobopt.evaluate(Loop(Problem(), "first-order", LOOP_PARAMS), "x"),
             "spec",
-            marks=pytest.mark.xfail(strict=True, reason=OWNED.format("dobopt/certify.py")),
         ),
         pytest.param(
             lambda: dobopt.evaluate(Loop(Problem(), "first-order", LOOP_PARAMS), Spec(), points=0),
             "points",
-            marks=pytest.mark.xfail(strict=True, reason=OWNED.format("dobopt/certify.py")),
         ),
         pytest.param(
             lambda: dobopt.optimise(Problem(), "first-order", Spec(), fixed={"g_v": -1}),
             "fixed",
-            marks=pytest.mark.xfail(strict=True, reason=OWNED.format("dobopt/designs.py")),
         ),
     ],
 )
