@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import MAX_FIR, check_int
 from .loop import Loop
 from .model import Problem
 from .observers import FAMILIES, Family, contained_families, get_family, nesting_order
@@ -411,8 +412,8 @@ def tradeoff(
     for p in spec.bounds:
         if not any(p in FAMILIES[n].params for n in names):
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
-    if limit_n is not None and (isinstance(limit_n, bool) or not isinstance(limit_n, (int, np.integer)) or limit_n < 1):
-        raise ValueError(f"limit_n = {limit_n!r} is out of range: allowed integers >= 1")
+    if limit_n is not None:
+        limit_n = check_int("limit_n", limit_n, 1, MAX_FIR)
     total, done = len(names) * len(bounds), [0]
 
     def tick():
