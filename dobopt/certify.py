@@ -85,6 +85,8 @@ class Evaluation:
     stable: bool
     pole_radius: float
     violated: tuple[tuple[str, str], ...]  # (kind, message): kind in KINDS
+    phase_crossovers_rad_s: tuple = ()  # L on (-1, 0): where the upper gain margin is read
+    gain_crossovers_rad_s: tuple = ()  # |L| = 1: where the phase margin is read
 
     @property
     def violations(self) -> tuple[str, ...]:
@@ -307,7 +309,8 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     m = loop.margins(w_all)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 
-    ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, ())
+    crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)
+    ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, (), *crossings)
     return judge(ev, spec, loop.discrete)
 
 

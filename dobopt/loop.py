@@ -213,6 +213,8 @@ class Margins:
     gain_margin_low_db: float
     phase_margin_deg: float
     crossover_rad_s: float
+    phase_crossovers_rad_s: tuple = ()  # where L crosses (-1, 0): the upper gain margin is read there
+    gain_crossovers_rad_s: tuple = ()  # where |L| = 1: the phase margin is read there
 
 
 class AxisPolynomials:
@@ -554,11 +556,14 @@ class _ClosedLoop:
         gms = np.array(gms)
         upper, lower = gms[gms > 0], gms[gms < 0]
         i = int(np.argmin(np.abs(pms))) if pms else None
+        on_axis = (kind == 0) & (value.real < 0) & (value.real > -1)
         return Margins(
             float(upper.min()) if upper.size else math.inf,
             float(lower.max()) if lower.size else -math.inf,
             float(pms[i]) if i is not None else math.inf,
             float(wgs[i]) if i is not None else math.nan,
+            tuple(float(x) for x in w[on_axis]),
+            tuple(float(x) for x in wgs),
         )
 
 

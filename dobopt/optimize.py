@@ -43,6 +43,7 @@ BACKOFF_DB = 1e-3  # the NLP keeps this far inside each dB bound
 STABILITY_FLOOR = 1e-9  # Routh entries of the normalised polynomial must exceed this
 SPARE = 24  # free grid slots per band: the starts' worst frequencies and refinements
 BANDS = ("disturbance", "noise", "sensitivity")
+CROSSOVERS = ("phase_crossover", "gain_crossover")  # |1+L| >= r there is the gain / phase margin exactly
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
 
 @dataclass(frozen=True)
@@ -52,14 +53,17 @@ class Grid:
     disturbance: np.ndarray
     noise: np.ndarray
     sensitivity: np.ndarray
+    phase_crossover: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gain_crossover: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def refined(self, **extra) -> Grid:
         """The grid with extra frequencies per band added (sorted, unique)."""
-        return Grid(*(np.unique(np.concatenate([getattr(self, b), np.atleast_1d(extra.get(b, []))])) for b in BANDS))
+        bands = BANDS + CROSSOVERS
+        return Grid(*(np.unique(np.concatenate([getattr(self, b), np.atleast_1d(extra.get(b, []))])) for b in bands))
 
     @property
     def size(self) -> int:
-        return sum(len(getattr(self, b)) for b in BANDS)
+        return sum(len(getattr(self, b)) for b in BANDS + CROSSOVERS)
 
 
 def default_grid(spec: Spec, nyquist: float, n_disturbance=16, n_noise=32, n_sensitivity=80) -> Grid:
@@ -106,6 +110,12 @@ class Nlp:
     objective : str
         ``"disturbance"`` (the design problem) or ``"noise"`` (the tightest
         noise bound achievable under the margin; no noise constraint then).
+        Margin limits: with ``exact_margins`` False (the default) through the
+        sensitivity circle at every frequency (``Spec.effective_ms``,
+        sufficient, not necessary); with ``exact_margins`` True, |S| <= Ms on
+        the grid and the circle of each margin only at the grid's
+        ``phase_crossover`` / ``gain_crossover`` frequencies, where it is the
+        margin itself (set them to the crossovers of the design being polished).
     plants : tuple of plants
         A robust set: every constraint must hold for the problem's plant and
         each of these, and the worst objective is minimised.
@@ -129,7 +139,13 @@ class Nlp:
 
             self.settings = SolverSettings()
         self.free = tuple(p for p in self.family.params if p not in self.fixed)
-        self.capacity = {b: len(getattr(self.grid, b)) + SPARE for b in BANDS}
+        self.exact_margins = False
+        self._bands = BANDS + tuple(
+            b
+            for b, limit in zip(CROSSOVERS, (self.spec.gain_margin_db, self.spec.phase_margin_deg), strict=True)
+            if limit is not None
+        )
+        self.capacity = {b: len(getattr(self.grid, b)) + SPARE for b in self._bands}
         self._build()
         self.set_grid(self.grid)
 
@@ -151,7 +167,7 @@ class Nlp:
         k = ca.DM(np.arange(len(n_k))).T
 
         syms, units = [], {}
-        for band in BANDS:  # the controller on each band's unit-circle points, shared by all plants
+        for band in self._bands:  # the controller on each band's unit-circle points, shared by all plants
             w = ca.SX.sym(f"w_{band}", self.capacity[band])
             syms.append(w)
             angle = ca.mtimes(w, k) * ts
@@ -166,7 +182,7 @@ class Nlp:
         blocks, objectives = [], []  # (name, expression, epigraph?)
         for i, problem in enumerate(self.problems):
             maps = {}
-            for band in BANDS:
+            for band in self._bands:
                 n = self.capacity[band]
                 pr, pi, pd = (ca.SX.sym(f"{name}_{band}_{i}", n) for name in ("pe_re", "pe_im", "pd_db"))
                 syms += [pr, pi, pd]
@@ -190,6 +206,7 @@ class Nlp:
                 blocks.append(("noise", noise - t, True))
                 objectives.append(noise)
             blocks.append(("sensitivity", maps["sensitivity"]["sensitivity"], False))
+            blocks += [(b, maps[b]["sensitivity"], False) for b in self._bands if b in CROSSOVERS]
             blocks.append(("stability", self._stability(problem, n_k, d_k, x), False))
         order = [logp[a] - logp[b] for a, b in self.family.ordering if a in self.free or b in self.free]
         if order:
@@ -227,30 +244,43 @@ class Nlp:
 
     def set_grid(self, grid: Grid) -> None:
         """Use ``grid``; rebuilds the NLP only if a band outgrows its slots."""
-        if any(len(getattr(grid, b)) > self.capacity[b] for b in BANDS):
+        if any(len(getattr(grid, b)) > self.capacity[b] for b in self._bands):
             self.grid = grid
-            self.capacity = {b: len(getattr(grid, b)) + SPARE for b in BANDS}
+            self.capacity = {b: len(getattr(grid, b)) + SPARE for b in self._bands}
             self._build()
         self.grid = grid
         pv = np.polynomial.polynomial.polyval
         padded, used = {}, {}
-        for band in BANDS:
+        for band in self._bands:
             w = np.asarray(getattr(grid, band), float)
             used[band] = len(w)
-            padded[band] = np.concatenate([w, np.full(self.capacity[band] - len(w), w[0])])  # spare: copies, unbounded
-        values = [padded[band] for band in BANDS]
+            fill = w[0] if len(w) else self.problem.implementation.nyquist / 2
+            padded[band] = np.concatenate([w, np.full(self.capacity[band] - len(w), fill)])  # spare: unbounded
+        values = [padded[band] for band in self._bands]
         delay = self.problem.implementation.delay
         for problem in self.problems:
             (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
-            for band in BANDS:
+            for band in self._bands:
                 xz = np.exp(-1j * padded[band] * self.problem.implementation.ts)
                 pe = pv(xz, n_p) / pv(xz, d_p) * xz**delay
                 values += [pe.real, pe.imag, 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))]
         self._p = np.concatenate(values)
+        spec = self.spec
+        ms = spec.ms if self.exact_margins else spec.effective_ms()
+        crossover = {  # |S| <= 1/r [dB]: r = 1 - 1/GM at a phase crossover, 2 sin(PM/2) at a gain crossover
+            "phase_crossover": 20 * math.log10(1 / (1 - 10 ** (-spec.gain_margin_db / 20)))
+            if spec.gain_margin_db is not None
+            else math.inf,
+            "gain_crossover": -20 * math.log10(2 * math.sin(math.radians(spec.phase_margin_deg) / 2))
+            if spec.phase_margin_deg is not None
+            else math.inf,
+        }
         bounds = {
             "disturbance": (-math.inf, 0.0),
             "noise": (-math.inf, 0.0 if self.objective == "noise" else self.spec.noise_bound_db - BACKOFF_DB),
-            "sensitivity": (-math.inf, 20 * math.log10(self.spec.effective_ms()) - BACKOFF_DB),
+            "sensitivity": (-math.inf, 20 * math.log10(ms) - BACKOFF_DB),
+            "phase_crossover": (-math.inf, crossover["phase_crossover"] - BACKOFF_DB),
+            "gain_crossover": (-math.inf, crossover["gain_crossover"] - BACKOFF_DB),
             "ordering": (-math.inf, 0.0),
             "stability": (STABILITY_FLOOR, math.inf),
         }

@@ -115,6 +115,8 @@ def worst_case(evaluations: Sequence[Evaluation]) -> Evaluation:
         all(e.stable for e in evs),
         max(e.pole_radius for e in evs),
         violated,
+        tuple(sorted({w for e in evs for w in e.phase_crossovers_rad_s})),
+        tuple(sorted({w for e in evs for w in e.gain_crossovers_rad_s})),
     )
 
 

@@ -435,15 +435,21 @@ class Search:
         rounds_used = 0
 
         # Certify in order of the NLP objective; one that is already worse than a certified design is skipped.
+        # With margin limits the starts' solves impose them through the sensitivity circle (sufficient); each is
+        # then polished with the margins imposed exactly, at its own crossovers (Nlp.exact_margins).
+        margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
         for run in sorted(accepted, key=lambda r: r.objective):
             incumbent = min((f.value for f in found), default=math.inf)
-            if run.objective > incumbent + s.agree_db:
+            if run.objective > incumbent + s.agree_db and not margins:
                 break
             last = {}
 
             def solve_on(grid, run=run, last=last):
                 nonlocal iterations
                 if "run" in last:
+                    if margins:
+                        nlp.exact_margins = True
+                        grid = dataclasses.replace(grid, **last["crossovers"])
                     nlp.set_grid(grid)
                     r = nlp.solve(last["run"].params)
                     iterations += r.iterations
@@ -460,12 +466,18 @@ class Search:
                     return False, None
                 ev = self.evaluate(r.params, spec)
                 last["ev"] = ev
+                last["crossovers"] = {
+                    "phase_crossover": np.asarray(ev.phase_crossovers_rad_s),
+                    "gain_crossover": np.asarray(ev.gain_crossovers_rad_s),
+                }
                 gap = self._value(ev, objective) - r.objective
-                done = self._meets(ev, objective) and gap <= s.refine_gap_db
+                done = self._meets(ev, objective) and gap <= s.refine_gap_db and (not margins or nlp.exact_margins)
                 return done, {"disturbance": ev.disturbance_at, "noise": ev.noise_at, "sensitivity": ev.ms_at}
 
             r, done, k = refine_until_certified(solve_on, certify, nlp.grid, s.rounds)
             rounds_used += k
+            if margins:
+                nlp.exact_margins = False
             ev = last.get("ev")
             if r is not None and ev is not None and self._meets(ev, objective):
                 value = self._value(ev, objective)
@@ -475,7 +487,6 @@ class Search:
         # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
         # With margin limits always: the NLP imposes them through the sensitivity circle (sufficient, not
         # necessary), the scan checks the margins themselves, so a scan point can beat every local optimum.
-        margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
         incumbent = min((f.value for f in found), default=math.inf)
         if basins and feasible.any() and (not found or (margins and best_scan < incumbent - s.agree_db)):
             order = np.argsort(np.where(feasible, values, np.inf), kind="stable")
