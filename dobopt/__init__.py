@@ -19,6 +19,7 @@ from .model import Nominal as Nominal
 from .model import Outer as Outer
 from .model import Plant as Plant
 from .model import Problem as Problem
+from .montecarlo import montecarlo as montecarlo
 from .observers import FAMILIES as FAMILIES
 from .observers import Family as Family
 from .observers import baselines as baselines
@@ -50,6 +51,7 @@ __all__ = [
     "evaluate",
     "get_family",
     "load_problem",
+    "montecarlo",
     "optimise",
     "spec_from_settings",
 ]

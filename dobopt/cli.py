@@ -88,13 +88,27 @@ def _parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
     _add_problem(m)
-    m.add_argument(
-        "--design", action="append", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000"
-    )
+    m.add_argument("--design", action="append", help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000")
+    m.add_argument("--replay", metavar="DIR:INDEX", help="re-run sample INDEX of the montecarlo store DIR")
     m.add_argument("--scenario", default="position", help="position (default), sine, step or bilateral")
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
     m.add_argument("--json", help="write the runs to this file")
     m.add_argument("--save-series", help="write the time series to this .npz file")
+
+    mc = sub.add_parser("montecarlo", help="simulate a design over the spread of machines of [montecarlo] (dask)")
+    _add_problem(mc)
+    mc.add_argument("--design", help="FAMILY:NAME=VALUE,... (or --from)")
+    mc.add_argument("--from", dest="from_json", metavar="JSON", help="a dobopt design --json file; --pick NAME")
+    mc.add_argument("--pick", help="the design of --from to run (default: its best)")
+    mc.add_argument("--samples", type=int, required=True, help="number of machines")
+    mc.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
+    mc.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://HOST:8786")
+    mc.add_argument("--workers", type=int, help="processes of the local cluster (default: one per core)")
+    mc.add_argument("--out", help="store directory: a Parquet file per chunk, summary.json, distributions.png")
+    mc.add_argument("--resume", action="store_true", help="continue the run stored in --out")
+    mc.add_argument("--limit", action="append", default=[], help="METRIC=VALUE, e.g. peak_error=20mrad")
+    mc.add_argument("--scenario", help="instead of [montecarlo] scenario: position, sine, step or bilateral")
+    mc.add_argument("--json", help="also write the summary to this file")
 
     x = sub.add_parser("export", help="write a design's discrete filters for firmware (JSON or a C header)")
     _add_problem(x)
@@ -342,12 +356,23 @@ def _simulate(args) -> int:
 
     from .problems import load_problem
 
-    pf = load_problem(args.problem)
-    kind = pf.scenarios.get(args.scenario)
-    loops = [_parse_design(d, pf.problem) for d in args.design]
+    if bool(args.design) == bool(args.replay):
+        raise ValueError("simulate: give --design (repeatable) or --replay DIR:INDEX")
     check_target(args.json, "--json")
     check_target(args.save_series, "--save-series")
-    runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
+    if args.replay:
+        from .montecarlo import replay
+
+        plan, row, runs, series = replay(args.replay, series=bool(args.save_series))
+        loop, kind = plan.case(row)
+        varied = ", ".join(f"{k}={row[k]:.6g}" for k in plan.names)
+        pf = type("Replay", (), {"source": f"sample {args.replay} ({varied or 'nominal'})", "problem": loop.problem})
+        loops, args.no_quantise = [loop], not plan.settings.quantise
+    else:
+        pf = load_problem(args.problem)
+        kind = pf.scenarios.get(args.scenario)
+        loops = [_parse_design(d, pf.problem) for d in args.design]
+        runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
 
     rows, out = [], []
     for i, labels, r in runs:
@@ -373,6 +398,59 @@ def _simulate(args) -> int:
         scenario = {"name": kind.name, **dataclasses.asdict(kind), "quantise": not args.no_quantise}
         _write_json(args.json, {"scenario": scenario, "runs": out})
     return 0
+
+
+def _montecarlo(args) -> int:
+    from .loop import Loop
+    from .montecarlo import design_from_json, montecarlo
+    from .montecarlo_settings import parse_limit
+    from .montecarlo_store import draw_distributions, summary_text
+    from .problems import load_problem
+
+    pf = load_problem(args.problem)
+    if bool(args.design) == bool(args.from_json):
+        raise ValueError("montecarlo: give --design FAMILY:NAME=VALUE,... or --from design.json")
+    loop = (
+        _parse_design(args.design, pf.problem)
+        if args.design
+        else Loop(pf.problem, *design_from_json(args.from_json, args.pick))
+    )
+    if pf.montecarlo is None:
+        raise ValueError(f"{pf.source}: no [montecarlo] table to draw the machines from (README: dobopt montecarlo)")
+    settings = pf.montecarlo
+    if args.scenario:
+        import dataclasses
+
+        from .montecarlo_settings import check_settings
+
+        settings = dataclasses.replace(settings, scenario=args.scenario)
+        check_settings(settings, pf.problem, pf.scenarios.get(args.scenario))
+    limits = dict(parse_limit(t) for t in args.limit)
+    check_target(args.json, "--json")
+    if args.resume and not args.out:
+        raise ValueError("--resume needs --out DIR (the store to continue)")
+    progress = _mc_progress if sys.stderr.isatty() else None
+    result = montecarlo(
+        loop, settings, args.samples, seed=args.seed, kind=pf.scenarios.get(settings.scenario), out=args.out,
+        resume=args.resume, scheduler=args.scheduler, workers=args.workers, limits=limits, progress=progress,
+    )  # fmt: skip
+    print(summary_text(result))
+    if args.out:
+        _write_json(os.path.join(args.out, "summary.json"), result.to_dict())
+        draw_distributions(result, os.path.join(args.out, "distributions.png"))
+        print(f"store: {args.out} (chunks/, manifest.json, summary.json, distributions.png)")
+    if args.json:
+        _write_json(args.json, result.to_dict())
+    return 0
+
+
+def _mc_progress(done: int, total: int, elapsed: float) -> None:
+    rate = done / elapsed if elapsed > 0 else 0.0
+    eta = (total - done) / rate if rate > 0 else float("nan")
+    sys.stderr.write(f"\rmontecarlo: {done}/{total} samples, {rate:.0f}/s, ETA {eta:.0f} s   ")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
 
 
 def _export(args) -> int:
@@ -542,6 +620,7 @@ def main(argv: list[str] | None = None) -> int:
             "bound": _bound_cmd,
             "report": _report,
             "tradeoff": _tradeoff_cmd,
+            "montecarlo": _montecarlo,
         }
         return commands[args.command](args)
     except (UsageError, ValueError) as exc:

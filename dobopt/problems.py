@@ -5,7 +5,8 @@ hold the fields of the dataclasses in ``dobopt.model`` (SI units); ``[spec]``
 and ``[bounds]`` hold specification values as users write them ("-20dB",
 "3000rad/s:nyquist"); ``[scenario.position]``, ``[scenario.sine]`` and
 ``[scenario.step]`` the validation scenarios (``dobopt.scenarios``);
-``[robust]`` a robust set (``dobopt.robust``).
+``[robust]`` a robust set (``dobopt.robust``); ``[montecarlo]`` the
+variations of a Monte Carlo validation (``dobopt.montecarlo_settings``).
 Unknown sections or keys are errors, so a typo never silently falls back to a
 default.
 """
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .model import Implementation, Nominal, Outer, Problem
+from .montecarlo_settings import MonteCarloSettings, check_settings, parse_montecarlo
 from .plants import plant_from_table
 from .robust import RobustSet, parse_robust
 from .scenarios import ScenarioSet, parse_scenarios
@@ -38,6 +40,7 @@ class ProblemFile:
     source: str = DEFAULT_PROBLEM_NAME
     scenarios: ScenarioSet = field(default_factory=ScenarioSet)
     robust: RobustSet | None = None
+    montecarlo: MonteCarloSettings | None = None
 
     def spec(self, **overrides) -> Spec:
         """The file's spec with command-line values (not None) taking precedence."""
@@ -47,9 +50,9 @@ class ProblemFile:
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
-    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust"})
+    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust", "montecarlo"})
     if unknown:
-        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust"])
+        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust", "montecarlo"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
     for name in ("plant", *SECTIONS, "spec", "bounds", "scenario"):
         if not isinstance(data.get(name, {}), dict):
@@ -76,7 +79,11 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     spec_from_settings(settings)  # validate now, so errors name the file
     scenarios = parse_scenarios(data.get("scenario", {}), source)
     robust = parse_robust(data["robust"], source) if "robust" in data else None
-    return ProblemFile(Problem(**parts), settings, source, scenarios, robust)
+    problem, mc = Problem(**parts), None
+    if "montecarlo" in data:
+        mc = parse_montecarlo(data["montecarlo"], source)
+        check_settings(mc, problem, scenarios.get(mc.scenario))
+    return ProblemFile(problem, settings, source, scenarios, robust, mc)
 
 
 def load_problem(path: str | Path | None = None) -> ProblemFile:
