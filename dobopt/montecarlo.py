@@ -308,7 +308,7 @@ def _client(scheduler, workers):
             raise ValueError(f"--scheduler {scheduler!r}: cannot connect ({exc})") from None
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, silence_logs=50
+        n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=":0", silence_logs=50
     )
     return Client(cluster), cluster
 

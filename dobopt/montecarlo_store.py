@@ -321,7 +321,7 @@ def summarise(
         metrics[k] = {"count": counts[k], **stats, "max": mx}
         lo, hi = spans[k]
         if lo < hi:
-            edges = np.geomspace(lo, hi, 61)
+            edges = np.linspace(lo, hi, 61)
             h = sum(np.histogram(x, edges)[0] for x in read())
             histograms[k] = (edges, np.asarray(h), counts[k])
     worst_rows = []
@@ -352,43 +352,39 @@ def summarise(
 
 
 def draw_distributions(result: MonteCarloResult, path: str | os.PathLike) -> None:
-    """Histogram and CDF of peak error, RMS error and chatter over the samples, as a PNG."""
-    from .figures import _figure, figure_style, save_png
+    """Histogram (top) and CDF (bottom) of peak error, RMS error and chatter, as a PNG."""
+    from matplotlib.figure import Figure
 
-    labels = {
-        "peak_error_rad": ("peak error [mrad]", 1e3),
-        "rms_error_rad": ("RMS error [mrad]", 1e3),
-        "chatter_nm": ("chatter [mNm]", 1e3),
-    }
+    from .figures import figure_style, save_png
+
+    labels = {"peak_error_rad": "peak error [mrad]", "rms_error_rad": "RMS error [mrad]", "chatter_nm": "chatter [mNm]"}
     with figure_style():
-        fig = _figure(12, 3.8)
-        axes = fig.subplots(1, 3)
-        for ax, k in zip(axes, SUMMARY_METRICS, strict=True):
-            label, scale = labels[k]
+        fig = Figure(figsize=(12, 6))
+        axes = fig.subplots(2, 3)
+        for col, k in enumerate(SUMMARY_METRICS):
+            top, bottom = axes[0, col], axes[1, col]
             if k in result.histograms:
                 edges, h, total = result.histograms[k]
-                e = edges * scale
-                ax.stairs(h / max(total, 1), e, fill=True, alpha=0.4, label="share per bin")
-                twin = ax.twinx()
-                twin.step(
-                    e, np.concatenate([[0.0], np.cumsum(h) / max(total, 1)]), where="post", color="C1", label="CDF"
-                )
-                twin.set_ylim(0, 1.02)
-                twin.set_ylabel("CDF")
-                ax.set_xscale("log")
+                top.stairs(h / max(total, 1), 1e3 * edges, fill=True, alpha=0.5)
+                bottom.stairs(np.cumsum(h) / max(total, 1), 1e3 * edges, baseline=None, color="C1")
             for p in ("p50", "p90", "p99"):
                 v = result.metrics[k].get(p)
-                if v:
-                    ax.axvline(v * scale, color="k", linestyle=":", linewidth=0.8)
-            ax.set_xlabel(label)
-            ax.set_ylabel("share of samples")
-            ax.set_title(f"{label.split(' [')[0]} (p50/p90/p99 dotted)", fontsize=9)
-            ax.grid(True, which="both", alpha=0.3)
+                if v is not None:
+                    for ax in (top, bottom):
+                        ax.axvline(1e3 * v, color="k", linestyle=":", linewidth=0.8)
+            top.set_title(f"{labels[k]}; p50/p90/p99 dotted", fontsize=9)
+            top.set_ylabel("share of samples")
+            bottom.set_ylabel("CDF")
+            bottom.set_ylim(0, 1.02)
+            bottom.set_xlabel(labels[k])
+            for ax in (top, bottom):
+                ax.grid(True, alpha=0.3)
         fig.suptitle(
             f"{result.samples} samples, {result.scenario} scenario, {result.design['family']}; "
             f"diverged {100 * result.diverged_probability:.2f} %",
             fontsize=10,
         )
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.09, top=0.9, wspace=0.3, hspace=0.3)
         save_png(fig, path)
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "SimResult",
     "Series",
     "controller_realisation",
+    "plant_matrices",
     "tdf2",
     "simulate",
     "DIVERGENCE_RAD",
@@ -218,6 +219,31 @@ def controller_realisation(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return a, bmat, c[0], d[0]
 
 
+def _controller_key(loop: Loop):
+    """What ``controller_realisation`` depends on: the design, the nominal model, the PD and the discretisation.
+
+    Not the plant, the delay, the encoder or the torque limit, so machines that differ only there share one.
+    """
+    p, im = loop.problem, loop.problem.implementation
+    return (loop.family.name, tuple(loop.params.items()), p.nominal, p.controller, im.ts, im.method, im.dob_input)
+
+
+def plant_matrices(problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C)`` of ``problem.plant_state_space(True)``, the same numbers without python-control's objects.
+
+    ``scipy.signal.cont2discrete`` (exact ZOH) on the continuous realisation is what
+    ``control.c2d`` runs; skipping its system objects saves about a millisecond per machine,
+    more than the kernel takes for a short scenario.
+    """
+    from scipy.signal import cont2discrete
+
+    sys = problem.plant.state_space(problem.nominal.ktn)
+    if sys.dt:
+        return np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
+    ad, bd, cd, _, _ = cont2discrete((sys.A, sys.B, sys.C, sys.D), problem.implementation.ts, method="zoh")
+    return ad, bd, cd
+
+
 @numba.njit(cache=True)
 def _kernel(
     ac,
@@ -387,21 +413,24 @@ def simulate(
     if any(i < 0 or i >= len(scenarios) for i in wanted):
         raise ValueError(f"simulate: series indices must lie in [0, {len(scenarios) - 1}]")
 
-    real = [controller_realisation(sc.loop) for sc in scenarios]
-    discretised = {}  # one exact ZOH per distinct problem, not per scenario
+    realised, discretised = {}, {}  # one realisation per distinct controller, one exact ZOH per distinct problem
     for sc in scenarios:
+        key = _controller_key(sc.loop)
+        if key not in realised:
+            realised[key] = controller_realisation(sc.loop)
         if sc.loop.problem not in discretised:
-            discretised[sc.loop.problem] = sc.loop.problem.plant_state_space(True)
+            discretised[sc.loop.problem] = plant_matrices(sc.loop.problem)
+    real = [realised[_controller_key(sc.loop)] for sc in scenarios]
     plants = [discretised[sc.loop.problem] for sc in scenarios]
     nc = max(r[0].shape[0] for r in real)
-    npl = max(p.A.shape[0] for p in plants)
+    npl = max(p[0].shape[0] for p in plants)
     ac = _stack([r[0] for r in real], (nc, nc))
     bc = _stack([r[1] for r in real], (nc, 5))
     cc = _stack([r[2] for r in real], (nc,))
     dc = np.array([r[3] for r in real])
-    ap = _stack([np.asarray(p.A) for p in plants], (npl, npl))
-    bp = _stack([np.asarray(p.B) for p in plants], (npl, 2))
-    cp = _stack([np.asarray(p.C).ravel() for p in plants], (npl,))
+    ap = _stack([p[0] for p in plants], (npl, npl))
+    bp = _stack([p[1] for p in plants], (npl, 2))
+    cp = _stack([p[2].ravel() for p in plants], (npl,))
     impl = [sc.loop.problem.implementation for sc in scenarios]
     delay = np.array([i.delay for i in impl], dtype=np.int64)
     quantum = np.array([i.quantum if sc.quantise else 0.0 for i, sc in zip(impl, scenarios, strict=True)])

@@ -180,3 +180,16 @@ def test_start_at_an_offset_is_at_rest(kind):
     assert series[2].theta[0] == pytest.approx(3.5)
     assert_allclose(errors[1], errors[0], atol=1e-12)
     assert_allclose(errors[2], errors[0], atol=1e-12)
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_plant_matrices_are_the_numbers_of_plant_state_space(impl):
+    """The simulator's fast ZOH gives bit for bit what python-control's c2d gives."""
+    from dobopt import TwoInertiaPlant
+    from dobopt.simulate import plant_matrices
+
+    for plant in (Problem().plant, TwoInertiaPlant(current_lag=1e-4, b_load=1e-5)):
+        problem = dataclasses.replace(_problem(IMPLEMENTATIONS[impl]), plant=plant)
+        sys = problem.plant_state_space(True)
+        for ours, theirs in zip(plant_matrices(problem), (sys.A, sys.B, sys.C), strict=True):
+            assert np.array_equal(ours, np.asarray(theirs))
