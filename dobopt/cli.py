@@ -430,10 +430,15 @@ def _montecarlo(args) -> int:
     if args.resume and not args.out:
         raise ValueError("--resume needs --out DIR (the store to continue)")
     progress = _mc_progress if sys.stderr.isatty() else None
-    result = montecarlo(
-        loop, settings, args.samples, seed=args.seed, kind=pf.scenarios.get(settings.scenario), out=args.out,
-        resume=args.resume, scheduler=args.scheduler, workers=args.workers, limits=limits, progress=progress,
-    )  # fmt: skip
+    try:
+        result = montecarlo(
+            loop, settings, args.samples, seed=args.seed, kind=pf.scenarios.get(settings.scenario), out=args.out,
+            resume=args.resume, scheduler=args.scheduler, workers=args.workers, limits=limits, progress=progress,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        if args.out:
+            print(f"dobopt: the finished chunks are in {args.out}: add --resume to continue", file=sys.stderr)
+        raise
     print(summary_text(result))
     if args.out:
         _write_json(os.path.join(args.out, "summary.json"), result.to_dict())

@@ -21,12 +21,15 @@ light.
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import dataclasses
 import itertools
 import math
 import os
 import tempfile
 import time
+import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -410,16 +413,23 @@ def _run(plan, todo: Sequence[int], store, client, count, start, progress, on_ch
     running = set()
     slots = max(2, 2 * sum(client.nthreads().values()))
     queue = iter(todo)
+    attempt = uuid.uuid4().hex[:8]  # keys of an interrupted attempt may still be being cancelled
 
     def submit(i):
-        f = client.submit(run_chunk, plan, i, key=f"dobopt-mc-{store.token}-{i}", retries=2)
+        f = client.submit(run_chunk, plan, i, key=f"dobopt-mc-{store.token}-{attempt}-{i}", retries=2)
         running.add(f)
         return f
 
     try:
         pending = as_completed([submit(i) for i in itertools.islice(queue, slots)])
         for fut in pending:
-            index, cols = fut.result()
+            try:
+                index, cols = fut.result()
+            except (OSError, asyncio.CancelledError, concurrent.futures.CancelledError) as exc:
+                raise ValueError(
+                    f"the cluster was lost ({type(exc).__name__}: {exc}); the finished chunks are stored:"
+                    " run again with --resume"
+                ) from None
             running.discard(fut)
             fut.release()
             store.write_chunk(index, cols)
