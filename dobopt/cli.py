@@ -8,9 +8,11 @@ failed run leaves none behind.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
+from types import SimpleNamespace
 
 from .output import check_target, comparison_rows, fmt, json_safe, write_atomic
 
@@ -366,7 +368,7 @@ def _simulate(args) -> int:
         plan, row, runs, series = replay(args.replay, series=bool(args.save_series))
         loop, kind = plan.case(row)
         varied = ", ".join(f"{k}={row[k]:.6g}" for k in plan.names)
-        pf = type("Replay", (), {"source": f"sample {args.replay} ({varied or 'nominal'})", "problem": loop.problem})
+        pf = SimpleNamespace(source=f"sample {args.replay} ({varied or 'nominal'})", problem=loop.problem)
         loops, args.no_quantise = [loop], not plan.settings.quantise
     else:
         pf = load_problem(args.problem)
@@ -417,14 +419,7 @@ def _montecarlo(args) -> int:
     )
     if pf.montecarlo is None:
         raise ValueError(f"{pf.source}: no [montecarlo] table to draw the machines from (README: dobopt montecarlo)")
-    settings = pf.montecarlo
-    if args.scenario:
-        import dataclasses
-
-        from .montecarlo_settings import check_settings
-
-        settings = dataclasses.replace(settings, scenario=args.scenario)
-        check_settings(settings, pf.problem, pf.scenarios.get(args.scenario))
+    settings = dataclasses.replace(pf.montecarlo, scenario=args.scenario or pf.montecarlo.scenario)
     limits = dict(parse_limit(t) for t in args.limit)
     check_target(args.json, "--json")
     if args.resume and not args.out:

@@ -150,7 +150,7 @@ class MonteCarloPlan:
         by_name = {v.name: v for v in self.settings.variations}
         out = {"sample": np.arange(first, first + n, dtype=np.int64)}
         for name in self.names:
-            u = rng.random(n) + 2.0**-54  # in (0, 1): the inverse distribution functions stay finite
+            u = (np.floor(rng.random(n) * 2.0**52) + 0.5) / 2.0**52  # in (0, 1): inverse CDFs stay finite
             x = by_name[name].draw(u, nominal_value(name, self.loop.problem, self.kind))
             out[name] = np.rint(x).astype(np.int64) if name == "delay" else x
         return out

@@ -286,7 +286,7 @@ def check_settings(settings: MonteCarloSettings, problem: Problem, kind) -> None
         if v.name not in ("load", "load_time"):
             continue
         lo, hi = v.support(nominal_value(v.name, problem, kind))
-        if v.name == "load" and kind.name == "sine" and lo <= 0:
+        if v.name == "load" and kind.name == "sine" and (lo < 0 or lo == 0 and v.distribution != "log-normal"):
             raise ValueError("montecarlo.load: the sine scenario needs loads > 0; give bounds within (0, inf)")
         if v.name == "load_time" and not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError("montecarlo.load_time: give bounds (the shifted load must stay in the scenario)")

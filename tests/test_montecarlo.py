@@ -279,3 +279,58 @@ def test_order_statistics_are_exact_in_bounded_passes():
     ranks = [0, 1, 2499, 2500, 5000, len(data) - 1]
     got = order_statistics(lambda: iter(chunks), ranks, bins=16, cap=50)  # forces several narrowing passes
     assert got == {r: float(np.sort(data)[r]) for r in ranks}
+
+
+KINDS = {
+    "sine": ("problems/paper-position.toml", 'scenario = "sine"\nload = {distribution = "log-normal", sigma = 0.2}\n'),
+    "step": (
+        "problems/paper-position.toml",
+        'scenario = "step"\nload_time = {distribution = "uniform", low = -0.05, high = 0.05}\n',
+    ),
+    "bilateral": (
+        "problems/paper-bilateral.toml",
+        'scenario = "bilateral"\nkt_ratio = {distribution = "uniform", low = 0.9, high = 1.1}\n',
+    ),
+    "two-inertia shaft": (
+        "problems/two-inertia.toml",
+        'stiffness = {distribution = "log-normal", sigma = 0.3, bounds = [10, 100]}\n'
+        'damping = {distribution = "uniform", low = 0, high = 1e-3}\n',
+    ),
+}
+SHORT_KINDS = """
+[scenario.sine]
+duration = 0.2
+settle = 0.1
+frequencies_hz = [10.0, 50.0]
+[scenario.step]
+duration = 0.3
+start = 0.1
+steady = 0.1
+[scenario.bilateral]
+duration = 0.3
+steady = 0.1
+"""
+
+
+@pytest.mark.parametrize("case", KINDS)
+def test_every_scenario_kind_runs_and_a_chunk_equals_its_samples_run_alone(case, tmp_path):
+    """In process (no cluster): a chunk's batched rows are the samples' single runs, bit for bit."""
+    import tomllib
+
+    from dobopt.montecarlo import MonteCarloPlan, run_chunk, run_sample
+    from dobopt.problems import parse_problem
+
+    source, varied = KINDS[case]
+    data = tomllib.loads(open(source).read())
+    data.pop("scenario", None)
+    data |= tomllib.loads(SHORT_KINDS + SCENARIO)
+    data["montecarlo"] = tomllib.loads('j_ratio = {distribution = "uniform", low = 0.9, high = 1.1}\n' + varied)
+    pf = parse_problem(data, source)
+    plan = MonteCarloPlan(Loop(pf.problem, "first-order", DESIGN), pf.scenarios.get(pf.montecarlo.scenario),
+                          pf.montecarlo, 3, 5)  # fmt: skip
+    _, cols = run_chunk(plan, 0)
+    assert not cols["diverged"].any() and np.ptp(cols["j_ratio"]) > 0
+    for i in range(3):
+        runs, _ = run_sample(plan, {k: cols[k][i] for k in plan.names})
+        assert cols["peak_error_rad"][i] == max(r.peak_error_rad for _, _, r in runs)
+        assert cols["chatter_nm"][i] == max(r.chatter_nm for _, _, r in runs)
