@@ -41,7 +41,7 @@ PERCENTILES = (50.0, 90.0, 99.0)
 
 
 def _canonical(data) -> dict:
-    return json.loads(json.dumps(json_safe(data), sort_keys=True))
+    return json.loads(json.dumps(json_safe(data)))
 
 
 class Store:
@@ -85,7 +85,7 @@ class Store:
         if not create:
             return None
         (target / "chunks").mkdir(parents=True, exist_ok=True)
-        text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+        text = json.dumps(manifest, indent=2) + "\n"
         write_atomic(target / "manifest.json", lambda fh: fh.write(text), option="--out")
         return cls(target)
 
@@ -416,7 +416,11 @@ def summary_text(result: MonteCarloResult) -> str:
     lines += table
     lines.append(f"diverged: {result.diverged} of {result.samples} ({100 * result.diverged_probability:.3g} %)")
     for k, v in result.limits.items():
-        lines.append(f"P({k} > {v['limit']:g} or diverged) = {v['probability']:.4g}")
+        name, unit = k.rsplit("_", 1)
+        lines.append(
+            f"P({name.replace('_', ' ')} > {1e3 * v['limit']:g} m{'rad' if unit == 'rad' else 'Nm'} or diverged)"
+            f" = {v['probability']:.4g}"
+        )
     if result.worst:
         lines.append("worst samples (diverged first, then by peak error):")
         for r in result.worst:

@@ -154,7 +154,7 @@ def test_cli_run_writes_summary_figure_and_replays_a_sample(reference, cluster, 
     args += ["--scheduler", cluster.scheduler_info()["address"], "--out", str(out), "--limit", "peak_error=5mrad"]
     assert main([*args, "--json", str(js)]) == 0
     text = capsys.readouterr().out
-    assert "peak error mrad" in text and "P(peak_error_rad > 0.005 or diverged)" in text
+    assert "peak error mrad" in text and "P(peak error > 5 mrad or diverged)" in text
     assert _same_bits(_store(out), _store(ref_out))
     summary = json.loads(js.read_text())
     assert summary == json.loads((out / "summary.json").read_text()) | {"elapsed_s": summary["elapsed_s"]}
@@ -334,3 +334,23 @@ def test_every_scenario_kind_runs_and_a_chunk_equals_its_samples_run_alone(case,
         runs, _ = run_sample(plan, {k: cols[k][i] for k in plan.names})
         assert cols["peak_error_rad"][i] == max(r.peak_error_rad for _, _, r in runs)
         assert cols["chatter_nm"][i] == max(r.chatter_nm for _, _, r in runs)
+
+
+def test_from_a_design_json_picks_the_best_or_a_named_design(tmp_path, capsys):
+    from dobopt.montecarlo import design_from_json
+
+    path = tmp_path / "d.json"
+    designs = [
+        {"name": "first-order", "family": "first-order", "params": DESIGN},
+        {"name": "conventional", "family": "conventional", "params": {"g_v": 1000.0, "g_dis": 600.0}},
+        {"name": "paper-velocity-based", "family": "velocity-based", "params": {}},
+    ]
+    path.write_text(json.dumps({"best": "first-order", "designs": designs}))
+    assert design_from_json(path) == ("first-order", DESIGN)
+    assert design_from_json(path, "conventional") == ("conventional", {"g_v": 1000.0, "g_dis": 600.0})
+    problem = _problem_file(tmp_path, SCENARIO + VARIED)
+    args = ["montecarlo", str(problem), "--from", str(path), "--samples", "4", "--out", str(tmp_path / "o")]
+    assert main([*args, "--pick", "paper-velocity-based"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--pick" in err and "conventional" in err
+    assert not (tmp_path / "o").exists()
