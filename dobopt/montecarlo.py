@@ -374,6 +374,8 @@ def montecarlo(
     plan = MonteCarloPlan(loop, kind, settings, samples, seed)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= 1024):
         raise ValueError(f"--workers = {workers!r} is out of range: allowed integers 1..1024")
+    if workers is not None and scheduler is not None:
+        raise ValueError("--workers sizes the local cluster: give it or --scheduler, not both")
     limits = dict(limits or {})
     for k, v in limits.items():
         if k not in METRICS[:3]:

@@ -260,6 +260,8 @@ def test_bad_montecarlo_tables_are_one_line_errors_and_write_nothing(case, tmp_p
         (["--limit", "overshoot=2mrad"], "--limit"),
         (["--samples", "0"], "--samples"),
         (["--workers", "0"], "--workers"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+        (["--seed", "-1"], "--seed"),
     ],
 )
 def test_bad_options_are_one_line_errors_and_write_nothing(extra, expected, tmp_path, capsys):
