@@ -133,8 +133,9 @@ class Variation:
         d_lo, d_hi, lo_open = VARIABLES[self.name][1]
         if lo < d_lo or (lo_open and lo == d_lo > -math.inf and self.distribution != "log-normal") or hi > d_hi:
             what = "low, high" if self.distribution == "uniform" else "bounds"
+            left, right = "(" if lo_open else "[", ")" if d_hi == math.inf else "]"
             raise ValueError(
-                f"{p}: {what} [{lo:g}, {hi:g}] leave the allowed range {'(' if lo_open else '['}{d_lo:g}, {d_hi:g}]"
+                f"{p}: {what} [{lo:g}, {hi:g}] leave the allowed range {left}{d_lo:g}, {d_hi:g}{right}"
                 + ("" if self.distribution == "uniform" or self.bounds else "; give bounds")
             )
         if not lo <= nominal <= hi:
