@@ -32,6 +32,7 @@ import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -218,7 +219,7 @@ def design_from_json(path: str | os.PathLike, pick: str | None = None) -> tuple[
     import json
 
     try:
-        data = json.loads(open(path, encoding="utf-8").read())
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
         designs = {d["name"]: d for d in data["designs"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"--from {str(path)!r}: not a dobopt design --json file ({exc})") from None
