@@ -210,17 +210,14 @@ def main() -> int:
     per_worker = rates[2] / 2
     chunks = math.ceil(10**6 / chunk)
     waves = math.ceil(chunks / 64)
-    t = waves * chunk / per_worker
-    print("\n4. EXTRAPOLATION (not measured): 10^6 samples of the 10 s scenario, 64 cores, one worker per core,")
-    print(
-        f"   each as fast as one worker here ({per_worker:.1f} samples/s): {chunks} chunks of {chunk} in {waves} waves"
-    )
-    print(
-        f"   of {chunk / per_worker:.1f} s = {t:.0f} s ({t / 60:.1f} min) plus cluster start-up; assumes the scheduler"
-    )
-    print("   keeps 64 workers fed (2000 tasks of seconds each, far below its ~1000 tasks/s), linear scaling")
-    print("   as measured on 2 cores, and a client that stores 64 small files per wave")
-    print(f"   on one core of this machine the same work would take {10**6 / base / 3600:.1f} h")
+    t, t_cpu = waves * chunk / per_worker, waves * chunk / cpu_rates[2]
+    print("\n4. EXTRAPOLATION (not measured): 10^6 samples of the 10 s scenario, 64 cores, one worker per core:")
+    print(f"   {chunks} chunks of {chunk} samples in {waves} waves of 64. With each worker as fast as one here per")
+    print(f"   CPU-second ({cpu_rates[2]:.1f} samples/s, a core of its own): {t_cpu:.0f} s ({t_cpu / 60:.1f} min);")
+    print(f"   as fast as one here per wall second ({per_worker:.1f} samples/s, this shared machine): {t:.0f} s")
+    print(f"   ({t / 60:.1f} min); plus cluster start-up. Assumes the scheduler keeps 64 workers fed ({chunks} tasks")
+    print("   of seconds each, far below its ~1000 tasks/s), scaling as measured on 2 cores, and a client that")
+    print(f"   stores 64 small files per wave. On one core of this machine: {10**6 / base_cpu / 3600:.1f} h of CPU")
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
     target(f"scaling >= {TARGET_SCALING}x on 2 cores", scaling >= TARGET_SCALING, f"{scaling:.2f}x")
     ratio = per_worker / base
