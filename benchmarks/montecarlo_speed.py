@@ -205,7 +205,8 @@ def main() -> int:
     scaling = rates[2] / rates[1]
     print(f"   scaling 2 vs 1 workers: {scaling:.2f}x")
 
-    peak, before, traced = report_memory(2 * 10**4 if args.quick else 10**5, 500)
+    n_memory = 2 * 10**4 if args.quick else 10**5
+    peak, before, traced = report_memory(n_memory, 500)
 
     per_worker = rates[2] / 2
     chunks = math.ceil(10**6 / chunk)
@@ -228,7 +229,9 @@ def main() -> int:
     run = peak - before
     detail = f"+{run:.1f} MiB RSS, {traced:.1f} MiB traced allocations"
     target(
-        f"client memory of the run <= {TARGET_MEMORY_MIB:.0f} MiB for 10^5 samples", run <= TARGET_MEMORY_MIB, detail
+        f"client memory of the run <= {TARGET_MEMORY_MIB:.0f} MiB for {n_memory} samples",
+        run <= TARGET_MEMORY_MIB,
+        detail,
     )
     detail = f"{peak:.0f} MiB, of which {before:.0f} MiB before the run: the imports"
     target(f"whole client process <= {TARGET_MEMORY_MIB:.0f} MiB RSS", peak <= TARGET_MEMORY_MIB, detail)
