@@ -5,7 +5,8 @@ hold the fields of the dataclasses in ``dobopt.model`` (SI units); ``[spec]``
 and ``[bounds]`` hold specification values as users write them ("-20dB",
 "3000rad/s:nyquist"); ``[scenario.position]``, ``[scenario.sine]`` and
 ``[scenario.step]`` the validation scenarios (``dobopt.scenarios``);
-``[robust]`` a robust set (``dobopt.robust``).
+``[robust]`` a robust set (``dobopt.robust``); ``[montecarlo]`` the
+variations of a Monte Carlo validation (``dobopt.montecarlo_settings``).
 Unknown sections or keys are errors, so a typo never silently falls back to a
 default.
 """
@@ -21,6 +22,7 @@ from pathlib import Path
 
 from .checks import check_type
 from .model import Implementation, Nominal, Outer, Problem
+from .montecarlo_settings import MonteCarloSettings, check_settings, parse_montecarlo
 from .plants import plant_from_table
 from .robust import RobustSet, parse_robust
 from .scenarios import ScenarioSet, parse_scenarios
@@ -41,6 +43,7 @@ class ProblemFile:
     source: str = DEFAULT_PROBLEM_NAME
     scenarios: ScenarioSet = field(default_factory=ScenarioSet)
     robust: RobustSet | None = None
+    montecarlo: MonteCarloSettings | None = None
 
     def spec(self, **overrides) -> Spec:
         """The file's spec with command-line values (not None) taking precedence."""
@@ -51,11 +54,11 @@ class ProblemFile:
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     """Problem and spec settings from a parsed TOML document."""
     check_type("data", data, Mapping, "a parsed TOML document (a mapping of sections)")
-    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust"})
+    unknown = sorted(set(data) - set(SECTIONS) - {"plant", "spec", "bounds", "scenario", "robust", "montecarlo"})
     if unknown:
-        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust"])
+        allowed = ", ".join(["plant", *SECTIONS, "spec", "bounds", "scenario", "robust", "montecarlo"])
         raise ValueError(f"{source}: unknown section [{', '.join(unknown)}]; allowed: {allowed}")
-    for name in ("plant", *SECTIONS, "spec", "bounds", "scenario", "robust"):
+    for name in ("plant", *SECTIONS, "spec", "bounds", "scenario", "robust", "montecarlo"):
         if not isinstance(data.get(name, {}), dict):
             raise ValueError(f"{source}: {name} must be a table [{name}]")
     for name, table in data.get("scenario", {}).items():
@@ -82,7 +85,11 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     given = [n for n in data.get("scenario", {}) if n != "validate"]
     scenarios.check(parts["implementation"].ts, given)  # durations against the sampling period, before any work
     robust = parse_robust(data["robust"], source) if "robust" in data else None
-    return ProblemFile(Problem(**parts), settings, source, scenarios, robust)
+    problem, mc = Problem(**parts), None
+    if "montecarlo" in data:
+        mc = parse_montecarlo(data["montecarlo"], source)
+        check_settings(mc, problem, scenarios.get(mc.scenario))
+    return ProblemFile(problem, settings, source, scenarios, robust, mc)
 
 
 def load_problem(path: str | Path | None = None) -> ProblemFile:
