@@ -109,7 +109,7 @@ class SolverSettings:
         Options passed to casadi's ``nlpsol('ipopt')``.
     """
 
-    scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 14})
+    scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
     scan_frequencies: int = 192
     basins: int = 6
     nlp_grid: tuple[int, int, int] = (16, 32, 80)
