@@ -485,8 +485,8 @@ class Search:
                 found.append(_Found(dict(r.params), ev, value, "local solve", local))
 
         # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
-        # With margin limits always: the NLP imposes them through the sensitivity circle (sufficient, not
-        # necessary), the scan checks the margins themselves, so a scan point can beat every local optimum.
+        # With margin limits also when the scan's best beats every local optimum: the scan checks the margins
+        # themselves, the local solves start from the circle and may not get out of its basin.
         incumbent = min((f.value for f in found), default=math.inf)
         if basins and feasible.any() and (not found or (margins and best_scan < incumbent - s.agree_db)):
             order = np.argsort(np.where(feasible, values, np.inf), kind="stable")

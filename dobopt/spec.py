@@ -186,13 +186,12 @@ class Spec:
         return Spec(**{**asdict(self), "noise_band": (nlo, min(nhi, nyq)), "bounds": dict(self.bounds)})
 
     def effective_ms(self) -> float:
-        """The |S| limit the optimiser enforces.
+        """The |S| limit of the sensitivity circle that implies the margin limits.
 
-        Margin limits are imposed through the sensitivity circle: ``|1+L| >= r``
-        guarantees a gain margin of ``1/(1-r)`` and a phase margin of
-        ``2*asin(r/2)``, so a margin limit tightens the Ms limit to ``1/r``.
-        This is sufficient, not necessary; certification checks the margins
-        themselves.
+        ``|1+L| >= r`` guarantees a gain margin of ``1/(1-r)`` and a phase
+        margin of ``2*asin(r/2)``, so a margin limit tightens the Ms limit to
+        ``1/r``. Sufficient, not necessary: the search's starts use it, the
+        polish imposes the margins exactly (``dobopt.optimize.Nlp``).
         """
         r = 1.0 / self.ms
         if self.gain_margin_db is not None:
