@@ -217,8 +217,8 @@ class Nlp:
 
         obj = ca.mmax(ca.vertcat(*objectives))
         self._objective_fn = ca.Function("obj", [x, p], [obj])
-        nlp = {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}
-        self._solver = ca.nlpsol("dobopt", "ipopt", nlp, dict(self.settings.ipopt))
+        self._nlp = {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}
+        self._solvers = {}
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
@@ -305,13 +305,34 @@ class Nlp:
                     out[b] = out[a]
         return out
 
+    def _solver(self, fallback: bool):
+        """IPOPT with the settings' options, or with the fallback options on top (built on first use)."""
+        if fallback not in self._solvers:
+            options = {**self.settings.ipopt, **(self.settings.ipopt_fallback if fallback else {})}
+            self._solvers[fallback] = ca.nlpsol("dobopt", "ipopt", self._nlp, options)
+        return self._solvers[fallback]
+
     def solve(self, start: Mapping[str, float]) -> RawSolution:
-        """One IPOPT run from ``start`` (free parameters, their units)."""
+        """One IPOPT run from ``start`` (free parameters, their units); again with the fallback options if it fails.
+
+        The adaptive barrier update is the faster, the monotone one the more
+        robust: from a feasible start the adaptive one can end in
+        ``Infeasible_Problem_Detected`` or the iteration limit.
+        """
         x0 = [math.log(start[p]) for p in self.free]
         t0 = float(self._objective_fn(x0, self._p)) + 1.0
-        out = self._solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-        stats = self._solver.stats()
-        z = np.asarray(out["x"]).ravel()
-        params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
-        status = stats["return_status"]
-        return RawSolution(params, float(z[-1]), status, status in ACCEPTED, int(stats.get("iter_count", -1)))
+        iterations, result = 0, None
+        for fallback in (False, True):
+            if fallback and not self.settings.ipopt_fallback:
+                break
+            solver = self._solver(fallback)
+            out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            stats = solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            z = np.asarray(out["x"]).ravel()
+            params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
+            status = stats["return_status"]
+            result = RawSolution(params, float(z[-1]), status, status in ACCEPTED, iterations)
+            if result.success:
+                break
+        return result

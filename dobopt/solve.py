@@ -107,6 +107,9 @@ class SolverSettings:
         Certified figure within this of the NLP's: stop refining [dB].
     ipopt : mapping
         Options passed to casadi's ``nlpsol('ipopt')``.
+    ipopt_fallback : mapping
+        Options on top of ``ipopt`` for a second run where the first fails
+        (empty: none).
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -117,6 +120,7 @@ class SolverSettings:
     agree_db: float = 0.01
     refine_gap_db: float = 1e-3
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
+    ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "monotone"})
 
     def __post_init__(self):
         for name in ("scan_frequencies", "basins", "rounds"):
@@ -137,6 +141,7 @@ class SolverSettings:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf):
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
         object.__setattr__(self, "ipopt", dict(self.ipopt))
+        object.__setattr__(self, "ipopt_fallback", dict(self.ipopt_fallback))
 
     def points_per_axis(self, dimension: int) -> int:
         return self.scan_points.get(dimension, 8)
