@@ -8,7 +8,6 @@ stability margin, and compare with the paper's baselines.
 
 from .certify import Evaluation as Evaluation
 from .certify import evaluate as evaluate
-from .designs import Design as Design
 from .designs import DesignReport as DesignReport
 from .designs import design as design
 from .designs import optimise as optimise
@@ -27,6 +26,10 @@ from .observers import get_family as get_family
 from .plants import LtiPlant as LtiPlant
 from .plants import TwoInertiaPlant as TwoInertiaPlant
 from .problems import load_problem as load_problem
+from .result import Design as Design
+from .solve import Search as Search
+from .solve import SolverSettings as SolverSettings
+from .solve import Status as Status
 from .spec import Spec as Spec
 from .spec import spec_from_settings as spec_from_settings
 
@@ -44,7 +47,10 @@ __all__ = [
     "Outer",
     "Plant",
     "Problem",
+    "Search",
+    "SolverSettings",
     "Spec",
+    "Status",
     "TwoInertiaPlant",
     "baselines",
     "design",
