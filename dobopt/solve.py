@@ -281,6 +281,11 @@ class Search:
         self.plants = tuple(plants)
         self.settings = settings or SolverSettings()
         self.box = search_box(self.family, problem, self.spec, self.fixed)
+        if not self.box:
+            raise ValueError(
+                f"fixed: every parameter of family {self.family.name!r} is fixed; nothing to search "
+                "(dobopt.evaluate certifies a given design)"
+            )
         self.problems = (problem, *(dataclasses.replace(problem, plant=p) for p in self.plants))
         self._scan: Scan | None = None
         self._nlps: dict = {}
@@ -379,7 +384,8 @@ class Search:
         if objective == "disturbance" and basins and not known and (low := self._least_noisy) is not None:
             below = low.achievable_noise_db is not None and spec.noise_bound_db < low.achievable_noise_db
             if below and not np.any(self.scan.violation(spec) <= 0):
-                sol = self._infeasible(spec, low, low.stats, "below achievable")
+                stats = dataclasses.replace(low.stats, scan_feasible=0) if low.stats is not None else None
+                sol = self._infeasible(spec, low, stats, "below achievable")
                 return dataclasses.replace(sol, solve_time_s=time.perf_counter() - clock)
         sol = self._solve(spec, objective, known, list(starts), basins)
         if basins and objective == "disturbance" and sol.status not in (Status.OPTIMAL, Status.FEASIBLE):
@@ -467,27 +473,28 @@ class Search:
 
             def certify(r, last=last):
                 if not self.stable(r.params):
-                    last["ev"] = None
                     return False, None
                 ev = self.evaluate(r.params, spec)
-                last["ev"] = ev
                 last["crossovers"] = {
                     "phase_crossover": np.asarray(ev.phase_crossovers_rad_s),
                     "gain_crossover": np.asarray(ev.gain_crossovers_rad_s),
                 }
                 gap = self._value(ev, objective) - r.objective
-                done = self._meets(ev, objective) and gap <= s.refine_gap_db and (not margins or nlp.exact_margins)
+                exact = not margins or nlp.exact_margins  # the NLP solved this problem, not the circle's
+                if self._meets(ev, objective):  # every certified round is kept: a later one may fail
+                    value = self._value(ev, objective)
+                    found.append(_Found(dict(r.params), ev, value, "local solve", exact and gap <= s.agree_db))
+                done = self._meets(ev, objective) and gap <= s.refine_gap_db and exact
                 return done, {"disturbance": ev.disturbance_at, "noise": ev.noise_at, "sensitivity": ev.ms_at}
 
-            r, done, k = refine_until_certified(solve_on, certify, nlp.grid, s.rounds)
+            start_grid = nlp.grid
+            try:
+                _, _, k = refine_until_certified(solve_on, certify, start_grid, s.rounds)
+            finally:
+                if margins:
+                    nlp.exact_margins = False
+                    nlp.set_grid(start_grid)
             rounds_used += k
-            if margins:
-                nlp.exact_margins = False
-            ev = last.get("ev")
-            if r is not None and ev is not None and self._meets(ev, objective):
-                value = self._value(ev, objective)
-                local = self._value(ev, objective) - r.objective <= s.agree_db
-                found.append(_Found(dict(r.params), ev, value, "local solve", local))
 
         # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
         # With margin limits also when the scan's best beats every local optimum: the scan checks the margins
@@ -554,11 +561,19 @@ class Search:
             ev = self.evaluate(low.params, spec)
             if ev.meets_spec:
                 return Solution(Status.FEASIBLE, low.params, ev, low.stats, "certified least-noisy design")
+            msg = (
+                f"the least-noisy design reaches {achievable:.4f} dB, at the noise bound, "
+                "yet no design within the bound was certified"
+            )
+            return Solution(Status.SOLVER_FAILURE, {}, None, sol.stats, msg, achievable)
         return self._infeasible(spec, low, sol.stats, sol.message)
 
     def _infeasible(self, spec: Spec, low: Solution, stats: SolverStats | None, reason: str) -> Solution:
         """The verdict when no design was certified: ``low`` is the least-noisy search's result."""
         achievable = low.achievable_noise_db
+        if stats is not None and stats.scan_feasible > 0:  # the scan saw designs within the spec: not a proof
+            msg = f"no certified design ({reason}), though {stats.scan_feasible} scan points are within the limits"
+            return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg, achievable)
         if achievable is not None:
             channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
             msg = (
