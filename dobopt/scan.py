@@ -139,6 +139,24 @@ class Scan:
         idx = np.flatnonzero(minimum.ravel())
         return [int(i) for i in idx[np.argsort(f.ravel()[idx], kind="stable")][:count]]
 
+    def slices(self, spec: Spec, objective: str = "disturbance", count: int = 4) -> list[int]:
+        """The best feasible point in each of ``count`` log slices of the first axis (``g_v``).
+
+        Basins seen as grid-local minima can merge along a constraint boundary;
+        a start in every slice of the velocity cut-off keeps the search spread
+        over the box.
+        """
+        feasible = self.violation(spec, objective) <= 0
+        f = np.where(feasible, self.objective(objective), np.inf)
+        first = self.log_points[:, 0]
+        edges = np.linspace(first.min(), first.max(), count + 1)
+        out = []
+        for k, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+            inside = (first >= a) & ((first < b) if k < count - 1 else (first <= b)) & feasible
+            if inside.any():
+                out.append(int(np.flatnonzero(inside)[np.argmin(f[inside])]))
+        return out
+
     def least_violating(self, spec: Spec, objective: str = "disturbance", count: int = 4) -> list[int]:
         """Points closest to feasibility (starts where the scan found no feasible point)."""
         v = self.violation(spec, objective)

@@ -96,6 +96,9 @@ class SolverSettings:
         half of it), besides each point's pole frequencies.
     basins : int
         Most basins given a local solve.
+    slices : int
+        Also a start at the best feasible scan point of each of this many
+        log slices of the first parameter (0: none).
     nlp_grid : (int, int, int)
         Initial NLP constraint points: disturbance band, noise band, whole band.
     rounds : int
@@ -115,6 +118,7 @@ class SolverSettings:
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
     scan_frequencies: int = 192
     basins: int = 6
+    slices: int = 4
     nlp_grid: tuple[int, int, int] = (16, 32, 80)
     rounds: int = 6
     agree_db: float = 0.01
@@ -123,9 +127,9 @@ class SolverSettings:
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "monotone"})
 
     def __post_init__(self):
-        for name in ("scan_frequencies", "basins", "rounds"):
+        for name in ("scan_frequencies", "basins", "rounds", "slices"):
             v = getattr(self, name)
-            lo = 0 if name == "rounds" else 1
+            lo = 0 if name in ("rounds", "slices") else 1
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed integers >= {lo}")
         pts = dict(self.scan_points)
@@ -408,6 +412,8 @@ class Search:
         values = scan.objective(objective)
         best_scan = float(values[feasible].min()) if feasible.any() else None
         basin_idx = scan.basins(spec, objective, s.basins) if basins else []
+        if basin_idx and s.slices:  # and the best point of every slice of g_v (basins can merge)
+            basin_idx += [i for i in scan.slices(spec, objective, s.slices) if i not in basin_idx]
         scan_starts = basin_idx
         if basins and not basin_idx and objective == "noise":
             # Nothing within the margin on the scan's grid: the least violating points, where the grid may be coarse.

@@ -32,7 +32,7 @@ SAME_DB = 1e-9  # shared results are the same design
 TWO, THREE = ("first-order", "conventional"), ("second-order", "velocity-based")
 BRUTE = {2: {"points": 32, "frequencies": 600}, 3: {"points": 12, "frequencies": 600}}  # zooming does the rest
 SWEEP = range(0, 50, 10)  # problems whose trade-off sweep is checked
-REGRESSIONS = (6,)  # 3-parameter families checked here too: a 14-a-side scan missed the 2nd-order basin
+REGRESSIONS = (6, 32)  # 3-parameter families checked here too: the 2nd-order basin was missed (scan, slices)
 
 
 def _families(index: int) -> tuple[str, ...]:
