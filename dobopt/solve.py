@@ -97,8 +97,9 @@ class SolverSettings:
     basins : int
         Most basins given a local solve.
     slices : int
-        Also a start at the best feasible scan point of each of this many
-        log slices of the first parameter (0: none).
+        For three free parameters, also a start at the best feasible scan
+        point of each of this many log slices of the first parameter (0:
+        none). Two-parameter scans are dense enough without (the corpus).
     nlp_grid : (int, int, int)
         Initial NLP constraint points: disturbance band, noise band, whole band.
     rounds : int
@@ -412,7 +413,7 @@ class Search:
         values = scan.objective(objective)
         best_scan = float(values[feasible].min()) if feasible.any() else None
         basin_idx = scan.basins(spec, objective, s.basins) if basins else []
-        if basin_idx and s.slices:  # and the best point of every slice of g_v (basins can merge)
+        if basin_idx and s.slices and len(scan.free) >= 3:  # and the best of every slice of g_v (basins merge)
             basin_idx += [i for i in scan.slices(spec, objective, s.slices) if i not in basin_idx]
         scan_starts = basin_idx
         if basins and not basin_idx and objective == "noise":
