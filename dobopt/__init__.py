@@ -6,32 +6,72 @@ low-frequency disturbance sensitivity under a high-frequency noise bound and a
 stability margin, and compare with the paper's baselines.
 """
 
-from .certify import Evaluation as Evaluation
-from .certify import evaluate as evaluate
-from .designs import DesignReport as DesignReport
-from .designs import design as design
-from .designs import optimise as optimise
-from .loop import Loop as Loop
-from .loop import Maps as Maps
-from .model import Implementation as Implementation
-from .model import Nominal as Nominal
-from .model import Outer as Outer
-from .model import Plant as Plant
-from .model import Problem as Problem
-from .montecarlo import montecarlo as montecarlo
-from .observers import FAMILIES as FAMILIES
-from .observers import Family as Family
-from .observers import baselines as baselines
-from .observers import get_family as get_family
-from .plants import LtiPlant as LtiPlant
-from .plants import TwoInertiaPlant as TwoInertiaPlant
-from .problems import load_problem as load_problem
-from .result import Design as Design
-from .solve import Search as Search
-from .solve import SolverSettings as SolverSettings
-from .solve import Status as Status
-from .spec import Spec as Spec
-from .spec import spec_from_settings as spec_from_settings
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .certify import Evaluation as Evaluation
+    from .certify import evaluate as evaluate
+    from .designs import DesignReport as DesignReport
+    from .designs import design as design
+    from .designs import optimise as optimise
+    from .loop import Loop as Loop
+    from .loop import Maps as Maps
+    from .model import Implementation as Implementation
+    from .model import Nominal as Nominal
+    from .model import Outer as Outer
+    from .model import Plant as Plant
+    from .model import Problem as Problem
+    from .montecarlo import montecarlo as montecarlo
+    from .observers import FAMILIES as FAMILIES
+    from .observers import Family as Family
+    from .observers import baselines as baselines
+    from .observers import get_family as get_family
+    from .plants import LtiPlant as LtiPlant
+    from .plants import TwoInertiaPlant as TwoInertiaPlant
+    from .problems import load_problem as load_problem
+    from .result import Design as Design
+    from .solve import Search as Search
+    from .solve import SolverSettings as SolverSettings
+    from .solve import Status as Status
+    from .spec import Spec as Spec
+    from .spec import spec_from_settings as spec_from_settings
+
+# Public name -> submodule defining it. ``import dobopt`` loads none of them: a
+# name's submodule (and what it needs: python-control, casadi, numba, ...) is
+# imported on first access (PEP 562), so a command pays only for what it uses.
+_LAZY = {
+    "Evaluation": "certify",
+    "evaluate": "certify",
+    "DesignReport": "designs",
+    "design": "designs",
+    "optimise": "designs",
+    "Loop": "loop",
+    "Maps": "loop",
+    "Implementation": "model",
+    "Nominal": "model",
+    "Outer": "model",
+    "Plant": "model",
+    "Problem": "model",
+    "montecarlo": "montecarlo",
+    "FAMILIES": "observers",
+    "Family": "observers",
+    "baselines": "observers",
+    "get_family": "observers",
+    "LtiPlant": "plants",
+    "TwoInertiaPlant": "plants",
+    "load_problem": "problems",
+    "Design": "result",
+    "Search": "solve",
+    "SolverSettings": "solve",
+    "Status": "solve",
+    "Spec": "spec",
+    "spec_from_settings": "spec",
+}
 
 __all__ = [
     "Design",
@@ -62,3 +102,31 @@ __all__ = [
     "spec_from_settings",
 ]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    """The public name ``name``, importing its submodule on first access."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later accesses are plain attribute look-ups
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})
+
+
+class _Package(types.ModuleType):
+    """This package's module type: a public name keeps its value when a submodule of that name is loaded."""
+
+    def __setattr__(self, name: str, value) -> None:
+        # The import system binds a loaded submodule to its name in the package: ``dobopt.montecarlo``
+        # names the function, as when it was imported eagerly (``__getattr__`` supplies it).
+        if name in _LAZY and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

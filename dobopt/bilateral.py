@@ -26,7 +26,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import control
 import numba
 import numpy as np
 
@@ -201,6 +200,8 @@ def observer_realisation(loop: Loop, g_reac: float) -> tuple[np.ndarray, np.ndar
     av, bv, cv, dv = tdf2(b.v_den, [b.v_num])  # theta_m -> w_hat
     aq, bq, cq, dq = tdf2(b.q_den, [b.a_num, pscale(b.bt_num, -1.0), pscale(b.bw_num, -1.0)])  # [u, theta_m, w]
     ar, br, cr, dr = tdf2(r.q_den, [pscale(r.a_num, -1.0), r.bw_num])  # [u, w] -> tau_ext_hat
+    import control  # its interconnection: only when a bilateral scenario is built
+
     v = control.ss(av, bv, cv, dv, problem.implementation.ts, inputs=["theta_m"], outputs=["w_hat"])
     q = control.ss(aq, bq, cq, dq, problem.implementation.ts, inputs=["u", "theta_m", "w_hat"], outputs=["tau_hat"])
     rt = control.ss(ar, br, cr, dr, problem.implementation.ts, inputs=["u", "w_hat"], outputs=["tau_ext_hat"])
@@ -374,7 +375,7 @@ def _matrices(loops: Sequence[Loop], scenario: BilateralScenario) -> tuple[np.nd
     for i, (a, b, c, d) in enumerate(real):
         n = a.shape[0]
         ac[i, :n, :n], bc[i, :n], cc[i, :, :n], dc[i] = a, b, c, d
-    plant = problem.plant_state_space(True, ts / scenario.substeps)
+    plant = problem.plant_realisation(True, ts / scenario.substeps)
     ap, bp, cp = (np.repeat(np.asarray(m, float)[None], len(loops), axis=0) for m in (plant.A, plant.B, plant.C))
     return ac, bc, cc, dc, ap, bp, cp
 

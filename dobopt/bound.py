@@ -38,9 +38,8 @@ import time
 import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import cvxpy as cp
 import numpy as np
 
@@ -59,6 +58,9 @@ from .youla import bode_floor_db as bode_floor_db
 from .youla import nominal_controller as nominal_controller
 from .youla import youla_controller as youla_controller
 from .youla import youla_maps as youla_maps
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "AffineMap",

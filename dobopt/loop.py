@@ -36,14 +36,17 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from .checks import check_range, check_type
 from .model import Problem
 from .observers import FAMILIES, Family, get_family
 from .poly import mobius, padd, pmul, pscale, psub
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "controller_polys",
@@ -140,10 +143,9 @@ def controller_polys(problem: Problem, family: Family, params: Mapping, discrete
     return num, den
 
 
-def _tf_polys(sys: control.TransferFunction, discrete: bool) -> tuple[list, list]:
-    """(num, den) of a SISO transfer function, ascending in x (z^-1 or s)."""
-    num = np.atleast_1d(np.squeeze(sys.num[0][0])).astype(float)
-    den = np.atleast_1d(np.squeeze(sys.den[0][0])).astype(float)
+def _tf_polys(tf: tuple[np.ndarray, np.ndarray], discrete: bool) -> tuple[list, list]:
+    """(num, den) of a SISO transfer function (descending powers), ascending in x (z^-1 or s)."""
+    num, den = (np.asarray(p, float) for p in tf)
     if not discrete:
         return list(num[::-1]), list(den[::-1])
     n = len(den) - 1
@@ -153,7 +155,7 @@ def _tf_polys(sys: control.TransferFunction, discrete: bool) -> tuple[list, list
 
 def plant_polys(problem: Problem, discrete: bool = True) -> tuple[tuple[list, list], tuple[list, list]]:
     """Plant ``theta/u`` and ``theta/(-tau_l)`` as (num, den) in x."""
-    pu, pd = problem.plant_systems(discrete)
+    pu, pd = problem.plant_polys(discrete)
     return _tf_polys(pu, discrete), _tf_polys(pd, discrete)
 
 
@@ -336,6 +338,8 @@ class _ClosedLoop:
 
     def plant(self) -> tuple[control.TransferFunction, control.TransferFunction]:
         """``(theta/u including the delay, theta/(-tau_l))``."""
+        import control
+
         pu, pd = self.problem.plant_systems(self.discrete)
         if self.discrete and self.problem.implementation.delay:
             pu = pu * control.tf([1.0], [1.0] + [0.0] * self.problem.implementation.delay, self.dt)
@@ -347,8 +351,10 @@ class _ClosedLoop:
 
     def closed_loop(self) -> control.StateSpace:
         """Closed loop ``[tau_l, eps] -> [theta, u]``, state space (python-control interconnection)."""
+        import control
+
         dt = self.dt
-        plant = self.problem.plant_state_space(self.discrete)
+        plant = self.problem.plant_realisation(self.discrete)
         plant = control.ss(
             plant.A, plant.B, plant.C, plant.D, dt, inputs=["u_applied", "tau_l"], outputs=["theta"], name="plant"
         )
@@ -375,7 +381,7 @@ class _ClosedLoop:
         the product P*K as one transfer function has high-order factors near
         z = 1 whose roots are ill-conditioned, the state space does not.
         """
-        sys = self.problem.plant_state_space(self.discrete)
+        sys = self.problem.plant_realisation(self.discrete)
         ap, bp, cp, dp = (np.asarray(m, float) for m in (sys.A, sys.B[:, :1], sys.C, sys.D[:, :1]))
         num, den = (np.asarray(p, float) for p in self.k_polys)
         if not self.discrete:  # ascending in s: to descending, monic
@@ -445,7 +451,7 @@ class _ClosedLoop:
         accurate near ``z = 1``, where the roots of the plant's polynomials in
         x are not.
         """
-        sys = self.problem.plant.state_space(self.problem.nominal.ktn)
+        sys = self.problem.plant.realisation(self.problem.nominal.ktn)
         lam = np.linalg.eigvals(sys.A) if sys.A.size else np.zeros(0, complex)
         return np.exp(lam * self.problem.implementation.ts) if self.discrete and not sys.dt else lam
 
@@ -666,6 +672,8 @@ def _bisect_crossings(response, lo: np.ndarray, hi: np.ndarray, kind: np.ndarray
 
 def _to_tf(num: list, den: list, dt) -> control.TransferFunction:
     """python-control system from ascending polynomials in x (z^-1 or s)."""
+    import control
+
     num, den = np.asarray(num, float), np.asarray(den, float)
     if dt:  # ascending in z^-1 is descending in z, same length
         return control.tf(num, den, dt)

@@ -10,11 +10,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 from functools import cached_property
+from typing import TYPE_CHECKING
 
-import control
+import numpy as np
 
 from .checks import check_int, check_physical, check_range
-from .plants import LtiPlant, Plant, TwoInertiaPlant, as_plant
+from .plants import LtiPlant, Plant, Realisation, TwoInertiaPlant, as_plant, to_state_space
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "Nominal", "Outer", "Implementation", "Problem", "check_range"]
 
@@ -136,7 +140,7 @@ class Problem:
         for f in fields(self):
             if f.name != "plant" and not isinstance(getattr(self, f.name), f.default_factory):
                 raise ValueError(f"problem.{f.name} must be a {f.default_factory.__name__}")
-        dt = self.plant.state_space(self.nominal.ktn).dt
+        dt = self.plant.realisation(self.nominal.ktn).dt
         if dt and abs(dt - self.implementation.ts) > 1e-9 * self.implementation.ts:
             raise ValueError(
                 f"plant: a discrete plant needs dt = implementation.ts = {self.implementation.ts:g} s; got {dt:g} s"
@@ -145,15 +149,16 @@ class Problem:
     @property
     def discrete_plant(self) -> bool:
         """The plant was given in discrete time (no continuous analysis then)."""
-        return bool(self.plant.state_space(self.nominal.ktn).dt)
+        return bool(self.plant.realisation(self.nominal.ktn).dt)
 
-    def plant_state_space(self, discrete: bool = True, dt: float | None = None) -> control.StateSpace:
-        """Plant realisation (inputs ``[u, tau_l]``, output theta), exactly ZOH-discretised at ``dt``.
+    def plant_realisation(self, discrete: bool = True, dt: float | None = None) -> Realisation:
+        """Plant realisation (inputs ``[u, tau_l]``, output theta), exactly ZOH-discretised at ``dt`` [s].
 
         ``dt`` defaults to the sampling period; a discrete plant is returned as
-        given (and cannot be resampled).
+        given (and cannot be resampled). The ZOH is ``scipy.signal.cont2discrete``'s
+        (what ``control.c2d`` runs), the same numbers without its imports.
         """
-        sys = self.plant.state_space(self.nominal.ktn)
+        sys = self.plant.realisation(self.nominal.ktn)
         if sys.dt:
             if not discrete:
                 raise ValueError("plant: a discrete plant has no continuous-time analysis")
@@ -162,31 +167,64 @@ class Problem:
             return sys
         if not discrete:
             return sys
-        return control.c2d(
-            sys, self.implementation.ts if dt is None else dt, "zoh", inputs=["u", "tau_l"], outputs=["theta"]
-        )
+        return _zoh(sys, self.implementation.ts if dt is None else dt)
+
+    def plant_state_space(self, discrete: bool = True, dt: float | None = None) -> control.StateSpace:
+        """``plant_realisation(discrete, dt)`` as a python-control system."""
+        return to_state_space(self.plant_realisation(discrete, dt))
+
+    def plant_polys(self, discrete: bool = True) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """``(num, den)`` of ``theta/u`` and of ``theta/(-tau_l)``, descending powers of z (or s).
+
+        The coefficients of ``plant_systems`` (``control.ss2tf``: ``scipy.signal.ss2tf``
+        on each input, leading zeros dropped), computed once per problem without
+        python-control.
+        """
+        return self._systems[bool(discrete)]
 
     def plant_systems(self, discrete: bool = True) -> tuple[control.TransferFunction, control.TransferFunction]:
         """Plant maps ``(theta/u including Kt/Ktn, theta/(-tau_l))``, ZOH-discretised if ``discrete``.
 
         The load torque is taken as held over each sample in discrete time,
-        as in the simulator. Computed once per problem (it is immutable).
+        as in the simulator. The coefficients are ``plant_polys``'.
         """
-        return self._systems[bool(discrete)]
+        import control
+
+        dt = self.plant_realisation(discrete).dt
+        return tuple(control.tf(num, den, dt) for num, den in self.plant_polys(discrete))
 
     @cached_property
     def _systems(self) -> _LazySystems:
         return _LazySystems(self)
 
     def _compute_systems(self, discrete: bool):
-        sys = self.plant_state_space(discrete)
-        pu = control.ss2tf(control.ss(sys.A, sys.B[:, :1], sys.C, sys.D[:, :1], sys.dt))
-        pd = control.ss2tf(control.ss(sys.A, -sys.B[:, 1:], sys.C, -sys.D[:, 1:], sys.dt))
-        return pu, pd
+        sys = self.plant_realisation(discrete)
+        return _ss2tf(sys.A, sys.B[:, :1], sys.C, sys.D[:, :1]), _ss2tf(sys.A, -sys.B[:, 1:], sys.C, -sys.D[:, 1:])
+
+
+def _zoh(sys: Realisation, dt: float) -> Realisation:
+    """Exact zero-order-hold discretisation at ``dt`` [s], as ``scipy.signal.cont2discrete(..., "zoh")``."""
+    from scipy.linalg import expm
+
+    n, m = sys.B.shape
+    em = np.vstack((np.hstack((sys.A, sys.B)), np.zeros((m, n + m))))
+    ms = expm(dt * em)[:n, :]
+    return Realisation(ms[:, :n], ms[:, n:], sys.C, sys.D, dt)
+
+
+def _ss2tf(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(num, den)`` of a SISO realisation, descending powers: ``scipy.signal.ss2tf`` then leading zeros dropped."""
+    if a.size == 0:
+        num, den = d.ravel().astype(float), np.ones(1)
+    else:
+        den = np.poly(a)
+        num = np.poly(a - b @ c) + (d[0, 0] - 1.0) * den
+    nz = np.flatnonzero(num)
+    return (num[nz[0] :] if nz.size else np.zeros(1)), den
 
 
 class _LazySystems(dict):
-    """``{discrete: (pu, pd)}``, each computed on first use."""
+    """``{discrete: plant_polys(discrete)}``, each computed on first use."""
 
     def __init__(self, problem: Problem):
         super().__init__()

@@ -286,7 +286,7 @@ def run_chunk(plan: MonteCarloPlan, index: int) -> tuple[int, dict[str, np.ndarr
             for _, sc in plan.scenarios(v):
                 owners.append(i)
                 batch.append(sc)
-        results, _ = simulate(batch)
+        results, _ = simulate(batch, threads=1)  # the cluster runs a process per core already
         per_sample = [[] for _ in range(n)]
         for i, r in zip(owners, results, strict=True):
             per_sample[i].append(r)

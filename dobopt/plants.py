@@ -1,8 +1,9 @@
 """Actual plants: from torque reference u and load torque tau_l to the measured angle.
 
-Every plant gives one realisation, ``state_space(ktn)``, with inputs
+Every plant gives one realisation, ``realisation(ktn)`` (plain arrays;
+``state_space(ktn)`` is the same as a python-control system), with inputs
 ``[u, tau_l]`` and output theta (the encoder's angle); the frequency analysis,
-the optimiser and the simulators all derive from it. The observer's nominal
+the optimiser and the simulators all derive from it, without python-control. The observer's nominal
 model stays ``jn*s^2`` whatever the plant is.
 
 - ``Plant``: an inertia with viscous friction and an optional current-loop lag.
@@ -16,15 +17,48 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
 
-import control
 import numpy as np
 
 from .checks import check_physical
 
-__all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "PLANT_MODELS", "plant_from_table", "as_plant"]
+if TYPE_CHECKING:
+    import control
+
+__all__ = [
+    "Plant",
+    "TwoInertiaPlant",
+    "LtiPlant",
+    "PLANT_MODELS",
+    "Realisation",
+    "plant_from_table",
+    "as_plant",
+    "to_state_space",
+]
 
 _IO = {"inputs": ["u", "tau_l"], "outputs": ["theta"]}
+
+
+class Realisation(NamedTuple):
+    """A plant's state-space realisation as arrays: inputs ``[u, tau_l]``, output theta.
+
+    ``x' = A x + B [u, tau_l]`` (or ``x[k+1] = ...`` in discrete time),
+    ``theta = C x + D [u, tau_l]``; the names are python-control's.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    dt: float  #: sampling period [s]; 0 in continuous time
+
+
+def to_state_space(r: Realisation) -> control.StateSpace:
+    """``r`` as a python-control system with the inputs ``[u, tau_l]`` and the output theta named."""
+    import control  # scipy.signal and matplotlib come with it: only where a system object is asked for
+
+    return control.ss(r.A, r.B, r.C, r.D, r.dt, **_IO)
 
 
 def _positive(obj, *names: str, prefix: str = "plant") -> None:
@@ -79,7 +113,7 @@ class Plant:
         _positive(self, "j", "kt")
         _nonnegative(self, "b", "current_lag")
 
-    def state_space(self, ktn: float) -> control.StateSpace:
+    def realisation(self, ktn: float) -> Realisation:
         """Continuous realisation, state ``[theta, omega(, torque)]``, inputs ``[u, tau_l]``."""
         a = np.array([[0.0, 1.0], [0.0, -self.b / self.j]])
         a, b, c = _with_lag(
@@ -90,7 +124,11 @@ class Plant:
             self.kt / ktn,
             self.current_lag,
         )
-        return control.ss(a, b, c[None, :], np.zeros((1, 2)), **_IO)
+        return Realisation(a, b, c[None, :], np.zeros((1, 2)), 0.0)
+
+    def state_space(self, ktn: float) -> control.StateSpace:
+        """``realisation(ktn)`` as a python-control system."""
+        return to_state_space(self.realisation(ktn))
 
     def describe(self) -> str:
         lag = f", current lag {self.current_lag * 1e3:g} ms" if self.current_lag else ""
@@ -148,7 +186,7 @@ class TwoInertiaPlant:
         w_ar = math.sqrt(self.stiffness / self.j_load)
         return w_ar, w_ar * math.sqrt(1.0 + self.j_load / self.j_motor)
 
-    def state_space(self, ktn: float) -> control.StateSpace:
+    def realisation(self, ktn: float) -> Realisation:
         """Continuous realisation, state ``[th_m, w_m, th_l, w_l(, torque)]``, inputs ``[u, tau_l]``."""
         jm, jl, k, c = self.j_motor, self.j_load, self.stiffness, self.damping
         a = np.array(
@@ -167,7 +205,11 @@ class TwoInertiaPlant:
             self.kt / ktn,
             self.current_lag,
         )
-        return control.ss(a, b, cc[None, :], np.zeros((1, 2)), **_IO)
+        return Realisation(a, b, cc[None, :], np.zeros((1, 2)), 0.0)
+
+    def state_space(self, ktn: float) -> control.StateSpace:
+        """``realisation(ktn)`` as a python-control system."""
+        return to_state_space(self.realisation(ktn))
 
     def describe(self) -> str:
         w_ar, w_r = self.resonance()
@@ -204,6 +246,8 @@ class LtiPlant:
     model = "lti"
 
     def __post_init__(self):
+        import control  # the system is python-control's: it is loaded already
+
         sys = self.system
         if not isinstance(sys, (control.StateSpace, control.TransferFunction)):
             raise ValueError(
@@ -239,8 +283,13 @@ class LtiPlant:
             raise ValueError("plant: a discrete system needs its sampling period (dt=True is not enough)")
         object.__setattr__(self, "system", control.ss(a, b, c, d, dt, **_IO))
 
-    def state_space(self, ktn: float) -> control.StateSpace:
+    def realisation(self, ktn: float) -> Realisation:
         """The given realisation, inputs ``[u, tau_l]`` (u in the problem's torque units)."""
+        s = self.system
+        return Realisation(*(np.asarray(m, float) for m in (s.A, s.B, s.C, s.D)), s.dt)
+
+    def state_space(self, ktn: float) -> control.StateSpace:
+        """The given realisation as the python-control system."""
         return self.system
 
     def describe(self) -> str:
@@ -285,6 +334,8 @@ def as_plant(plant):
     """A dobopt plant from a plant object or a python-control system."""
     if isinstance(plant, (Plant, TwoInertiaPlant, LtiPlant)):
         return plant
+    import control
+
     if isinstance(plant, (control.StateSpace, control.TransferFunction)):
         return LtiPlant(plant)
     raise ValueError(f"plant: expected a dobopt plant or a python-control system, got {type(plant).__name__}")

@@ -7,14 +7,15 @@ fixed setting with its name, its problem and, once validated, its simulation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
-
-import control
+from typing import TYPE_CHECKING, Any
 
 from .certify import Evaluation, evaluation_dict
 from .loop import Loop
 from .model import Problem
 from .solve import SolverStats
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["Design"]
 

@@ -12,8 +12,9 @@ torque limit and applied after the computation delay; the encoder is a floor
 quantiser. The load torque is sampled and held, as in the frequency analysis.
 
 Many scenarios (designs x disturbances x plants) run as one call of a compiled
-kernel (numba); a diverging scenario is stopped and reported with its time, so
-NaN or overflow never reaches a result.
+kernel (numba, cached on disk: compiled once), shared among numba's threads
+with the serial kernel's results bit for bit; a diverging scenario is stopped
+and reported with its time, so NaN or overflow never reaches a result.
 """
 
 from __future__ import annotations
@@ -246,19 +247,138 @@ def _controller_key(loop: Loop):
 
 
 def plant_matrices(problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, B, C)`` of ``problem.plant_state_space(True)``, the same numbers without python-control's objects.
+    """``(A, B, C)`` of ``problem.plant_realisation(True)``: the exact ZOH at the sampling period."""
+    sys = problem.plant_realisation(True)
+    return sys.A, sys.B, sys.C
 
-    ``scipy.signal.cont2discrete`` (exact ZOH) on the continuous realisation is what
-    ``control.c2d`` runs; skipping its system objects saves about a millisecond per machine,
-    more than the kernel takes for a short scenario.
-    """
-    from scipy.signal import cont2discrete
 
-    sys = problem.plant.state_space(problem.nominal.ktn)
-    if sys.dt:
-        return np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
-    ad, bd, cd, _, _ = cont2discrete((sys.A, sys.B, sys.C, sys.D), problem.implementation.ts, method="zoh")
-    return ad, bd, cd
+@numba.njit(cache=True)
+def _run_scenario(
+    s,
+    ac,
+    bc,
+    cc,
+    dc,
+    ap,
+    bp,
+    cp,
+    delay,
+    quantum,
+    limit,
+    ref,
+    dist,
+    steps,
+    ts,
+    windows,
+    theta0,
+    div_limit,
+    metrics,
+    series,
+    series_index,
+):  # pragma: no cover - compiled
+    """Scenario ``s`` of the batch: its metrics into ``metrics[s]``, its series (if asked) into ``series``."""
+    nc = ac.shape[1]
+    npl = ap.shape[1]
+    xc = np.zeros(nc)
+    xc_new = np.zeros(nc)
+    xp = np.zeros(npl)
+    xp_new = np.zeros(npl)
+    th0 = theta0[s]  # the plant starts at rest at th0: its state is the offset from there
+    d = delay[s]
+    buf = np.zeros(d + 1)
+    r0, r1, wr = ref[s, 0], ref[s, 1], ref[s, 2]
+    p_amp, p_k0, p_k1 = dist[s, 0], dist[s, 1], dist[s, 2]
+    s_amp, s_k0 = dist[s, 3], dist[s, 4]
+    n_amp, n_w, n_ph = dist[s, 5], dist[s, 6], dist[s, 7]
+    e0, e1, c0, c1, t0, t1 = (
+        windows[s, 0],
+        windows[s, 1],
+        windows[s, 2],
+        windows[s, 3],
+        windows[s, 4],
+        windows[s, 5],
+    )
+    du = dc[s, 4]
+    peak = 0.0
+    sq = 0.0
+    chat = 0.0
+    steady = 0.0
+    u_prev = 0.0
+    diverged_at = -1
+    row = series_index[s]
+    q = quantum[s]
+    for k in range(steps):
+        t = k * ts
+        theta = th0
+        for i in range(npl):
+            theta += cp[s, i] * xp[i]
+        cmd = r0 + r1 * math.cos(wr * t)
+        err = theta - cmd
+        if not (abs(err) < div_limit):  # also catches NaN
+            diverged_at = k
+            break
+        theta_m = math.floor(theta / q) * q if q > 0.0 else theta
+        vel = -r1 * wr * math.sin(wr * t)
+        acc = -r1 * wr * wr * math.cos(wr * t)
+        # The controller runs on angles relative to th0: it reacts to differences and
+        # derivatives only, so it starts at rest too.
+        m_rel, c_rel = theta_m - th0, cmd - th0
+        y = dc[s, 0] * m_rel + dc[s, 1] * c_rel + dc[s, 2] * vel + dc[s, 3] * acc
+        for i in range(nc):
+            y += cc[s, i] * xc[i]
+        u = y / (1.0 - du)  # the observer's algebraic loop, exact
+        if u > limit[s]:
+            u = limit[s]
+        elif u < -limit[s]:
+            u = -limit[s]
+        for i in range(nc):
+            acc_i = bc[s, i, 0] * m_rel + bc[s, i, 1] * c_rel + bc[s, i, 2] * vel + bc[s, i, 3] * acc
+            acc_i += bc[s, i, 4] * u
+            for j in range(nc):
+                acc_i += ac[s, i, j] * xc[j]
+            xc_new[i] = acc_i
+        for i in range(nc):
+            xc[i] = xc_new[i]
+        # computation delay: u computed now is applied d samples later
+        for i in range(d, 0, -1):
+            buf[i] = buf[i - 1]
+        buf[0] = u
+        u_applied = buf[d]
+        tau = 0.0
+        if p_k0 <= k < p_k1:
+            tau += p_amp
+        if k >= s_k0:
+            tau += s_amp
+        if n_amp != 0.0:
+            tau += n_amp * math.sin(n_w * t + n_ph)
+        for i in range(npl):
+            acc_i = bp[s, i, 0] * u_applied + bp[s, i, 1] * tau
+            for j in range(npl):
+                acc_i += ap[s, i, j] * xp[j]
+            xp_new[i] = acc_i
+        for i in range(npl):
+            xp[i] = xp_new[i]
+        if e0 <= k < e1:
+            a_err = abs(err)
+            if a_err > peak:
+                peak = a_err
+            sq += err * err
+        if c0 < k < c1:
+            chat += (u - u_prev) * (u - u_prev)
+        if t0 <= k < t1:
+            steady += err
+        u_prev = u
+        if row >= 0:
+            series[row, 0, k] = theta
+            series[row, 1, k] = theta_m
+            series[row, 2, k] = cmd
+            series[row, 3, k] = u
+            series[row, 4, k] = tau
+    metrics[s, 0] = peak
+    metrics[s, 1] = math.sqrt(sq / (e1 - e0))
+    metrics[s, 2] = math.sqrt(chat / max(c1 - c0 - 1, 1) / 2.0)
+    metrics[s, 3] = steady / (t1 - t0)
+    metrics[s, 4] = diverged_at
 
 
 @numba.njit(cache=True)
@@ -284,110 +404,82 @@ def _kernel(
     series,
     series_index,
 ):  # pragma: no cover - compiled
-    n_scen = ac.shape[0]
-    nc = ac.shape[1]
-    npl = ap.shape[1]
-    for s in range(n_scen):
-        xc = np.zeros(nc)
-        xc_new = np.zeros(nc)
-        xp = np.zeros(npl)
-        xp_new = np.zeros(npl)
-        th0 = theta0[s]  # the plant starts at rest at th0: its state is the offset from there
-        d = delay[s]
-        buf = np.zeros(d + 1)
-        r0, r1, wr = ref[s, 0], ref[s, 1], ref[s, 2]
-        p_amp, p_k0, p_k1 = dist[s, 0], dist[s, 1], dist[s, 2]
-        s_amp, s_k0 = dist[s, 3], dist[s, 4]
-        n_amp, n_w, n_ph = dist[s, 5], dist[s, 6], dist[s, 7]
-        e0, e1, c0, c1, t0, t1 = (
-            windows[s, 0],
-            windows[s, 1],
-            windows[s, 2],
-            windows[s, 3],
-            windows[s, 4],
-            windows[s, 5],
+    """Every scenario of the batch, one after another."""
+    for s in range(ac.shape[0]):
+        _run_scenario(
+            s,
+            ac,
+            bc,
+            cc,
+            dc,
+            ap,
+            bp,
+            cp,
+            delay,
+            quantum,
+            limit,
+            ref,
+            dist,
+            steps,
+            ts,
+            windows,
+            theta0,
+            div_limit,
+            metrics,
+            series,
+            series_index,
         )
-        du = dc[s, 4]
-        peak = 0.0
-        sq = 0.0
-        chat = 0.0
-        steady = 0.0
-        u_prev = 0.0
-        diverged_at = -1
-        row = series_index[s]
-        q = quantum[s]
-        for k in range(steps):
-            t = k * ts
-            theta = th0
-            for i in range(npl):
-                theta += cp[s, i] * xp[i]
-            cmd = r0 + r1 * math.cos(wr * t)
-            err = theta - cmd
-            if not (abs(err) < div_limit):  # also catches NaN
-                diverged_at = k
-                break
-            theta_m = math.floor(theta / q) * q if q > 0.0 else theta
-            vel = -r1 * wr * math.sin(wr * t)
-            acc = -r1 * wr * wr * math.cos(wr * t)
-            # The controller runs on angles relative to th0: it reacts to differences and
-            # derivatives only, so it starts at rest too.
-            m_rel, c_rel = theta_m - th0, cmd - th0
-            y = dc[s, 0] * m_rel + dc[s, 1] * c_rel + dc[s, 2] * vel + dc[s, 3] * acc
-            for i in range(nc):
-                y += cc[s, i] * xc[i]
-            u = y / (1.0 - du)  # the observer's algebraic loop, exact
-            if u > limit[s]:
-                u = limit[s]
-            elif u < -limit[s]:
-                u = -limit[s]
-            for i in range(nc):
-                acc_i = bc[s, i, 0] * m_rel + bc[s, i, 1] * c_rel + bc[s, i, 2] * vel + bc[s, i, 3] * acc
-                acc_i += bc[s, i, 4] * u
-                for j in range(nc):
-                    acc_i += ac[s, i, j] * xc[j]
-                xc_new[i] = acc_i
-            for i in range(nc):
-                xc[i] = xc_new[i]
-            # computation delay: u computed now is applied d samples later
-            for i in range(d, 0, -1):
-                buf[i] = buf[i - 1]
-            buf[0] = u
-            u_applied = buf[d]
-            tau = 0.0
-            if p_k0 <= k < p_k1:
-                tau += p_amp
-            if k >= s_k0:
-                tau += s_amp
-            if n_amp != 0.0:
-                tau += n_amp * math.sin(n_w * t + n_ph)
-            for i in range(npl):
-                acc_i = bp[s, i, 0] * u_applied + bp[s, i, 1] * tau
-                for j in range(npl):
-                    acc_i += ap[s, i, j] * xp[j]
-                xp_new[i] = acc_i
-            for i in range(npl):
-                xp[i] = xp_new[i]
-            if e0 <= k < e1:
-                a_err = abs(err)
-                if a_err > peak:
-                    peak = a_err
-                sq += err * err
-            if c0 < k < c1:
-                chat += (u - u_prev) * (u - u_prev)
-            if t0 <= k < t1:
-                steady += err
-            u_prev = u
-            if row >= 0:
-                series[row, 0, k] = theta
-                series[row, 1, k] = theta_m
-                series[row, 2, k] = cmd
-                series[row, 3, k] = u
-                series[row, 4, k] = tau
-        metrics[s, 0] = peak
-        metrics[s, 1] = math.sqrt(sq / (e1 - e0))
-        metrics[s, 2] = math.sqrt(chat / max(c1 - c0 - 1, 1) / 2.0)
-        metrics[s, 3] = steady / (t1 - t0)
-        metrics[s, 4] = diverged_at
+
+
+@numba.njit(cache=True, parallel=True)
+def _kernel_parallel(
+    ac,
+    bc,
+    cc,
+    dc,
+    ap,
+    bp,
+    cp,
+    delay,
+    quantum,
+    limit,
+    ref,
+    dist,
+    steps,
+    ts,
+    windows,
+    theta0,
+    div_limit,
+    metrics,
+    series,
+    series_index,
+):  # pragma: no cover - compiled
+    """``_kernel`` with the scenarios shared among numba's threads: each runs the same compiled
+    ``_run_scenario`` on its own rows, so the results are the serial kernel's bit for bit."""
+    for s in numba.prange(ac.shape[0]):
+        _run_scenario(
+            s,
+            ac,
+            bc,
+            cc,
+            dc,
+            ap,
+            bp,
+            cp,
+            delay,
+            quantum,
+            limit,
+            ref,
+            dist,
+            steps,
+            ts,
+            windows,
+            theta0,
+            div_limit,
+            metrics,
+            series,
+            series_index,
+        )
 
 
 def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
@@ -398,7 +490,11 @@ def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
 
 
 def simulate(
-    scenarios: Sequence[Scenario], series: Sequence[int] = (), progress=None, chunk: int = 256
+    scenarios: Sequence[Scenario],
+    series: Sequence[int] = (),
+    progress=None,
+    chunk: int = 256,
+    threads: int | None = None,
 ) -> tuple[list[SimResult], dict[int, Series]]:
     """Run scenarios in one compiled batch.
 
@@ -411,6 +507,12 @@ def simulate(
     progress : callable, optional
         ``progress(done, total)`` after each chunk of ``chunk`` scenarios;
         without it the batch is one call of the kernel.
+    chunk : int
+        Scenarios per call of the kernel when ``progress`` is given, >= 1.
+    threads : int, optional
+        numba threads the scenarios are shared among, 1 ..
+        ``numba.config.NUMBA_NUM_THREADS``; default ``numba.get_num_threads()``
+        (every core unless set lower). The results do not depend on it.
 
     Returns
     -------
@@ -424,6 +526,8 @@ def simulate(
         check_type(f"scenarios[{i}]", sc, Scenario, "a dobopt.simulate.Scenario")
     check_type("series", series, (Sequence, set, frozenset, np.ndarray), "a sequence of scenario indices")
     chunk = check_int("chunk", chunk, 1, 2**31)
+    if threads is not None:
+        threads = check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
     if not scenarios:
         return [], {}
     steps, ts = scenarios[0].steps, scenarios[0].loop.problem.implementation.ts
@@ -465,14 +569,21 @@ def simulate(
     buf = np.full((len(wanted), 5, steps), np.nan)
     arrays = (ac, bc, cc, dc, ap, bp, cp, delay, quantum, limit, ref, dist)
     step = len(scenarios) if progress is None else chunk
-    for first in range(0, len(scenarios), step):
-        part = slice(first, min(first + step, len(scenarios)))
-        # fmt: off
-        _kernel(*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
-                metrics[part], buf, index[part])
-        # fmt: on
-        if progress is not None:
-            progress(part.stop, len(scenarios))
+    previous = numba.get_num_threads()
+    threads = previous if threads is None else threads
+    kernel = _kernel_parallel if threads > 1 and min(step, len(scenarios)) > 1 else _kernel
+    numba.set_num_threads(threads)  # this thread's setting, restored below
+    try:
+        for first in range(0, len(scenarios), step):
+            part = slice(first, min(first + step, len(scenarios)))
+            # fmt: off
+            kernel(*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
+                   metrics[part], buf, index[part])
+            # fmt: on
+            if progress is not None:
+                progress(part.stop, len(scenarios))
+    finally:
+        numba.set_num_threads(previous)
 
     results = []
     for m in metrics:

@@ -185,11 +185,13 @@ def test_start_at_an_offset_is_at_rest(kind):
 @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
 def test_plant_matrices_are_the_numbers_of_plant_state_space(impl):
     """The simulator's fast ZOH gives bit for bit what python-control's c2d gives."""
+    import control
+
     from dobopt import TwoInertiaPlant
     from dobopt.simulate import plant_matrices
 
     for plant in (Problem().plant, TwoInertiaPlant(current_lag=1e-4, b_load=1e-5)):
         problem = dataclasses.replace(_problem(IMPLEMENTATIONS[impl]), plant=plant)
-        sys = problem.plant_state_space(True)
+        sys = control.c2d(plant.state_space(problem.nominal.ktn), problem.implementation.ts, "zoh")
         for ours, theirs in zip(plant_matrices(problem), (sys.A, sys.B, sys.C), strict=True):
             assert np.array_equal(ours, np.asarray(theirs))

@@ -1,0 +1,121 @@
+"""Whole-process times of dobopt's commands, beside their targets (issue 13).
+
+Each command runs as a fresh process (``python -c "import dobopt"`` and the
+``dobopt`` console script of this interpreter), once as a warm-up (numba's
+cache, the OS file cache) and then ``--runs`` times; the figures are medians of
+the wall time (``time.perf_counter`` around the process, as ``/usr/bin/time``
+reports it) and of the process's user + system CPU time (``getrusage`` of the
+children), with the largest resident set. The report is written into a
+temporary directory. The machine may be shared: the load average is printed at
+the start and the end; targets are on wall time and never asserted.
+
+Run:  python benchmarks/cli_speed.py [--runs 5] [--only NAME ...] [--quick]
+(--quick: 2 runs and no warm-up, the mode run_all.py's quick mode uses)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# name, arguments after the command, target wall time [s] (issue 13's table)
+COMMANDS = (
+    ("import dobopt", None, 0.3),
+    ("design --noise-bound -20dB", ["design", "--noise-bound", "-20dB"], 1.0),
+    ("tradeoff --noise-bounds -40dB:0dB:2dB", ["tradeoff", "--noise-bounds", "-40dB:0dB:2dB"], 3.0),
+    ("report --noise-bound -20dB", ["report", "--noise-bound", "-20dB", "--out", "{tmp}/report"], 4.0),
+    ("bound", ["bound"], None),  # issue 13 gives 5 s now and no target
+)
+
+
+def dobopt_command() -> list[str]:
+    """The ``dobopt`` console script beside this interpreter, else ``python -m dobopt.cli``."""
+    script = Path(sys.executable).with_name("dobopt")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "dobopt.cli"]
+
+
+def run_once(cmd: list[str]) -> tuple[float, float, float]:
+    """One process: wall [s], its user + system CPU [s] and its max RSS [MiB]; raises if it fails."""
+    with tempfile.TemporaryFile() as err:
+        clock = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)  # this child's own resource usage
+        wall = time.perf_counter() - clock
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode:
+            err.seek(0)
+            text = err.read().decode(errors="replace").strip()[-500:]
+            raise RuntimeError(f"{shlex.join(cmd)} exited {proc.returncode}: {text}")
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024  # ru_maxrss: KiB on Linux
+
+
+def table(rows: list[tuple[str, ...]]) -> str:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=5, help="timed runs per command after the warm-up (default 5)")
+    parser.add_argument("--only", action="append", help="only commands whose name starts with this (repeatable)")
+    parser.add_argument("--quick", action="store_true", help="2 runs, no warm-up")
+    args = parser.parse_args()
+    if args.runs < 1:
+        parser.error("--runs must be >= 1")
+    runs, warm = (2, 0) if args.quick else (args.runs, 1)
+    base = dobopt_command()
+    print(f"command: {shlex.join([sys.executable, *sys.argv])}")
+    print(
+        f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the start;"
+        f" {warm} warm-up + {runs} runs each; dobopt as {shlex.join(base)}"
+    )
+    rows = [("command", "wall s (median)", "min..max", "CPU s", "max RSS MiB", "target s", "")]
+    tmp = tempfile.mkdtemp(prefix="dobopt-cli-speed-")
+    try:
+        for name, argv, target in COMMANDS:
+            if args.only and not any(name.startswith(o) for o in args.only):
+                continue
+            if argv is None:
+                cmd = [sys.executable, "-c", "import dobopt"]
+            else:
+                cmd = base + [a.format(tmp=tmp) for a in argv]
+            samples = []
+            for i in range(warm + runs):
+                shutil.rmtree(Path(tmp) / "report", ignore_errors=True)
+                wall, cpu, rss = run_once(cmd)
+                if i >= warm:
+                    samples.append((wall, cpu, rss))
+            walls = [s[0] for s in samples]
+            med = statistics.median(walls)
+            verdict = "" if target is None else "met" if med <= target else "missed"
+            rows.append(
+                (
+                    name,
+                    f"{med:.3f}",
+                    f"{min(walls):.2f}..{max(walls):.2f}",
+                    f"{statistics.median(s[1] for s in samples):.3f}",
+                    f"{max(s[2] for s in samples):.0f}",
+                    "-" if target is None else f"<= {target:g}",
+                    verdict,
+                )
+            )
+            print(f"{name}: {med:.3f} s", flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print()
+    print(table(rows))
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
