@@ -26,9 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
-# name, arguments after the command, target wall time [s] (issue 13's table)
+# name, arguments after the command (after python for the first two), target wall time [s] (issue 13's table)
 COMMANDS = (
-    ("import dobopt", None, 0.3),
+    ("python -c pass (interpreter start, for reference)", ["-c", "pass"], None),
+    ("import dobopt", ["-c", "import dobopt"], 0.3),
     ("design --noise-bound -20dB", ["design", "--noise-bound", "-20dB"], 1.0),
     ("tradeoff --noise-bounds -40dB:0dB:2dB", ["tradeoff", "--noise-bounds", "-40dB:0dB:2dB"], 3.0),
     ("report --noise-bound -20dB", ["report", "--noise-bound", "-20dB", "--out", "{tmp}/report"], 4.0),
@@ -84,8 +85,8 @@ def main() -> int:
         for name, argv, target in COMMANDS:
             if args.only and not any(name.startswith(o) for o in args.only):
                 continue
-            if argv is None:
-                cmd = [sys.executable, "-c", "import dobopt"]
+            if argv[0] == "-c":
+                cmd = [sys.executable, *argv]
             else:
                 cmd = base + [a.format(tmp=tmp) for a in argv]
             samples = []

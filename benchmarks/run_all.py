@@ -4,7 +4,7 @@ For each of the paper's analyses (``paper_*.py``: Figs. 5-6, 7, 8, 9-10, 11,
 12-13, 14 and the trade-off curve) this prints the measurement table and, per
 claim of the paper, the measured figure, the criterion and whether the
 measurement supports it; then it runs the performance benchmarks
-(``design_speed.py``, ``sim_speed.py``, ... with ``--quick`` in quick mode, if
+(``design_speed.py``, ``sim_speed.py``, ``cli_speed.py``, ... with ``--quick`` in quick mode, if
 they accept it) and prints their output. ``--out`` (default
 ``benchmarks/report/``) receives ``index.html``, ``index.md``, every figure and
 each performance benchmark's output, written atomically (a failed run leaves an
@@ -42,7 +42,7 @@ PAPER = (
     "paper_fig14_bilateral",
     "paper_tradeoff",
 )
-PERF = ("design_speed.py", "sim_speed.py", "bound_speed.py")  # those present are run
+PERF = ("design_speed.py", "sim_speed.py", "bound_speed.py", "cli_speed.py")  # those present are run
 
 
 def _bilateral_available() -> bool:

@@ -1,15 +1,17 @@
 """How fast dobopt simulates, against a plain-Python loop and python-control.
 
 On ``Problem()``, first-order design g_v = 767.2, g_dis = 1034 rad/s, the paper's position
-scenario (10 s = 50,000 steps, quantised), on one core (NUMBA_NUM_THREADS=1 and the BLAS thread
-counts set to 1 before numba and numpy are imported), this measures
+scenario (10 s = 50,000 steps, quantised), on one core (``numba.set_num_threads(1)``, and the BLAS
+thread counts set to 1 before numpy is imported) for parts 1-3, this measures
 
 1. ``dobopt.simulate.simulate`` steps/s for one scenario (median after a warm-up; first call
    and cold numba compile apart) and scenario-steps/s for sweeps of 64, 256 and 1024 scenarios
    (g_v, g_dis, load pulse varied), with the largest sweep's peak memory;
 2. the same simulation as a plain-Python scalar loop, checked against its peak and RMS error;
 3. ``control.input_output_response`` on ``Loop.closed_loop()`` over 1000 steps, checked
-   against the simulator with quantise=False.
+   against the simulator with quantise=False;
+4. the sweep of 1024 quantised scenarios on 2 numba threads against 1 (``numba.set_num_threads``,
+   runs alternated in the same process), checked bit for bit against each other.
 
 Run:  /work/venv/bin/python benchmarks/sim_speed.py [--quick]   (fewer repeats, batches 64 and 256)
 Times are medians of wall (time.perf_counter) and CPU time; targets, on wall time, are never asserted."""
@@ -27,9 +29,9 @@ import tempfile
 import time
 import tracemalloc
 
-# One core: set before numba and numpy are imported. The kernel is serial anyway, but OpenBLAS's idle
-# workers spin after each BLAS call of simulate()'s set-up (c2d) and would take a second core.
-for _var in ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+# BLAS on one core: set before numpy is imported. OpenBLAS's idle workers spin after each BLAS call of
+# simulate()'s set-up (the ZOH) and would take a second core. numba's threads are set per part.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import control  # noqa: E402
@@ -42,6 +44,7 @@ from dobopt.simulate import Disturbance, Scenario, _kernel, controller_realisati
 
 TARGET_ONE = 2e6  # steps/s, one scenario
 TARGET_BATCH = 20e6  # scenario-steps/s, batch of 1024
+TARGET_THREADS = 1.8  # batch of 1024: wall time on 1 numba thread / on 2 (issue 13)
 RTOL_CHECK = 1e-9  # plain loop and python-control against the simulator
 DESIGN = {"g_v": 767.2, "g_dis": 1034.0}
 SWEEP = 2.0  # g_v, g_dis log-uniform in [x/SWEEP, x*SWEEP]; pulse amplitude uniform in [0.01, 0.1] Nm
@@ -77,7 +80,7 @@ def sweep(sc, n):
 
 def setup(batch):
     """The Python work ``simulate`` does per scenario before its kernel."""
-    return [(controller_realisation(s.loop), s.loop.problem.plant_state_space(True)) for s in batch]
+    return [(controller_realisation(s.loop), s.loop.problem.plant_realisation(True)) for s in batch]
 
 
 def _acc(s, row, x):
@@ -90,7 +93,7 @@ def _acc(s, row, x):
 def plain_loop(sc):
     """The simulator's step in floats and lists: ``(peak, rms)`` error [rad] (pulse load only)."""
     a, b, c, d = (m.tolist() for m in controller_realisation(sc.loop))
-    plant = sc.loop.problem.plant_state_space(True)
+    plant = sc.loop.problem.plant_realisation(True)
     ap, bp, cp = np.asarray(plant.A).tolist(), np.asarray(plant.B).tolist(), np.asarray(plant.C).ravel().tolist()
     impl = sc.loop.problem.implementation
     ts, q, limit, delay = impl.ts, impl.quantum if sc.quantise else 0.0, impl.torque_limit, impl.delay
@@ -154,7 +157,7 @@ def bench_simulator(sc, batches, repeats):
         f"fresh process with an empty NUMBA_CACHE_DIR {cold:.3f} s (cold compile)"
     )
     print(table(rows))
-    print("steps/s: scenario-steps; Python set-up: controller_realisation + c2d per scenario, part of simulate()")
+    print("steps/s: scenario-steps; Python set-up: controller_realisation + ZOH per scenario, part of simulate()")
     traced = []
     for series in ((), (0,)):
         tracemalloc.start()
@@ -214,12 +217,44 @@ def bench_control(loop, repeats):
     return ok
 
 
+def bench_threads(sc, n, repeats):
+    """Part 4: the batch on 2 numba threads against 1; returns the wall-time ratio (or None) and the check."""
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        print(f"\n4. threads: numba has {numba.config.NUMBA_NUM_THREADS} thread (NUMBA_NUM_THREADS): not measured")
+        return None, True
+    batch = sweep(sc, n)
+    runs = {1: [], 2: []}
+    out = {}
+    for k in (1, 2):  # warm-up: compiles or loads each kernel
+        numba.set_num_threads(k)
+        out[k] = simulate(batch)[0]
+    for _ in range(repeats):  # alternated, so a change of the machine's load hits both alike
+        for k in (1, 2):
+            numba.set_num_threads(k)
+            runs[k].append(median_time(lambda: simulate(batch), 1)[0])
+    numba.set_num_threads(1)
+    wall = {k: statistics.median(t[0] for t in v) for k, v in runs.items()}
+    cpu = {k: statistics.median(t[1] for t in v) for k, v in runs.items()}
+    same = out[1] == out[2]
+    rows = [("numba threads", "wall s", "scenario-steps/s", "CPU s", "steps/CPU-s")]
+    rows += [(k, *cells((wall[k], cpu[k]), n * sc.steps)) for k in (1, 2)]
+    print(f"\n4. batch of {n} quantised scenarios (the sweep of part 1), numba.set_num_threads(1) vs (2)")
+    print(table(rows))
+    print(
+        f"speed-up {wall[1] / wall[2]:.2f}x wall ({cpu[2] / cpu[1]:.2f}x the CPU time); results of 2 threads vs 1: "
+        f"{'identical' if same else 'DIFFERENT'} ({n} scenarios, every metric compared exactly)"
+    )
+    return wall[1] / wall[2], same
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, batches of 64 and 256 only")
     parser.add_argument("--first-call", action="store_true", help=argparse.SUPPRESS)  # print one call's time [s]
     args = parser.parse_args()
     repeats, batches = (2, (64, 256)) if args.quick else (5, (64, 256, 1024))
+    threads_available = numba.config.NUMBA_NUM_THREADS
+    numba.set_num_threads(1)  # parts 1-3 on one core
     loop = Loop(Problem(), "first-order", DESIGN)
     sc = PositionScenario().scenarios(loop)[0][1]
     if args.first_call:  # part 1's subprocess
@@ -228,14 +263,15 @@ def main() -> int:
     print(f"command: {shlex.join([sys.executable, *sys.argv])}")
     print(
         f"python {sys.version.split()[0]}, numba {numba.__version__}, control {control.__version__}, "
-        f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; NUMBA_NUM_THREADS="
-        f"{numba.config.NUMBA_NUM_THREADS}, OPENBLAS/OMP/MKL_NUM_THREADS=1; {repeats} repeats ({5 * repeats} for"
+        f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; numba threads 1 (of "
+        f"{threads_available}) but in part 4, OPENBLAS/OMP/MKL_NUM_THREADS=1; {repeats} repeats ({5 * repeats} for"
         " one scenario); medians of wall and CPU time (process_time; CPU > wall would mean extra threads)"
     )
 
     one, rates = bench_simulator(sc, batches, repeats)
     plain, plain_ok = bench_plain(sc, repeats)
     control_ok = bench_control(loop, repeats)
+    speedup, threads_ok = bench_threads(sc, max(batches), repeats)
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
     target(f"one scenario >= {TARGET_ONE:.0e} steps/s", one[0] >= TARGET_ONE, f"{one[0]:.3e}; {one[1]:.3e} per CPU-s")
     ratio = (one[0] / plain[0], one[1] / plain[1])
@@ -243,7 +279,9 @@ def main() -> int:
     batch = rates.get(1024)
     detail = f"{batch[0]:.3e}; {batch[1]:.3e} per CPU-s" if batch else "--quick runs 64 and 256 only"
     target(f"batch of 1024 >= {TARGET_BATCH:.0e} scenario-steps/s", batch and batch[0] >= TARGET_BATCH, detail)
-    return 0 if plain_ok and control_ok else 1
+    detail = "not measured" if speedup is None else f"{speedup:.2f}x on {max(batches)} scenarios"
+    target(f"2 threads vs 1 >= {TARGET_THREADS}x", None if speedup is None else speedup >= TARGET_THREADS, detail)
+    return 0 if plain_ok and control_ok and threads_ok else 1
 
 
 if __name__ == "__main__":

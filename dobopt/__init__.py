@@ -11,7 +11,8 @@ from __future__ import annotations
 import importlib
 import sys
 import types
-from typing import TYPE_CHECKING
+
+TYPE_CHECKING = False  # typing.TYPE_CHECKING without importing typing (17 ms); type checkers read it as True
 
 if TYPE_CHECKING:
     from .certify import Evaluation as Evaluation

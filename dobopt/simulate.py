@@ -382,104 +382,21 @@ def _run_scenario(
 
 
 @numba.njit(cache=True)
-def _kernel(
-    ac,
-    bc,
-    cc,
-    dc,
-    ap,
-    bp,
-    cp,
-    delay,
-    quantum,
-    limit,
-    ref,
-    dist,
-    steps,
-    ts,
-    windows,
-    theta0,
-    div_limit,
-    metrics,
-    series,
-    series_index,
-):  # pragma: no cover - compiled
-    """Every scenario of the batch, one after another."""
-    for s in range(ac.shape[0]):
-        _run_scenario(
-            s,
-            ac,
-            bc,
-            cc,
-            dc,
-            ap,
-            bp,
-            cp,
-            delay,
-            quantum,
-            limit,
-            ref,
-            dist,
-            steps,
-            ts,
-            windows,
-            theta0,
-            div_limit,
-            metrics,
-            series,
-            series_index,
-        )
+def _kernel(args):  # pragma: no cover - compiled
+    """Every scenario of the batch, one after another; ``args`` are ``_run_scenario``'s after ``s``."""
+    for s in range(args[0].shape[0]):
+        _run_scenario(s, *args)
 
 
 @numba.njit(cache=True, parallel=True)
-def _kernel_parallel(
-    ac,
-    bc,
-    cc,
-    dc,
-    ap,
-    bp,
-    cp,
-    delay,
-    quantum,
-    limit,
-    ref,
-    dist,
-    steps,
-    ts,
-    windows,
-    theta0,
-    div_limit,
-    metrics,
-    series,
-    series_index,
-):  # pragma: no cover - compiled
-    """``_kernel`` with the scenarios shared among numba's threads: each runs the same compiled
-    ``_run_scenario`` on its own rows, so the results are the serial kernel's bit for bit."""
-    for s in numba.prange(ac.shape[0]):
-        _run_scenario(
-            s,
-            ac,
-            bc,
-            cc,
-            dc,
-            ap,
-            bp,
-            cp,
-            delay,
-            quantum,
-            limit,
-            ref,
-            dist,
-            steps,
-            ts,
-            windows,
-            theta0,
-            div_limit,
-            metrics,
-            series,
-            series_index,
-        )
+def _kernel_parallel(args):  # pragma: no cover - compiled
+    """``_kernel`` with the scenarios shared among numba's threads.
+
+    Each thread runs the same compiled ``_run_scenario`` on its own rows, so
+    the results are the serial kernel's bit for bit.
+    """
+    for s in numba.prange(args[0].shape[0]):
+        _run_scenario(s, *args)
 
 
 def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
@@ -577,8 +494,8 @@ def simulate(
         for first in range(0, len(scenarios), step):
             part = slice(first, min(first + step, len(scenarios)))
             # fmt: off
-            kernel(*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
-                   metrics[part], buf, index[part])
+            kernel((*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
+                    metrics[part], buf, index[part]))
             # fmt: on
             if progress is not None:
                 progress(part.stop, len(scenarios))
