@@ -20,6 +20,7 @@ and reported with its time, so NaN or overflow never reaches a result.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -48,6 +49,9 @@ __all__ = [
 
 DIVERGENCE_RAD = 1e3  # |theta - theta_cmd| beyond this, or non-finite, is divergence
 MAX_STEPS = 10_000_000  # plant steps per simulated scenario: bounds the work (memory does not grow with it)
+# One threaded batch at a time per process: numba's workqueue threading layer (used where neither TBB nor
+# OpenMP is present) aborts on concurrent launches; a batch that finds it taken runs serially (same results).
+_THREADED = threading.Lock()
 
 
 def duration_steps(name: str, duration: float, ts: float, substeps: int = 1) -> int:
@@ -488,7 +492,8 @@ def simulate(
     step = len(scenarios) if progress is None else chunk
     previous = numba.get_num_threads()
     threads = previous if threads is None else threads
-    kernel = _kernel_parallel if threads > 1 and min(step, len(scenarios)) > 1 else _kernel
+    threaded = threads > 1 and min(step, len(scenarios)) > 1 and _THREADED.acquire(blocking=False)
+    kernel = _kernel_parallel if threaded else _kernel
     numba.set_num_threads(threads)  # this thread's setting, restored below
     try:
         for first in range(0, len(scenarios), step):
@@ -501,6 +506,8 @@ def simulate(
                 progress(part.stop, len(scenarios))
     finally:
         numba.set_num_threads(previous)
+        if threaded:
+            _THREADED.release()
 
     results = []
     for m in metrics:

@@ -1,6 +1,7 @@
 """The simulator's batch shared among numba's threads gives the serial kernel's results bit for bit."""
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -41,6 +42,15 @@ def test_parallel_batch_is_the_serial_kernel_bit_for_bit():
         for name in ("time", "theta", "theta_m", "theta_cmd", "u", "tau_l"):
             a, b = getattr(serial_series[i], name), getattr(parallel_series[i], name)
             assert np.array_equal(a, b, equal_nan=True), (i, name)
+
+
+def test_batches_from_two_python_threads_at_once():
+    """Concurrent calls (one gets the threaded kernel, the other may run serially) give the serial results."""
+    batch = _batch()
+    serial = simulate(batch, threads=1)[0]
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(lambda _: simulate(batch, threads=2)[0], range(4)))
+    assert all(r == serial for r in runs)
 
 
 def test_threads_is_checked():
