@@ -60,7 +60,7 @@ __all__ = [
     "KINDS",
 ]
 
-KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin")
+KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin", "chatter", "jitter")
 
 DENSE_POINTS = 4000
 TOLERANCE_DB = 1e-6  # float slack on a dB bound; the optimiser keeps 1e-3 dB inside
@@ -87,6 +87,9 @@ class Evaluation:
     violated: tuple[tuple[str, str], ...]  # (kind, message): kind in KINDS
     phase_crossovers_rad_s: tuple = ()  # L on (-1, 0): where the upper gain margin is read
     gain_crossovers_rad_s: tuple = ()  # |L| = 1: where the phase margin is read
+    chatter_nm: float = math.nan  # white-model encoder chatter, exact H2 [N m RMS] (dobopt.noise)
+    jitter_rad: float = math.nan  # white-model encoder jitter (fluctuation), exact H2 [rad RMS]
+    jitter_offset_rad: float = math.nan  # the encoder's mean angle offset q/2*T(1) [rad]
 
     @property
     def violations(self) -> tuple[str, ...]:
@@ -311,7 +314,37 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
 
     crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)
     ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, (), *crossings)
+    if loop.discrete:
+        ev = dataclasses.replace(ev, **_noise_figures(loop, spec, stable))
     return judge(ev, spec, loop.discrete)
+
+
+def _noise_figures(loop, spec: Spec, stable: bool) -> dict:
+    """The encoder's chatter and jitter (white model), exact H2.
+
+    The closed form on the map polynomials (``dobopt.noise.h2_squared``, the
+    NLP's and the scan's); where the spec sets a budget also the discrete
+    Lyapunov equation of python-control's state-space interconnection
+    (``Loop.closed_loop``), an independent realisation, and the larger of the two.
+    """
+    from .noise import budget_h2, h2_norm_ss, h2_squared
+
+    q = loop.problem.implementation.quantum
+    sigma = q / math.sqrt(12.0)
+    if not stable:
+        return {"chatter_nm": math.inf, "jitter_rad": math.inf, "jitter_offset_rad": math.nan}
+    figures = {}
+    for key, name in (("chatter_nm", "torque_noise"), ("jitter_rad", "noise")):
+        num, den = loop.map_polys(name)
+        figures[key] = sigma * math.sqrt(max(float(h2_squared(list(num), list(den))), 0.0))
+    if budget_h2(spec, q):
+        cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
+        b, d = cl.B[:, 1:2], cl.D[:, 1:2]
+        figures["chatter_nm"] = max(figures["chatter_nm"], sigma * h2_norm_ss(cl.A, b, cl.C[1:2], d[1:2]))
+        figures["jitter_rad"] = max(figures["jitter_rad"], sigma * h2_norm_ss(cl.A, b, cl.C[0:1], d[0:1]))
+    num, den = loop.map_polys("complementary")
+    figures["jitter_offset_rad"] = q / 2 * float(sum(num) / sum(den))
+    return figures
 
 
 def judge(ev: Evaluation, spec: Spec, discrete: bool = True) -> Evaluation:
@@ -327,8 +360,9 @@ def judge(ev: Evaluation, spec: Spec, discrete: bool = True) -> Evaluation:
         v.append(("stability", f"unstable: pole {'radius' if discrete else 'real part'} {radius:.6g}"))
     if spec.pole_radius is not None and discrete and radius > spec.pole_radius:
         v.append(("pole_radius", f"pole radius {radius:.6g} > {spec.pole_radius:g}"))
-    if ev.noise_db > spec.noise_bound_db + TOLERANCE_DB:
+    if spec.noise_bound_db is not None and ev.noise_db > spec.noise_bound_db + TOLERANCE_DB:
         v.append(("noise", f"noise {ev.noise_db:.3f} dB > {spec.noise_bound_db:g} dB at {ev.noise_at:.4g} rad/s"))
+    v += _budget_violations(ev, spec)
     if ev.ms_db > spec.ms_db + TOLERANCE_DB:
         v.append(("ms", f"Ms {ev.ms_db:.3f} dB > {spec.ms_db:.3f} dB at {ev.ms_at:.4g} rad/s"))
     gm, pm = ev.gain_margin_db, ev.phase_margin_deg
@@ -337,3 +371,13 @@ def judge(ev: Evaluation, spec: Spec, discrete: bool = True) -> Evaluation:
     if spec.phase_margin_deg is not None and abs(pm) < spec.phase_margin_deg - 1e-6:
         v.append(("phase_margin", f"phase margin {pm:.3f} deg < {spec.phase_margin_deg:g} deg"))
     return dataclasses.replace(ev, violated=tuple(v))
+
+
+def _budget_violations(ev: Evaluation, spec: Spec) -> list[tuple[str, str]]:
+    """The encoder-noise budgets: chatter [N m RMS] and jitter [rad RMS] against the spec's (relative slack 1e-9)."""
+    v = []
+    if spec.chatter_bound is not None and not ev.chatter_nm <= spec.chatter_bound * (1 + 1e-9):
+        v.append(("chatter", f"chatter {1e3 * ev.chatter_nm:.4g} mNm > {1e3 * spec.chatter_bound:.4g} mNm RMS"))
+    if spec.jitter_bound is not None and not ev.jitter_rad <= spec.jitter_bound * (1 + 1e-9):
+        v.append(("jitter", f"jitter {1e6 * ev.jitter_rad:.4g} urad > {1e6 * spec.jitter_bound:.4g} urad RMS"))
+    return v

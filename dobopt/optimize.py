@@ -8,6 +8,8 @@ Variables are the logarithms of the free parameters and an epigraph level t:
                20*log10|S(w_k)|           <= Ms          (whole band)
                Routh column of the bilinear image of the
                characteristic polynomial > 0              (exact Schur stability)
+               ||u/eps||_2^2, ||theta/eps||_2^2 <= budget (encoder chatter and
+                                                          jitter, exact H2: smooth)
                log-parameter bounds and orderings.
 
 Frequency responses are sums of coefficients times unit-circle points
@@ -32,6 +34,7 @@ import numpy as np
 
 from .loop import bilinear_char_poly, char_poly, controller_polys, plant_polys
 from .model import Problem
+from .noise import budget_ratios
 from .observers import Family
 from .poly import routh_column
 from .spec import Spec
@@ -208,6 +211,7 @@ class Nlp:
             blocks.append(("sensitivity", maps["sensitivity"]["sensitivity"], False))
             blocks += [(b, maps[b]["sensitivity"], False) for b in self._bands if b in CROSSOVERS]
             blocks.append(("stability", self._stability(problem, n_k, d_k, x), False))
+            blocks += self._budgets(problem, n_k, d_k)
         order = [logp[a] - logp[b] for a, b in self.family.ordering if a in self.free or b in self.free]
         if order:
             blocks.append(("ordering", ca.vertcat(*order), False))
@@ -222,6 +226,25 @@ class Nlp:
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
+
+    def _budgets(self, problem: Problem, n_k, d_k) -> list:
+        """The encoder-noise budgets (``dobopt.noise.budget_ratios``) as blocks, over the budgets at build time.
+
+        The exact squared H2 norm is a rational function of the controller's
+        coefficients (the Astrom-Jury recursion), so the constraint is smooth;
+        ``set_grid`` scales each limit to the spec's current budget.
+        """
+        self._budget_scale = {}
+        out = []
+        for name, ratio in budget_ratios(self.spec, problem, (n_k, d_k)).items():
+            out.append((name, ca.vertcat(ratio), False))
+            self._budget_scale[name] = getattr(self.spec, f"{name}_bound") ** 2
+        return out
+
+    @property
+    def budgets(self) -> tuple[str, ...]:
+        """The budgets the NLP was built with (a spec with others needs a new NLP)."""
+        return tuple(self._budget_scale)
 
     def _stability(self, problem: Problem, n_k, d_k, x) -> ca.SX:
         """Routh column of the bilinear image, frequency- and gain-normalised."""
@@ -277,12 +300,21 @@ class Nlp:
         }
         bounds = {
             "disturbance": (-math.inf, 0.0),
-            "noise": (-math.inf, 0.0 if self.objective == "noise" else self.spec.noise_bound_db - BACKOFF_DB),
+            "noise": (
+                -math.inf,
+                0.0
+                if self.objective == "noise"
+                else (math.inf if spec.noise_bound_db is None else spec.noise_bound_db - BACKOFF_DB),
+            ),
             "sensitivity": (-math.inf, 20 * math.log10(ms) - BACKOFF_DB),
             "phase_crossover": (-math.inf, crossover["phase_crossover"] - BACKOFF_DB),
             "gain_crossover": (-math.inf, crossover["gain_crossover"] - BACKOFF_DB),
             "ordering": (-math.inf, 0.0),
             "stability": (STABILITY_FLOOR, math.inf),
+            **{  # (budget now / budget at build)^2, kept BACKOFF_DB inside
+                b: (-math.inf, getattr(spec, f"{b}_bound") ** 2 / scale * 10 ** (-BACKOFF_DB / 10))
+                for b, scale in self._budget_scale.items()
+            },
         }
         lbg, ubg = [], []
         for name, n, _ in self._blocks:

@@ -48,7 +48,7 @@ class ProblemFile:
     def spec(self, **overrides) -> Spec:
         """The file's spec with command-line values (not None) taking precedence."""
         merged = {**self.settings, **{k: v for k, v in overrides.items() if v is not None}}
-        return spec_from_settings(merged)
+        return spec_from_settings(merged, self.problem)
 
 
 def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
@@ -80,12 +80,12 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     bad = sorted(set(settings) - set(SPEC_KEYS))
     if bad:
         raise ValueError(f"{source}: unknown key spec.{', '.join(bad)}; allowed: {', '.join(SPEC_KEYS)}")
-    spec_from_settings(settings)  # validate now, so errors name the file
     scenarios = parse_scenarios(data.get("scenario", {}), source)
     given = [n for n in data.get("scenario", {}) if n != "validate"]
     scenarios.check(parts["implementation"].ts, given)  # durations against the sampling period, before any work
     robust = parse_robust(data["robust"], source) if "robust" in data else None
     problem, mc = Problem(**parts), None
+    spec_from_settings(settings, problem)  # validate now, so errors name the file
     if "montecarlo" in data:
         mc = parse_montecarlo(data["montecarlo"], source)
         check_settings(mc, problem, scenarios.get(mc.scenario))

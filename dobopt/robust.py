@@ -117,6 +117,7 @@ def worst_case(evaluations: Sequence[Evaluation]) -> Evaluation:
         violated,
         tuple(sorted({w for e in evs for w in e.phase_crossovers_rad_s})),
         tuple(sorted({w for e in evs for w in e.gain_crossovers_rad_s})),
+        *(max(getattr(e, k) for e in evs) for k in ("chatter_nm", "jitter_rad", "jitter_offset_rad")),
     )
 
 

@@ -65,6 +65,9 @@ class Scan:
         Upper gain margin and the phase margin of least magnitude (``inf``: no crossing).
     ordered : ndarray of bool
         The point meets the family's orderings (``g_dis <= g_v``).
+    chatter_nm, jitter_rad : ndarray
+        White-model encoder chatter [N m RMS] and jitter [rad RMS] from the
+        exact H2 norms (``dobopt.noise``); ``inf`` where unstable.
     """
 
     free: tuple[str, ...]
@@ -80,6 +83,8 @@ class Scan:
     gain_margin_db: np.ndarray
     phase_margin_deg: np.ndarray
     ordered: np.ndarray
+    chatter_nm: np.ndarray | None = None
+    jitter_rad: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -107,12 +112,13 @@ class Scan:
         100 plus its excess radius; a point with undefined figures by ``inf``.
         """
         parts = [self.ms_db - spec.ms_db]
-        if objective == "disturbance":
+        if objective == "disturbance" and spec.noise_bound_db is not None:
             parts.append(self.noise_db - spec.noise_bound_db)
         if spec.gain_margin_db is not None:
             parts.append(spec.gain_margin_db - self.gain_margin_db)
         if spec.phase_margin_deg is not None:
             parts.append((spec.phase_margin_deg - np.abs(self.phase_margin_deg)) / 10)
+        parts += self._budget_violation(spec)
         with np.errstate(invalid="ignore"):
             v = np.max(np.vstack(parts), axis=0)
             limit = 1.0 if spec.pole_radius is None else spec.pole_radius
@@ -120,6 +126,15 @@ class Scan:
             v = np.where(self.ordered, v, np.maximum(v, 0) + 1000)
         bad = ~np.isfinite(v) | ~np.isfinite(self.objective(objective))
         return np.where(bad, np.inf, v)
+
+    def _budget_violation(self, spec: Spec) -> list[np.ndarray]:
+        """The encoder-noise budgets' excess [dB]: ``20*log10(figure/bound)``."""
+        out = []
+        for figure, bound in ((self.chatter_nm, spec.chatter_bound), (self.jitter_rad, spec.jitter_bound)):
+            if bound is not None:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    out.append(20 * np.log10(figure / bound))
+        return out
 
     def basins(self, spec: Spec, objective: str = "disturbance", count: int = 6) -> list[int]:
         """The best point of each basin of the feasible points, best first, at most ``count``.
@@ -275,7 +290,22 @@ def _figures(problem: Problem, family: Family, spec: Spec, params: Mapping[str, 
         omega = np.concatenate([np.broadcast_to(w, (n, len(w))), wp], axis=1)
         out[band] = (db[rows, i], omega[rows, i])
     gm, pm = _margins(ell) if margins else (np.full(n, np.inf), np.full(n, np.inf))
-    return out, radius, gm, pm
+    return out, radius, gm, pm, _budgets(problem, (n_k, d_k), radius, n)
+
+
+def _budgets(problem: Problem, k_polys, radius: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """White-model chatter [N m] and jitter [rad] of ``n`` points, exact H2 (``dobopt.noise``); inf if unstable."""
+    from .noise import h2_squared, noise_polys
+
+    sigma = problem.implementation.quantum / math.sqrt(12.0)
+    polys = noise_polys(problem, k_polys)
+    out = []
+    for name in ("torque_noise", "noise"):
+        with np.errstate(all="ignore"):
+            h2 = np.broadcast_to(np.asarray(h2_squared(*polys[name]), float), (n,))
+            value = sigma * np.sqrt(np.where(h2 >= 0, h2, np.inf))
+        out.append(np.where((radius < 1.0) & np.isfinite(value), value, np.inf))
+    return out[0], out[1]
 
 
 def _ordered(family: Family, params: Mapping[str, np.ndarray], n: int) -> np.ndarray:
@@ -327,18 +357,18 @@ def scan_box(
     problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
     worst: dict[str, np.ndarray] = {}
     for prob in problems:
-        cols: list[list[np.ndarray]] = [[] for _ in range(9)]
+        cols: list[list[np.ndarray]] = [[] for _ in range(11)]
         for start in range(0, n, per_block):
             sl = slice(start, min(start + per_block, n))
             chunk = {p: v[sl] for p, v in all_params.items()}
-            bands, radius, gm, pm = _figures(prob, family, spec, chunk, sl.stop - sl.start, frequencies)
-            parts = (*bands["disturbance"], *bands["noise"], *bands["sensitivity"], radius, gm, pm)
+            bands, radius, gm, pm, budgets = _figures(prob, family, spec, chunk, sl.stop - sl.start, frequencies)
+            parts = (*bands["disturbance"], *bands["noise"], *bands["sensitivity"], radius, gm, pm, *budgets)
             for col, part in zip(cols, parts, strict=True):
                 col.append(part)
         got = dict(
             zip(
                 ("disturbance_db", "disturbance_at", "noise_db", "noise_at", "ms_db", "ms_at", "pole_radius",
-                 "gain_margin_db", "phase_margin_deg"),
+                 "gain_margin_db", "phase_margin_deg", "chatter_nm", "jitter_rad"),
                 (np.concatenate(c) for c in cols),
                 strict=True,
             )
@@ -351,6 +381,8 @@ def scan_box(
             for suffix in ("_db", "_at"):
                 worst[key + suffix] = np.where(take, got[key + suffix], worst[key + suffix])
         worst["pole_radius"] = np.fmax(worst["pole_radius"], got["pole_radius"])
+        for key in ("chatter_nm", "jitter_rad"):
+            worst[key] = np.fmax(worst[key], got[key])
         worst["gain_margin_db"] = np.fmin(worst["gain_margin_db"], got["gain_margin_db"])
         take = np.abs(got["phase_margin_deg"]) < np.abs(worst["phase_margin_deg"])
         worst["phase_margin_deg"] = np.where(take, got["phase_margin_deg"], worst["phase_margin_deg"])

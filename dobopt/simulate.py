@@ -171,6 +171,14 @@ class SimResult:
     window; ``diverged`` and ``diverged_at_s``: whether and when
     |theta - theta_cmd| exceeded ``DIVERGENCE_RAD`` or stopped being finite
     (metrics are then None).
+
+    What the encoder causes, measured against the same run with ideal
+    sensing (``simulate(..., twins=True)``; None otherwise), over the chatter
+    window: ``encoder_chatter_nm`` = RMS(u(quantised) - u(ideal)) [N m],
+    ``encoder_offset_rad`` and ``encoder_jitter_rad`` the mean and the RMS
+    fluctuation about it of theta(quantised) - theta(ideal) [rad]: the
+    figures ``dobopt.noise`` predicts and ``Spec.chatter_bound`` /
+    ``Spec.jitter_bound`` limit.
     """
 
     peak_error_rad: float | None
@@ -179,6 +187,9 @@ class SimResult:
     steady_error_rad: float | None
     diverged: bool
     diverged_at_s: float | None
+    encoder_chatter_nm: float | None = None
+    encoder_offset_rad: float | None = None
+    encoder_jitter_rad: float | None = None
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -398,9 +409,12 @@ def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
 
 
 def simulate(
-    scenarios: Sequence[Scenario], series: Sequence[int] = (), progress=None, chunk: int = 256
+    scenarios: Sequence[Scenario], series: Sequence[int] = (), progress=None, chunk: int = 256, twins: bool = False
 ) -> tuple[list[SimResult], dict[int, Series]]:
     """Run scenarios in one compiled batch.
+
+    With ``twins`` every quantised scenario also runs with ideal sensing, and
+    its result carries what the encoder caused (``SimResult.encoder_*``).
 
     Parameters
     ----------
@@ -423,6 +437,9 @@ def simulate(
     for i, sc in enumerate(scenarios):
         check_type(f"scenarios[{i}]", sc, Scenario, "a dobopt.simulate.Scenario")
     check_type("series", series, (Sequence, set, frozenset, np.ndarray), "a sequence of scenario indices")
+    check_type("twins", twins, bool, "True or False")
+    if twins:
+        return _with_twins(scenarios, series, progress, chunk)
     chunk = check_int("chunk", chunk, 1, 2**31)
     if not scenarios:
         return [], {}
@@ -484,3 +501,28 @@ def simulate(
     t = np.arange(steps) * ts if wanted else None  # memory grows with the steps only for a series
     out = {i: Series(t, *buf[row]) for row, i in enumerate(wanted)}
     return results, out
+
+
+def _with_twins(scenarios: list[Scenario], series, progress, chunk: int) -> tuple[list[SimResult], dict[int, Series]]:
+    """``simulate`` with an ideal-sensing twin of every quantised scenario; the encoder's figures from the pair."""
+    import dataclasses
+
+    pairs = [i for i, sc in enumerate(scenarios) if sc.quantise]
+    batch = scenarios + [dataclasses.replace(scenarios[i], quantise=False) for i in pairs]
+    wanted = sorted({*series, *pairs, *range(len(scenarios), len(batch))})
+    results, runs = simulate(batch, wanted, progress, chunk)
+    for k, i in enumerate(pairs):
+        if results[i].diverged or results[len(scenarios) + k].diverged:
+            continue
+        c0, c1 = scenarios[i].windows.chatter
+        quantised, ideal = runs[i], runs[len(scenarios) + k]
+        du = quantised.u[c0:c1] - ideal.u[c0:c1]
+        dtheta = quantised.theta[c0:c1] - ideal.theta[c0:c1]
+        offset = float(np.mean(dtheta))
+        results[i] = dataclasses.replace(
+            results[i],
+            encoder_chatter_nm=float(np.sqrt(np.mean(du * du))),
+            encoder_offset_rad=offset,
+            encoder_jitter_rad=float(np.sqrt(np.mean((dtheta - offset) ** 2))),
+        )
+    return results[: len(scenarios)], {i: runs[i] for i in series}

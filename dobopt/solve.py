@@ -333,7 +333,8 @@ class Search:
         from .optimize import Nlp  # casadi: only where a local solve runs
 
         nlp = self._nlps.get(objective)
-        if nlp is None:
+        budgets = tuple(b for b in ("chatter", "jitter") if getattr(spec, f"{b}_bound") is not None)
+        if nlp is None or nlp.budgets != budgets:  # the budgets are blocks of the NLP: another set, another NLP
             args = (self.box, self.fixed, objective, self.plants, self.settings)
             nlp = Nlp(self.problem, self.family, spec, grid, *args)
             self._nlps[objective] = nlp
@@ -387,7 +388,8 @@ class Search:
         spec = self.spec if spec is None else spec.resolve(self.problem.implementation)
         known = list(known)
         if objective == "disturbance" and basins and not known and (low := self._least_noisy) is not None:
-            below = low.achievable_noise_db is not None and spec.noise_bound_db < low.achievable_noise_db
+            bound = math.inf if spec.noise_bound_db is None else spec.noise_bound_db
+            below = low.achievable_noise_db is not None and bound < low.achievable_noise_db
             if below and not np.any(self.scan.violation(spec) <= 0):
                 stats = dataclasses.replace(low.stats, scan_feasible=0) if low.stats is not None else None
                 sol = self._infeasible(spec, low, stats, "below achievable")
@@ -560,7 +562,8 @@ class Search:
             self._least_noisy = dataclasses.replace(low, achievable_noise_db=achievable)
         low = self._least_noisy
         achievable = low.achievable_noise_db
-        if achievable is not None and achievable <= spec.noise_bound_db + 1e-9:
+        bound = math.inf if spec.noise_bound_db is None else spec.noise_bound_db
+        if achievable is not None and achievable <= bound + 1e-9:
             # Reachable after all: the least-noisy design is itself certified within the spec; start from it.
             again = self._solve(spec, "disturbance", [("least-noisy design", low.params)], [])
             if again.status in (Status.OPTIMAL, Status.FEASIBLE):
@@ -581,7 +584,7 @@ class Search:
         if stats is not None and stats.scan_feasible > 0:  # the scan saw designs within the spec: not a proof
             msg = f"no certified design ({reason}), though {stats.scan_feasible} scan points are within the limits"
             return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg, achievable)
-        if achievable is not None:
+        if achievable is not None and spec.noise_bound_db is not None:
             channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
             msg = (
                 f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.ms:.3g}: "
@@ -599,6 +602,10 @@ class Search:
             limits.append(f"phase margin >= {spec.phase_margin_deg:g} deg")
         if spec.pole_radius is not None:
             limits.append(f"pole radius <= {spec.pole_radius:g}")
+        if spec.chatter_bound is not None:
+            limits.append(f"chatter <= {1e3 * spec.chatter_bound:.4g} mNm RMS")
+        if spec.jitter_bound is not None:
+            limits.append(f"jitter <= {1e6 * spec.jitter_bound:.4g} urad RMS")
         box = ", ".join(f"{p} in [{lo:.4g}, {hi:.4g}]" for p, (lo, hi) in self.box.items())
         held = ", ".join(f"{p}={v:.4g}" for p, v in self.fixed.items())
         msg = (

@@ -1,8 +1,11 @@
 """The design specification, and values as users write them.
 
 ``parse_db("-20dB")``, ``parse_frequency("50Hz")`` (rad/s returned),
-``parse_ms("2.0")`` or ``parse_ms("6dB")``. Defaults follow the paper's
-position-control problem (``DESIGN.md`` section 4).
+``parse_ms("2.0")`` or ``parse_ms("6dB")``, ``parse_torque("5mNm")`` or
+``parse_torque("0.2A", ktn=0.5)`` (N m returned), ``parse_angle("20urad")`` or
+``parse_angle("0.5count", counts_per_rev=2**17)`` (rad returned): one parser
+per unit, shared by ``Spec``, the problem file and the command line. Defaults
+follow the paper's position-control problem.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ __all__ = [
     "parse_frequency",
     "parse_band",
     "parse_ms",
+    "parse_torque",
+    "parse_angle",
     "CHANNELS",
     "SPEC_KEYS",
 ]
@@ -73,6 +78,54 @@ def parse_band(text, name: str) -> tuple[float, float | None]:
     return lo, hi
 
 
+_STRICT = re.compile(rf"({_NUMBER})([A-Za-z]+)")  # physical values: number and unit, nothing between
+_TORQUE_UNITS = {"Nm": 1.0, "mNm": 1e-3, "uNm": 1e-6}
+_CURRENT_UNITS = {"A": 1.0, "mA": 1e-3}
+_ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6}
+
+
+def _parse_physical(text, name: str, units: dict, example: str, why: str) -> float:
+    """A positive value from a number (the first unit's) or a strict ``"5mNm"``: ``units`` maps unit to factor.
+
+    A factor of None is a unit that needs the problem (``why`` says so).
+    """
+    if isinstance(text, (int, float)) and not isinstance(text, bool):
+        return check_range(name, text, 0, math.inf, lo_open=True, hi_open=True)
+    allowed = ", ".join(units)
+    m = _STRICT.fullmatch(str(text).strip())
+    if not m:
+        raise ValueError(f"{name} = {text!r} is not a value: write a number and its unit with no space, e.g. {example}")
+    value, unit = float(m.group(1)), m.group(2)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} = {text!r} is out of range: allowed (0, inf) in {allowed}")
+    if unit not in units:
+        raise ValueError(f"{name} = {text!r}: unit must be one of {allowed}")
+    if units[unit] is None:
+        raise ValueError(f"{name} = {text!r}: {why}")
+    return check_range(name, value * units[unit], 0, math.inf, lo_open=True, hi_open=True)
+
+
+def parse_torque(text: str | float, name: str = "chatter_bound", ktn: float | None = None) -> float:
+    """An RMS torque [N m] from ``"5mNm"``, ``"0.2A"`` (times ``ktn`` [N m/A]) or a number (N m).
+
+    Units: Nm, mNm, uNm, and A, mA through the nominal torque constant
+    ``ktn``; the value must be positive and finite.
+    """
+    current = {u: None if ktn is None else f * ktn for u, f in _CURRENT_UNITS.items()}
+    why = "a current needs the problem's Ktn (give it in Nm, or a problem)"
+    return _parse_physical(text, name, {**_TORQUE_UNITS, **current}, "5mNm or 0.2A", why)
+
+
+def parse_angle(text: str | float, name: str = "jitter_bound", counts_per_rev: int | None = None) -> float:
+    """An RMS angle [rad] from ``"20urad"``, ``"0.5count"`` (of an encoder of ``counts_per_rev``) or a number (rad).
+
+    Units: rad, mrad, urad, and count(s), one encoder step ``2*pi/counts_per_rev``.
+    """
+    step = None if counts_per_rev is None else 2 * math.pi / counts_per_rev
+    why = "counts need the problem's encoder (give it in rad, or a problem)"
+    return _parse_physical(text, name, {**_ANGLE_UNITS, "count": step, "counts": step}, "20urad or 0.5count", why)
+
+
 def parse_ms(text: str | float, name: str = "ms") -> float:
     """Sensitivity peak limit as an absolute value > 1, from ``2.0`` or ``"6dB"``."""
     if isinstance(text, (int, float)):
@@ -93,12 +146,19 @@ class Spec:
     minimise   max |theta/tau_l| over the disturbance band
     subject to max |theta/eps| (or |u/eps|) <= noise bound over the noise band,
                max |S| <= ms over (0, Nyquist], closed loop stable,
-               optional margins and pole radius, parameter bounds.
+               optional margins and pole radius, parameter bounds,
+               optional encoder-noise budgets in physical units
+               (``dobopt.noise``): the RMS torque-reference noise (chatter)
+               and the RMS position fluctuation (jitter) that the encoder's
+               quantisation causes, each from an exact discrete-time H2 norm.
+
+    Every field takes the command line's strings as well as numbers:
+    ``Spec(noise_bound_db="-20dB", chatter_bound="5mNm", ms="6dB")``.
 
     Parameters
     ----------
-    noise_bound_db : float
-        Bound on the noise map over the noise band [dB].
+    noise_bound_db : float, str or None
+        Bound on the noise map over the noise band [dB]; None: no dB bound.
     disturbance_band : (float, float)
         [rad/s]; default (1, 100).
     noise_band : (float, float or None)
@@ -113,6 +173,15 @@ class Spec:
         Every closed-loop pole |z| <= pole_radius, in [1e-3, 1).
     bounds : mapping
         Per-parameter search boxes ``{name: (lo, hi)}`` overriding the defaults.
+    chatter_bound : float or str, optional
+        RMS torque-reference noise caused by the encoder [N m RMS]
+        (``"5mNm"``; a current such as ``"0.2A"`` only through
+        ``spec_from_settings`` with the problem's Ktn).
+    jitter_bound : float or str, optional
+        RMS fluctuation of the angle caused by the encoder [rad RMS]
+        (``"20urad"``; counts only through ``spec_from_settings`` with the
+        problem's encoder). The mean offset ``q/2*T(1)`` is design
+        independent and reported apart, not bounded.
     """
 
     noise_bound_db: float = -20.0
@@ -124,9 +193,20 @@ class Spec:
     phase_margin_deg: float | None = None
     pole_radius: float | None = None
     bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    chatter_bound: float | None = None
+    jitter_bound: float | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "noise_bound_db", check_range("noise_bound", self.noise_bound_db, *DB_RANGE))
+        if self.noise_bound_db is not None:
+            object.__setattr__(self, "noise_bound_db", parse_db(self.noise_bound_db, "noise_bound"))
+        for name, parse in (("chatter_bound", parse_torque), ("jitter_bound", parse_angle)):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, parse(getattr(self, name), name))
+        for name in ("disturbance_band", "noise_band"):
+            if isinstance(getattr(self, name), str):
+                object.__setattr__(self, name, parse_band(getattr(self, name), name))
+        if self.gain_margin_db is not None:
+            object.__setattr__(self, "gain_margin_db", parse_db(self.gain_margin_db, "gain_margin"))
         lo, hi = (
             check_range(f"disturbance_band {e}", v, 0, math.inf, lo_open=True, hi_open=True)
             for e, v in zip(
@@ -157,14 +237,7 @@ class Spec:
         if self.pole_radius is not None:
             object.__setattr__(self, "pole_radius", _pole_radius(self.pole_radius))
         check_type("bounds", self.bounds, Mapping, "a mapping {name: (lo, hi)}")
-        object.__setattr__(
-            self,
-            "bounds",
-            {
-                k: tuple(check_range(f"bounds.{k}", v) for v in check_pair(f"bounds.{k}", p))
-                for k, p in self.bounds.items()
-            },
-        )
+        object.__setattr__(self, "bounds", _parse_bounds(self.bounds))
 
     @property
     def ms_db(self) -> float:
@@ -213,6 +286,8 @@ class Spec:
             "phase_margin_deg": self.phase_margin_deg,
             "pole_radius": self.pole_radius,
             "bounds": {k: list(v) for k, v in self.bounds.items()},
+            "chatter_bound_nm": self.chatter_bound,
+            "jitter_bound_rad": self.jitter_bound,
         }
 
 
@@ -230,6 +305,8 @@ SPEC_KEYS = (
     "phase_margin",
     "pole_radius",
     "bounds",
+    "chatter_bound",
+    "jitter_bound",
 )
 _RATE_PARAMS = ("g_v", "g_dis", "g_disv", "k2")  # in rad/s: units accepted
 
@@ -248,13 +325,23 @@ def _parse_bounds(bounds: Mapping) -> dict[str, tuple[float, float]]:
     return out
 
 
-def spec_from_settings(settings: Mapping) -> Spec:
+def spec_from_settings(settings: Mapping, problem=None) -> Spec:
     """A Spec from values as users write them (problem file ``[spec]``, CLI).
 
-    Keys: ``noise_bound`` ("-20dB"), ``disturbance_band`` / ``noise_band``
-    ("LO:HI", HI may be "nyquist"), ``noise_channel``, ``ms`` (2.0 or "6dB"),
-    ``gain_margin`` ("6dB"), ``phase_margin`` (degrees), ``pole_radius``,
-    ``bounds`` ({name: [lo, hi]}). Missing keys take the defaults.
+    Keys: ``noise_bound`` ("-20dB", or "none": no dB bound),
+    ``disturbance_band`` / ``noise_band`` ("LO:HI", HI may be "nyquist"),
+    ``noise_channel``, ``ms`` (2.0 or "6dB"), ``gain_margin`` ("6dB"),
+    ``phase_margin`` (degrees), ``pole_radius``, ``bounds`` ({name: [lo,
+    hi]}), ``chatter_bound`` ("5mNm", or "0.2A" through the problem's Ktn),
+    ``jitter_bound`` ("20urad", or "0.5count" of the problem's encoder).
+    Missing keys take the defaults.
+
+    Parameters
+    ----------
+    settings : mapping
+        The keys above.
+    problem : Problem, optional
+        Gives Ktn [N m/A] for currents and the encoder for counts.
     """
     check_type("settings", settings, Mapping, "a mapping of spec keys to values")
     unknown = sorted(set(settings) - set(SPEC_KEYS))
@@ -262,7 +349,14 @@ def spec_from_settings(settings: Mapping) -> Spec:
         raise ValueError(f"spec: unknown key {', '.join(unknown)}; allowed: {', '.join(SPEC_KEYS)}")
     kw: dict = {}
     if settings.get("noise_bound") is not None:
-        kw["noise_bound_db"] = parse_db(settings["noise_bound"], "noise_bound")
+        none = isinstance(settings["noise_bound"], str) and settings["noise_bound"].strip().lower() == "none"
+        kw["noise_bound_db"] = None if none else parse_db(settings["noise_bound"], "noise_bound")
+    ktn = problem.nominal.ktn if problem is not None else None
+    counts = problem.implementation.counts_per_rev if problem is not None else None
+    if settings.get("chatter_bound") is not None:
+        kw["chatter_bound"] = parse_torque(settings["chatter_bound"], "chatter_bound", ktn)
+    if settings.get("jitter_bound") is not None:
+        kw["jitter_bound"] = parse_angle(settings["jitter_bound"], "jitter_bound", counts)
     for key in ("disturbance_band", "noise_band"):
         if settings.get(key) is not None:
             kw[key] = parse_band(settings[key], key)

@@ -1,0 +1,341 @@
+"""Encoder quantisation noise in physical units: chatter and jitter.
+
+The encoder is a floor quantiser of step ``q = 2*pi/counts_per_rev`` [rad]:
+``theta_m = floor(theta/q)*q``, so its error ``eps = theta_m - theta`` lies in
+``(-q, 0]``. The loop is linear (without torque saturation), so the
+difference between a quantised run and the same run with ideal sensing is
+exactly the closed-loop maps applied to ``eps``:
+
+    u(quantised) - u(ideal)         = (u/eps) * eps = -K*S * eps
+    theta(quantised) - theta(ideal) = (theta/eps) * eps = -T * eps.
+
+**The white model.** Taken as white noise of mean ``-q/2`` and variance
+``q^2/12``, ``eps`` gives
+
+    chatter = q/sqrt(12) * ||K*S||_2              [N m RMS]
+    jitter  = q/sqrt(12) * ||T||_2                [rad RMS, the fluctuation]
+    offset  = (-q/2) * (-T(1)) = q/2 * T(1)      [rad, the mean]
+
+with the discrete-time H2 norms computed exactly: ``h2_squared`` is the
+closed form of Astrom and Jury (the integral of ``|B/A|^2`` around the unit
+circle by the Schur-Cohn recursion on the polynomials' coefficients, rational
+in them, so it runs on floats, on arrays of scan points and on casadi
+expressions of the NLP alike); ``h2_norm_ss`` is the discrete Lyapunov
+equation of a realisation, the independent check certification uses. The
+mean ``-q/2`` passes through ``T(1) = 1`` (the observer's integral action):
+the offset is the same for every design and is reported, not bounded. The
+chatter sees no mean (``K*S`` vanishes at ``z = 1``).
+
+**When it holds.** ``eps`` is a sawtooth of the true angle: over a motion of
+velocity ``v`` it is periodic at the count rate ``2*pi*|v|/q`` [rad/s], its
+power ``q^2/12`` spread over the harmonics ``m`` as ``q^2/(2*pi^2*m^2)``. The
+white model holds when the count rate is high enough that those harmonics
+(aliased at the sampling rate) cover the maps' pass band as white noise does.
+``predict`` computes both the white model and this **count-rate model** (the
+harmonics of the reference's count rate over the measurement window, each
+through the exact map, the harmonics beyond ``HARMONICS`` taken as white)
+and reports which holds: ``white`` where the two agree within
+``AGREE``; ``count-rate`` where they do not (slow motion or a coarse
+encoder: the error is periodic at a count rate within the loop's bandwidth);
+it refuses to predict at standstill or when the window crosses fewer than
+``MIN_COUNTS`` counts (the error is then nearly constant: it depends on where
+the axis stands, not on statistics).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = [
+    "h2_squared",
+    "h2_norm_ss",
+    "map_h2",
+    "noise_polys",
+    "budget_ratios",
+    "NoiseFigures",
+    "noise_figures",
+    "budget_h2",
+    "NoisePrediction",
+    "predict",
+    "noise_columns",
+    "HARMONICS",
+    "AGREE",
+    "MIN_COUNTS",
+    "VALIDITY",
+]
+
+HARMONICS = 64  # harmonics of the count rate evaluated exactly; beyond, white
+AGREE = 0.05  # white and count-rate models within this (relative): the white model holds
+MIN_COUNTS = 20.0  # counts crossed in the window below which nothing is predicted
+_TIME_POINTS = 512  # velocity samples over the window in the count-rate model
+VALIDITY = ("white", "count-rate", "standstill", "too few counts")
+
+
+def h2_squared(num, den):
+    """``(1/2pi) * integral |N/D|^2`` over the unit circle, exactly (Astrom-Jury recursion).
+
+    ``num`` and ``den`` are ascending in ``x = z^-1`` (so descending in z
+    after multiplying by ``z^n``); ``den[0]`` must be positive for a stable
+    ``den`` normalised as the loop's characteristic polynomials are
+    (``c[0] = 1``). Only ``+ - * /`` are used, so the coefficients may be
+    floats, numpy arrays (one entry per point: vectorised) or casadi
+    expressions (a smooth NLP constraint). For a stable ``den`` the result is
+    the squared H2 norm, the sum of the squared impulse response; for an
+    unstable one it is meaningless (a pivot ``a_0^k`` turns non-positive:
+    Jury's test), so callers check stability apart.
+
+    The recursion (K. J. Astrom, Introduction to Stochastic Control Theory,
+    1970, ch. 5): with ``a^n = den``, ``b^n = num`` padded to one length
+    ``n+1``, for ``k = n..1``: ``alpha = a_k/a_0``, ``beta = b_k/a_0``,
+    ``a_i <- a_i - alpha*a_(k-i)``, ``b_i <- b_i - beta*a_(k-i)``; then
+    ``I = sum_k (b_k^k)^2 / a_0^k / a_0^n``.
+    """
+    num, den = list(num), list(den)
+    n = max(len(num), len(den)) - 1
+    a = den + [0.0] * (n + 1 - len(den))
+    b = num + [0.0] * (n + 1 - len(num))
+    a_top = a[0]
+    total = 0.0
+    for k in range(n, 0, -1):
+        alpha, beta = a[k] / a[0], b[k] / a[0]
+        total = total + b[k] * b[k] / a[0]
+        a, b = (
+            [a[i] - alpha * a[k - i] for i in range(k)],
+            [b[i] - beta * a[k - i] for i in range(k)],
+        )
+    total = total + b[0] * b[0] / a[0]
+    return total / a_top
+
+
+def h2_norm_ss(a, b, c, d) -> float:
+    """H2 norm of a stable discrete SISO ``(A, B, C, D)`` from the Lyapunov equation ``W = A W A' + B B'``.
+
+    ``sqrt(C W C' + D D')``; ``inf`` if ``A`` has an eigenvalue on or outside
+    the unit circle.
+    """
+    from scipy.linalg import solve_discrete_lyapunov
+
+    a, b, c, d = (np.atleast_2d(np.asarray(m, float)) for m in (a, b, c, d))
+    if a.size and np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
+        return math.inf
+    w = solve_discrete_lyapunov(a, b @ b.T) if a.size else np.zeros((0, 0))
+    value = float((c @ w @ c.T + d @ d.T).sum()) if a.size else float((d @ d.T).sum())
+    return math.sqrt(max(value, 0.0))
+
+
+def map_h2(loop, name: str) -> float:
+    """Exact H2 norm of one closed-loop map of a discrete loop (Lyapunov, ``inf`` if unstable).
+
+    ``name`` is ``torque_noise`` (u/eps) or ``noise`` (theta/eps); the map's
+    polynomials (``Loop.map_polys``) are realised in transposed direct form
+    II and their discrete Lyapunov equation solved.
+    """
+    from .simulate import tdf2
+
+    num, den = loop.map_polys(name)
+    a, b, c, d = tdf2(den, [num])
+    return h2_norm_ss(a, b, c, d)
+
+
+def noise_polys(problem, k_polys) -> dict[str, tuple[list, list]]:
+    """``{"torque_noise": (num, den), "noise": (num, den)}`` of u/eps and theta/eps for a controller, in x.
+
+    ``u/eps = -nK*dP/c`` and ``theta/eps = -x^d*nP*nK/c`` over the
+    characteristic polynomial ``c = dP*dK + x^d*nP*nK`` (signs do not matter
+    for a norm); built with ``dobopt.poly`` so the controller's coefficients
+    may be floats, arrays of scan points or casadi expressions.
+    """
+    from .loop import char_poly, plant_polys
+    from .poly import pmul
+
+    (n_p, d_p), _ = plant_polys(problem, True)
+    n_k, _ = k_polys
+    char = char_poly(problem, k_polys, True)
+    delay = [0.0] * problem.implementation.delay + [1.0]
+    return {"torque_noise": (pmul(n_k, d_p), char), "noise": (pmul(delay, pmul(n_p, n_k)), char)}
+
+
+def budget_ratios(spec, problem, k_polys) -> dict[str, object]:
+    """Each budget's figure over its limit, squared: ``chatter^2/chatter_bound^2`` and the same for the jitter.
+
+    ``{"chatter": ..., "jitter": ...}`` (only the budgets ``spec`` sets), the
+    white model from the exact H2 recursion (``h2_squared``): <= 1 within
+    the budget where the loop is stable. Floats, arrays or casadi
+    expressions, as the controller's coefficients.
+    """
+    limits = budget_h2(spec, problem.implementation.quantum)
+    if not limits:
+        return {}
+    polys = noise_polys(problem, k_polys)
+    names = {"torque_noise": "chatter", "noise": "jitter"}
+    return {names[m]: h2_squared(*polys[m]) / limit for m, limit in limits.items()}
+
+
+@dataclass(frozen=True)
+class NoiseFigures:
+    """The white model of one design: encoder noise in physical units.
+
+    Attributes
+    ----------
+    chatter_nm : float
+        RMS torque-reference noise ``q/sqrt(12)*||u/eps||_2`` [N m].
+    jitter_rad : float
+        RMS angle fluctuation ``q/sqrt(12)*||theta/eps||_2`` [rad].
+    jitter_offset_rad : float
+        Mean angle offset ``q/2*T(1)`` [rad] (design independent where ``T(1) = 1``).
+    quantum_rad : float
+        The encoder step q [rad].
+    """
+
+    chatter_nm: float
+    jitter_rad: float
+    jitter_offset_rad: float
+    quantum_rad: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def noise_figures(loop) -> NoiseFigures:
+    """White-model chatter, jitter and offset of a discrete loop (``inf`` figures when unstable)."""
+    q = loop.problem.implementation.quantum
+    sigma = q / math.sqrt(12.0)
+    num, den = loop.map_polys("complementary")
+    t_dc = float(np.sum(num) / np.sum(den))  # T at z = 1 (x = 1)
+    return NoiseFigures(sigma * map_h2(loop, "torque_noise"), sigma * map_h2(loop, "noise"), q / 2 * t_dc, q)
+
+
+def budget_h2(spec, quantum: float) -> dict[str, float]:
+    """The squared-H2 limits a spec's budgets set: ``{"torque_noise": ..., "noise": ...}`` (only those given).
+
+    ``chatter <= c`` is ``||u/eps||_2^2 <= 12*c^2/q^2``; likewise the jitter on ``||T||_2``.
+    """
+    out = {}
+    if spec.chatter_bound is not None:
+        out["torque_noise"] = 12.0 * spec.chatter_bound**2 / quantum**2
+    if spec.jitter_bound is not None:
+        out["noise"] = 12.0 * spec.jitter_bound**2 / quantum**2
+    return out
+
+
+@dataclass(frozen=True)
+class NoisePrediction:
+    """What the encoder does to one simulated scenario, predicted.
+
+    ``white`` is the white model; ``count_rate_chatter_nm`` and
+    ``count_rate_jitter_rad`` the count-rate model (None where nothing is
+    predicted); ``validity`` one of ``VALIDITY``; ``chatter_nm`` and
+    ``jitter_rad`` the prediction of the model that holds (None when
+    refused); ``counts`` the counts crossed in the window, ``count_rate_hz``
+    its largest count rate; ``note`` says why.
+    """
+
+    white: NoiseFigures
+    count_rate_chatter_nm: float | None
+    count_rate_jitter_rad: float | None
+    validity: str
+    chatter_nm: float | None
+    jitter_rad: float | None
+    counts: float
+    count_rate_hz: float
+    note: str
+
+    @property
+    def jitter_offset_rad(self) -> float:
+        return self.white.jitter_offset_rad
+
+    def to_dict(self) -> dict:
+        out = {k: v for k, v in asdict(self).items() if k != "white"}
+        return {**{f"white_{k}": v for k, v in self.white.to_dict().items()}, **out}
+
+
+def _count_rate_power(loop, name: str, rate: np.ndarray, q: float, h2: float) -> float:
+    """Mean square of ``map * sawtooth`` with the count rates ``rate`` [rad/s] over the window."""
+    ts = loop.problem.implementation.ts
+    m = np.arange(1, HARMONICS + 1)
+    w = (rate[:, None] * m[None, :]).ravel()
+    angle = np.mod(w * ts, 2 * math.pi)  # aliasing: the map is periodic on the unit circle
+    omega = np.where(angle > math.pi, 2 * math.pi - angle, angle) / ts
+    g2 = np.abs(getattr(loop.response(np.maximum(omega, 1e-12)), name)) ** 2
+    weights = q**2 / (2 * math.pi**2 * m.astype(float) ** 2)
+    exact = float(np.mean(g2.reshape(rate.size, HARMONICS) @ weights))
+    tail = q**2 / 12.0 - float(weights.sum())  # the harmonics beyond: white
+    return exact + tail * h2**2
+
+
+def predict(scenario) -> NoisePrediction:
+    """Predicted chatter and jitter of a quantised ``dobopt.simulate.Scenario``, with when each model holds.
+
+    The window is the scenario's chatter window; the count rate comes from
+    the reference's velocity (the axis follows it). See the module docstring.
+    """
+    loop = scenario.loop
+    impl = loop.problem.implementation
+    q, ts = impl.quantum, impl.ts
+    white = noise_figures(loop)
+    c0, c1 = scenario.windows.chatter
+    ref = scenario.reference
+    t = (c0 + (c1 - c0) * (np.arange(_TIME_POINTS) + 0.5) / _TIME_POINTS) * ts
+    speed = np.abs(ref.amplitude * ref.omega * np.sin(ref.omega * t))  # |theta_cmd'| [rad/s]
+    counts = float(np.mean(speed) * (c1 - c0) * ts / q)
+    rate_hz = float(np.max(speed) / q) if speed.size else 0.0
+    if not math.isfinite(white.chatter_nm):
+        return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, "unstable loop")
+    if not np.any(speed > 0):
+        note = "standstill: the encoder error is constant (it depends on where the axis stands); not predicted"
+        return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, note)
+    if counts < MIN_COUNTS:
+        note = f"{counts:.3g} counts crossed in the window (< {MIN_COUNTS:g}): the error is nearly constant"
+        return NoisePrediction(white, None, None, "too few counts", None, None, counts, rate_hz, note)
+    sigma = q / math.sqrt(12.0)
+    rate = 2 * math.pi * speed / q
+    figures = []
+    for name, h2 in (("torque_noise", white.chatter_nm / sigma), ("noise", white.jitter_rad / sigma)):
+        figures.append(math.sqrt(max(_count_rate_power(loop, name, rate, q, h2), 0.0)))
+    chatter, jitter = figures
+    agree = abs(chatter / white.chatter_nm - 1) <= AGREE and abs(jitter / white.jitter_rad - 1) <= AGREE
+    if agree:
+        note = f"white model holds: the count rate (up to {rate_hz:.4g} counts/s) spreads the error like white noise"
+        held = (white.chatter_nm, white.jitter_rad)
+        return NoisePrediction(white, chatter, jitter, "white", *held, counts, rate_hz, note)
+    note = (
+        f"white model off by {100 * (white.chatter_nm / chatter - 1):+.0f} % (chatter): the error is periodic at a"
+        f" count rate (up to {rate_hz:.4g} counts/s) within the loop's bandwidth; count-rate model used"
+    )
+    return NoisePrediction(white, chatter, jitter, "count-rate", chatter, jitter, counts, rate_hz, note)
+
+
+def noise_columns(prediction: NoisePrediction | None, sim) -> dict[str, float | str | None]:
+    """The predicted-and-simulated noise figures of one design, for the JSON and the wide table.
+
+    ``sim`` is a ``SimResult`` (its ``encoder_*`` figures measured against a
+    run with ideal sensing) or None. Values in N m and rad.
+    """
+    out: dict[str, float | str | None] = dict.fromkeys(
+        (
+            "chatter_pred_nm",
+            "chatter_sim_nm",
+            "jitter_pred_rad",
+            "jitter_sim_rad",
+            "offset_pred_rad",
+            "offset_sim_rad",
+            "noise_model",
+        )
+    )
+    if prediction is not None:
+        out.update(
+            chatter_pred_nm=prediction.chatter_nm,
+            jitter_pred_rad=prediction.jitter_rad,
+            offset_pred_rad=prediction.jitter_offset_rad,
+            noise_model=prediction.validity,
+        )
+    if sim is not None and getattr(sim, "encoder_chatter_nm", None) is not None:
+        out.update(
+            chatter_sim_nm=sim.encoder_chatter_nm,
+            jitter_sim_rad=sim.encoder_jitter_rad,
+            offset_sim_rad=sim.encoder_offset_rad,
+        )
+    return out
