@@ -36,7 +36,9 @@ def _add_problem(p) -> None:
 def _add_spec(p, noise_bound: bool = True) -> None:
     """The spec options every designing command takes (dobopt.spec.spec_from_settings)."""
     if noise_bound:
-        p.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB")
+        p.add_argument("--noise-bound", help="bound on the noise map over the noise band, e.g. -20dB (none: no bound)")
+        p.add_argument("--chatter-bound", help="RMS torque-reference noise the encoder may cause, e.g. 5mNm or 0.2A")
+    p.add_argument("--jitter-bound", help="RMS angle fluctuation the encoder may cause, e.g. 20urad or 0.5count")
     p.add_argument("--noise-band", help="LO:HI, e.g. 3000rad/s:nyquist (default)")
     p.add_argument("--disturbance-band", help="LO:HI, e.g. 1rad/s:100rad/s (default)")
     p.add_argument("--noise-channel", choices=("position", "torque"), help="theta/eps (default) or u/eps")
@@ -78,6 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
     _add_problem(t)
     t.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="LO:HI:STEP or a list, e.g. -40dB:0dB:2dB")
+    t.add_argument("--chatter-bounds", help="sweep the encoder chatter budget instead, log-spaced: 1mNm:50mNm:8")
     _add_spec(t, noise_bound=False)
     t.add_argument("--family", **families)
     t.add_argument("--limit-n", **limit)
@@ -170,6 +173,7 @@ def _table(report, limit=None) -> str:
                 "0.00",
             )
         )
+        rows[-1] = (*rows[-1], *("-",) * (len(rows[0]) - len(rows[-1])))
     return _align(rows)
 
 
@@ -185,16 +189,53 @@ def _header(pf, spec) -> str:
         f"encoder {im.counts_per_rev} counts/rev; Nyquist {im.nyquist:.1f} rad/s",
         "spec:",
         f"  minimise max |theta/tau_l| over {spec.disturbance_band[0]:g}..{spec.disturbance_band[1]:g} rad/s",
-        f"  subject to max {chan} <= {spec.noise_bound_db:g} dB over "
-        f"{spec.noise_band[0]:g}..{spec.noise_band[1]:.1f} rad/s",
+        (
+            f"  subject to max {chan} <= {spec.noise_bound_db:g} dB over "
+            f"{spec.noise_band[0]:g}..{spec.noise_band[1]:.1f} rad/s"
+            if spec.noise_bound_db is not None
+            else "  subject to (no dB noise bound)"
+        ),
         f"             max |S| <= {spec.ms:g} ({spec.ms_db:.2f} dB), closed loop stable"
         + (f", gain margin >= {spec.gain_margin_db:g} dB" if spec.gain_margin_db is not None else "")
         + (f", phase margin >= {spec.phase_margin_deg:g} deg" if spec.phase_margin_deg is not None else "")
         + (f", pole radius <= {spec.pole_radius:g}" if spec.pole_radius is not None else ""),
+        *_budget_lines(p, spec),
     ]
     if spec.effective_ms() < spec.ms * (1 - 1e-12):
         lines.append(f"  (margin limits enforced through |S| <= {spec.effective_ms():.4g}, then checked)")
     return "\n".join(lines)
+
+
+def _budget_lines(problem, spec) -> list[str]:
+    """The encoder-noise budgets in the header, in every unit the user may think in."""
+    im = problem.implementation
+    q, ktn = im.quantum, problem.nominal.ktn
+    lines = []
+    if spec.chatter_bound is not None:
+        lines.append(
+            f"             encoder chatter q/sqrt(12)*||u/eps||_2 <= {1e3 * spec.chatter_bound:.4g} mNm RMS"
+            f" (= {1e3 * spec.chatter_bound / ktn:.4g} mA through Ktn)"
+        )
+    if spec.jitter_bound is not None:
+        lines.append(
+            f"             encoder jitter q/sqrt(12)*||theta/eps||_2 <= {1e6 * spec.jitter_bound:.4g} urad RMS"
+            f" (= {spec.jitter_bound / q:.4g} counts; the offset q/2 = {1e6 * q / 2:.4g} urad is apart)"
+        )
+    return lines
+
+
+def _implied(report) -> str | None:
+    """What the dB bound means with this encoder, for the best design (white model, exact H2)."""
+    best, spec = report.best, report.spec
+    if best is None or spec.noise_bound_db is None or best.evaluation is None:
+        return None
+    ev, im = best.evaluation, report.problem.implementation
+    return (
+        f"with the encoder ({im.counts_per_rev} counts/rev), {best.name} at the noise bound"
+        f" {spec.noise_bound_db:g} dB causes chatter {1e3 * ev.chatter_nm:.4g} mNm RMS and jitter"
+        f" {1e6 * ev.jitter_rad:.4g} urad = {ev.jitter_rad / im.quantum:.3g} counts RMS"
+        f" (offset {1e6 * ev.jitter_offset_rad:.4g} urad; white model, exact H2)"
+    )
 
 
 def _summary(report) -> str:
@@ -210,6 +251,12 @@ def _summary(report) -> str:
     )
     if verdict := report.first_order_verdict():
         lines.append(verdict)
+    if implied := _implied(report):
+        lines.append(implied)
+    for d, pred in zip(report.designs, report.noise, strict=False):
+        if pred is not None and pred.validity != "white":
+            lines.append(f"noise model for {d.name}: {pred.note}")
+            break
     lines.append(
         "figures: certified (exact worst cases); dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
     )
@@ -286,9 +333,17 @@ def _design(args) -> int:
 
 
 def _spec(pf, args, need_bound: bool = True):
-    """The spec of a problem file with the command line's values; ``need_bound``: a noise bound is required."""
+    """The spec of a problem file with the command line's values; ``need_bound``: a noise bound is required.
+
+    With a chatter or jitter budget and no dB bound anywhere, there is no dB bound.
+    """
+    budgets = ("noise_bound", "chatter_bound", "jitter_bound")
+    given = {b: getattr(args, b, None) if getattr(args, b, None) is not None else pf.settings.get(b) for b in budgets}
+    noise_bound = args.noise_bound
+    if given["noise_bound"] is None and (given["chatter_bound"] is not None or given["jitter_bound"] is not None):
+        noise_bound = "none"
     spec = pf.spec(
-        noise_bound=args.noise_bound,
+        noise_bound=noise_bound,
         noise_band=args.noise_band,
         disturbance_band=args.disturbance_band,
         noise_channel=args.noise_channel,
@@ -296,9 +351,14 @@ def _spec(pf, args, need_bound: bool = True):
         gain_margin=getattr(args, "gain_margin", None),
         phase_margin=getattr(args, "phase_margin", None),
         pole_radius=getattr(args, "pole_radius", None),
+        chatter_bound=getattr(args, "chatter_bound", None),
+        jitter_bound=getattr(args, "jitter_bound", None),
     )
-    if need_bound and args.noise_bound is None and "noise_bound" not in pf.settings:
-        raise ValueError("noise_bound: give --noise-bound (e.g. -20dB) or spec.noise_bound in the problem file")
+    if need_bound and all(v is None for v in given.values()):
+        raise ValueError(
+            "noise_bound: give --noise-bound (e.g. -20dB), --chatter-bound (5mNm) or --jitter-bound (20urad),"
+            " or spec.noise_bound in the problem file"
+        )
     return spec.resolve(pf.problem.implementation)
 
 
@@ -562,24 +622,40 @@ def _tradeoff_cmd(args) -> int:
     from .tradeoff import parse_noise_bounds, tradeoff
 
     pf = load_problem(args.problem)
-    bounds = parse_noise_bounds(args.noise_bounds)
-    args.noise_bound = None  # the sweep sets it
+    chatter = args.chatter_bounds is not None
+    if chatter:
+        from .tradeoff import parse_chatter_bounds
+
+        bounds = parse_chatter_bounds(args.chatter_bounds, "--chatter-bounds")
+        args.noise_bound = None if "noise_bound" in pf.settings else "none"  # a file's dB bound is held
+    else:
+        bounds = parse_noise_bounds(args.noise_bounds)
+        args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     progress = _progress if sys.stdout.isatty() else None
-    t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress, limit_n=args.limit_n)
-    rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
+    sweep = {"chatter_bounds": bounds} if chatter else {"bounds_db": bounds}
+    t = tradeoff(pf.problem, spec, families=args.family, progress=progress, limit_n=args.limit_n, **sweep)
+    rows = [("chatter bound mNm" if chatter else "noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
         rows.append(
-            (f"{b:g}", *(fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves))
+            (
+                f"{1e3 * b:.4g}" if chatter else f"{b:g}",
+                *(fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves),
+            )
         )
     if t.limit is not None:
         rows[0] = (*rows[0], f"limit N={t.limit.n} dB")
         for i, v in enumerate(t.limit.bound_db):
             rows[i + 1] = (*rows[i + 1], fmt(v))
-    print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per noise bound")
+    per = "noise bound"
+    if chatter:
+        held = "no dB bound" if spec.noise_bound_db is None else f"noise bound {spec.noise_bound_db:g} dB held"
+        im = pf.problem.implementation
+        per = f"encoder chatter budget (white model, exact H2; {im.counts_per_rev} counts/rev; {held})"
+    print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per {per}")
     print(_align(rows))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
         adv = t.advantage_db()
@@ -593,7 +669,17 @@ def _tradeoff_cmd(args) -> int:
 
 # Options whose values may start with "-" ("-20dB"): argparse would take
 # those values for options, so they are joined to their option first.
-_SIGNED = ("--noise-bound", "--noise-bounds", "--gain-margin", "--ms", "--noise-band", "--disturbance-band")
+_SIGNED = (
+    "--noise-bound",
+    "--noise-bounds",
+    "--gain-margin",
+    "--ms",
+    "--noise-band",
+    "--disturbance-band",
+    "--chatter-bound",
+    "--chatter-bounds",
+    "--jitter-bound",
+)
 
 
 def _join_signed(argv: list[str]) -> list[str]:

@@ -114,6 +114,7 @@ class DesignReport:
     validation: Any = None  # the scenario the designs were simulated in
     robust: RobustSet | None = None
     robust_j_ratio_interval: tuple[float, float] | None = None  # of the best design
+    noise: tuple = ()  # per design: dobopt.noise.NoisePrediction in the validation scenario, or None
 
     @property
     def best(self) -> Design | None:
@@ -155,6 +156,12 @@ class DesignReport:
             return text + " (g_dis > g_v); no conventional design meets the spec"
         return text + f" (g_dis > g_v); {adv:.2f} dB better than the best conventional design ({conv.name})"
 
+    def noise_columns(self, i: int) -> dict:
+        """Design ``i``'s encoder noise, predicted and simulated (``dobopt.noise.noise_columns``)."""
+        from .noise import noise_columns
+
+        return noise_columns(self.noise[i] if i < len(self.noise) else None, self.designs[i].simulation)
+
     def to_dict(self) -> dict:
         from .problems import problem_to_dict
 
@@ -162,7 +169,7 @@ class DesignReport:
         return {
             "spec": self.spec.to_dict(),
             "problem": problem_to_dict(self.problem),
-            "designs": [d.to_dict() for d in self.designs],
+            "designs": [{**d.to_dict(), **self.noise_columns(i)} for i, d in enumerate(self.designs)],
             "best": best.name if best else None,
             "first_order_advantage_db": self.advantage_db(),
             "robust": self.robust.to_dict() if self.robust is not None else None,
@@ -184,12 +191,32 @@ def validate(designs: Iterable[Design], scenario, quantise: bool = True) -> tupl
     """
     designs = tuple(designs)
     with_params = [i for i, d in enumerate(designs) if d.params]
-    runs, _ = scenario.run([designs[i].loop() for i in with_params], quantise)
+    loops = [designs[i].loop() for i in with_params]
+    if hasattr(scenario, "scenarios"):  # one-axis scenarios: with ideal-sensing twins, the encoder's own figures
+        from .scenarios import scenario_batch
+        from .simulate import simulate
+
+        keys, batch = scenario_batch(scenario, loops, quantise)
+        results, _ = simulate(batch, twins=quantise)
+        runs = [(i, labels, r) for (i, labels), r in zip(keys, results, strict=True)]
+    else:
+        runs, _ = scenario.run(loops, quantise)
     if len(runs) != len(with_params):
         raise ValueError(f"validate: scenario {scenario.name!r} gives several runs per design; need one")
     out = list(designs)
     for i, (_, _, result) in zip(with_params, runs, strict=True):
         out[i] = dataclasses.replace(out[i], simulation=result)
+    return tuple(out)
+
+
+def noise_predictions(designs: Iterable[Design], scenario) -> tuple:
+    """``dobopt.noise.predict`` of every design with parameters in a one-run scenario (None elsewhere)."""
+    from .noise import predict
+
+    out = []
+    for d in designs:
+        runs = scenario.scenarios(d.loop()) if d.params and hasattr(scenario, "scenarios") else []
+        out.append(predict(runs[0][1]) if len(runs) == 1 else None)
     return tuple(out)
 
 
@@ -255,10 +282,12 @@ def design(
             else:
                 plants = robust.members(problem) if robust is not None else ()
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
+    noise = ()
     if validation is not None:
         designs = validate(designs, validation)
+        noise = noise_predictions(designs, validation)
     interval = None
-    report = DesignReport(problem, spec, tuple(designs), validation, robust)
+    report = DesignReport(problem, spec, tuple(designs), validation, robust, noise=noise)
     if robustness is None:
         robustness = robust is not None
     if robustness and report.best is not None and isinstance(problem.plant, Plant):

@@ -302,7 +302,8 @@ def predict(scenario) -> NoisePrediction:
         held = (white.chatter_nm, white.jitter_rad)
         return NoisePrediction(white, chatter, jitter, "white", *held, counts, rate_hz, note)
     note = (
-        f"white model off by {100 * (white.chatter_nm / chatter - 1):+.0f} % (chatter): the error is periodic at a"
+        f"white model off by {100 * (white.chatter_nm / chatter - 1):+.0f} % (chatter),"
+        f" {100 * (white.jitter_rad / jitter - 1):+.0f} % (jitter): the error is periodic at a"
         f" count rate (up to {rate_hz:.4g} counts/s) within the loop's bandwidth; count-rate model used"
     )
     return NoisePrediction(white, chatter, jitter, "count-rate", chatter, jitter, counts, rate_hz, note)

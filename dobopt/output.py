@@ -23,6 +23,7 @@ __all__ = [
     "fmt",
     "params_text",
     "comparison_rows",
+    "noise_cells",
 ]
 
 
@@ -141,6 +142,29 @@ def _sim_cells(sim) -> tuple[str, str, str]:
     )
 
 
+def noise_cells(report, i: int | None) -> tuple[str, ...]:
+    """The encoder-noise columns of the comparison table: the header (``i`` None) or design ``i``'s cells.
+
+    Chatter [mNm RMS] and jitter fluctuation [urad RMS], each as
+    ``predicted/simulated`` (``dobopt.noise``; the simulation against its
+    ideal-sensing twin), and the model that holds. Empty without a validation.
+    """
+    if not getattr(report, "noise", ()):
+        return ()
+    if i is None:
+        return ("enc chatter mNm pred/sim", "enc jitter urad pred/sim", "noise model")
+    c = report.noise_columns(i)
+
+    def pair(pred, sim, scale):
+        return f"{fmt(None if pred is None else scale * pred, 3)}/{fmt(None if sim is None else scale * sim, 3)}"
+
+    return (
+        pair(c["chatter_pred_nm"], c["chatter_sim_nm"], 1e3),
+        pair(c["jitter_pred_rad"], c["jitter_sim_rad"], 1e6),
+        c["noise_model"] or "-",
+    )
+
+
 def comparison_rows(report, timing: bool = True) -> list[tuple[str, ...]]:
     """The comparison table of a DesignReport, header first; the best design marked ``*``.
 
@@ -164,10 +188,11 @@ def comparison_rows(report, timing: bool = True) -> list[tuple[str, ...]]:
         "sim peak diff mrad" if bilateral else "sim peak err mrad",
         "sim rms mrad",
         "chatter mNm",
+        *noise_cells(report, None),
     )
     best = report.best
     rows = [header]
-    for d in report.designs:
+    for i, d in enumerate(report.designs):
         ev = d.evaluation
         rows.append(
             (
@@ -185,6 +210,7 @@ def comparison_rows(report, timing: bool = True) -> list[tuple[str, ...]]:
                 fmt(d.meets_spec),
                 *((f"{d.solve_time_s:.3f}",) if timing else ()),
                 *_sim_cells(d.simulation),
+                *noise_cells(report, i),
             )
         )
     return rows

@@ -36,7 +36,7 @@ from .model import Problem
 from .observers import FAMILIES, Family, contained_families, get_family, nesting_order
 from .output import json_safe
 from .solve import Search, Solution, SolverSettings, Status, share_nested
-from .spec import Spec, parse_db
+from .spec import Spec, parse_db, parse_torque
 
 __all__ = [
     "Curve",
@@ -44,7 +44,15 @@ __all__ = [
     "Tradeoff",
     "tradeoff",
     "parse_noise_bounds",
+    "parse_chatter_bounds",
+    "SWEPT",
 ]
+
+# What a sweep may vary: the Spec field and how one of its values is written.
+SWEPT = {
+    "noise_bound_db": lambda b: f"{b:g} dB",
+    "chatter_bound": lambda b: f"{1e3 * b:.4g} mNm",
+}
 
 MAX_BOUNDS = 1000
 
@@ -184,6 +192,7 @@ class Tradeoff:
     curves: tuple[Curve, ...]
     solve_time_s: float = 0.0
     limit: Limit | None = None
+    swept: str = "noise_bound_db"  # a key of SWEPT: bounds_db holds chatter bounds [N m RMS] for "chatter_bound"
 
     def curve(self, family: str) -> Curve:
         """The curve of one family."""
@@ -201,17 +210,23 @@ class Tradeoff:
         from .problems import problem_to_dict
 
         spec = self.spec.to_dict()
-        del spec["noise_bound_db"]
+        del spec["noise_bound_db" if self.swept == "noise_bound_db" else "chatter_bound_nm"]
+        key = "noise_bounds_db" if self.swept == "noise_bound_db" else "chatter_bounds_nm"
         out = {
-            "noise_bounds_db": [float(b) for b in self.bounds_db],
+            key: [float(b) for b in self.bounds_db],
             "spec": spec,
             "problem": problem_to_dict(self.problem),
-            "families": {c.family: c.to_dict(timing) for c in self.curves},
+            "families": {c.family: _rekey(c.to_dict(timing), key) for c in self.curves},
             "limit": self.limit.to_dict() if self.limit is not None else None,
         }
         if timing:
             out["solve_time_s"] = self.solve_time_s
         return json_safe(out)
+
+
+def _rekey(curve: dict, key: str) -> dict:
+    """A curve's dict with its bounds under the sweep's own key (``chatter_bounds_nm`` for a chatter sweep)."""
+    return {(key if k == "noise_bounds_db" else k): v for k, v in curve.items()}
 
 
 # -- bounds as users write them ---------------------------------------------------
@@ -246,11 +261,35 @@ def parse_noise_bounds(text: str | Iterable[float], name: str = "noise_bounds") 
     return _readonly(sorted(set(values)))
 
 
+def parse_chatter_bounds(text: str | Iterable[float], name: str = "chatter_bounds") -> np.ndarray:
+    """Chatter bounds [N m RMS] from ``"1mNm:50mNm:8"`` (LO:HI:N, N log-spaced, both ends) or ``"1mNm,5mNm"``.
+
+    Returns them ascending (loosest last), without repeats; numbers are N m.
+    """
+    if not isinstance(text, str):
+        values = [parse_torque(v, name) for v in text]
+    elif m := _RANGE.match(text):
+        lo, hi = (parse_torque(v.strip(), name) for v in m.groups()[:2])
+        count = m.group(3).strip()
+        if not count.isdigit() or not 1 <= int(count) <= MAX_BOUNDS:
+            raise ValueError(f"{name} = {text!r}: write LO:HI:N with N an integer in [1, {MAX_BOUNDS}]")
+        if hi < lo:
+            raise ValueError(f"{name} = {text!r}: write LO:HI:N with LO <= HI")
+        values = [float(v) for v in np.geomspace(lo, hi, int(count))]
+    else:
+        values = [parse_torque(v.strip(), name) for v in text.split(",") if v.strip()]
+    if not values:
+        raise ValueError(f"{name} = {text!r}: give at least one bound, e.g. 1mNm:50mNm:8 or 2mNm,5mNm")
+    if len(values) > MAX_BOUNDS:
+        raise ValueError(f"{name}: {len(values)} bounds; at most {MAX_BOUNDS}")
+    return _readonly(sorted(set(values)))
+
+
 # -- one family's sweep -----------------------------------------------------------
 
 
-def _bound_text(b: float) -> str:
-    return f"{b:g} dB"
+def _bound_text(b: float, swept: str = "noise_bound_db") -> str:
+    return SWEPT[swept](b)
 
 
 def _sweep(
@@ -262,6 +301,7 @@ def _sweep(
     settings: SolverSettings | None,
     tick: Callable[[], None],
     inner_searches: Iterable[Search] = (),
+    swept: str = "noise_bound_db",
 ) -> tuple[list[Solution], Search]:
     """One family's curve: ``Search.solve`` at every bound, with the neighbours' optima known.
 
@@ -273,12 +313,12 @@ def _sweep(
     """
     search = Search(problem, family, spec, settings=settings)
     any(search.share_scan(other) for other in inner_searches)
-    specs = [dataclasses.replace(spec, noise_bound_db=float(b)) for b in bounds]
+    specs = [dataclasses.replace(spec, **{swept: float(b)}) for b in bounds]
     points: list[Solution] = []
     for i in range(len(bounds)):
         known = []
         if points and points[-1].evaluation is not None and points[-1].status in (Status.OPTIMAL, Status.FEASIBLE):
-            known.append((f"from {_bound_text(float(bounds[i - 1]))}", points[-1].params, points[-1].evaluation))
+            known.append((f"from {_bound_text(float(bounds[i - 1]), swept)}", points[-1].params, points[-1].evaluation))
         for name, pts in inner.items():
             if pts[i].status in (Status.OPTIMAL, Status.FEASIBLE):
                 known.append((f"from {name}", pts[i].params, pts[i].evaluation))
@@ -293,13 +333,13 @@ def _sweep(
         known = [(here.stats.source if here.stats else "", here.params, here.evaluation)]
         again = search.solve(specs[i], known=known, starts=[looser.params], basins=False)
         if again.evaluation is not None and again.evaluation.disturbance_db < here.evaluation.disturbance_db:
-            source = f"from {_bound_text(float(bounds[i + 1]))} (downwards)"
+            source = f"from {_bound_text(float(bounds[i + 1]), swept)} (downwards)"
             stats = dataclasses.replace(again.stats, source=source)
             points[i] = dataclasses.replace(again, stats=stats, solve_time_s=here.solve_time_s + again.solve_time_s)
     return points, search
 
 
-def _carry_up(points: list[Solution], bounds: np.ndarray, agree_db: float) -> list[Solution]:
+def _carry_up(points: list[Solution], bounds: np.ndarray, agree_db: float, swept: str) -> list[Solution]:
     """A tighter bound's design is feasible at every looser bound: keep it where it is better."""
     out = list(points)
     for i in range(1, len(out)):
@@ -308,9 +348,9 @@ def _carry_up(points: list[Solution], bounds: np.ndarray, agree_db: float) -> li
             continue
         if _ok(here) and here.evaluation.disturbance_db <= tighter.evaluation.disturbance_db + agree_db:
             continue
-        source = f"carried from {_bound_text(float(bounds[i - 1]))}"
+        source = f"carried from {_bound_text(float(bounds[i - 1]), swept)}"
         stats = dataclasses.replace(tighter.stats, source=source) if tighter.stats is not None else None
-        message = f"the design of {_bound_text(float(bounds[i - 1]))}, better than any found here"
+        message = f"the design of {_bound_text(float(bounds[i - 1]), swept)}, better than any found here"
         out[i] = dataclasses.replace(
             tighter, status=Status.FEASIBLE, stats=stats, message=message, solve_time_s=here.solve_time_s
         )
@@ -371,8 +411,9 @@ def tradeoff(
     progress: Callable[[int, int], None] | None = None,
     limit_n: int | None = None,
     settings: SolverSettings | None = None,
+    chatter_bounds: str | Iterable[float] | None = None,
 ) -> Tradeoff:
-    """Best certified low-band suppression of each family against the noise bound.
+    """Best certified low-band suppression of each family against the noise bound (or the chatter budget).
 
     Parameters
     ----------
@@ -394,6 +435,11 @@ def tradeoff(
         default nominal): ``Tradeoff.limit``. Default: none.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
+    chatter_bounds : str or iterable of float, optional
+        Sweep the encoder chatter budget instead (``"1mNm:50mNm:8"``:
+        log-spaced; N m RMS, ``dobopt.noise``), the spec's noise bound held
+        (None: no dB bound); ``bounds_db`` is then ignored and the curves'
+        ``bounds_db`` hold the chatter bounds [N m].
 
     Returns
     -------
@@ -403,7 +449,12 @@ def tradeoff(
     """
     problem = problem or Problem()
     spec = (spec or Spec()).resolve(problem.implementation)
-    bounds = parse_noise_bounds(bounds_db)
+    swept = "noise_bound_db" if chatter_bounds is None else "chatter_bound"
+    bounds = parse_noise_bounds(bounds_db) if chatter_bounds is None else parse_chatter_bounds(chatter_bounds)
+    if swept == "chatter_bound" and limit_n is not None:
+        # The place for the limit over all LTI controllers under a chatter budget (the Youla SOCP with an
+        # H2 cone, dobopt.bound): until it exists, say so rather than bound something else.
+        raise ValueError("limit_n: the limit over all LTI controllers is not available for a chatter sweep yet")
     names = list(dict.fromkeys(families)) if families is not None else list(FAMILIES)
     if not names:
         raise ValueError("tradeoff: give at least one family")
@@ -428,7 +479,7 @@ def tradeoff(
         fam = get_family(name)
         inner = {m: solved[m] for m in contained_families(fam, names) if m in solved}
         solved[name], searches[name] = _sweep(
-            problem, fam, spec, bounds, inner, settings, tick, [searches[m] for m in inner]
+            problem, fam, spec, bounds, inner, settings, tick, [searches[m] for m in inner], swept
         )
     agree = (settings or SolverSettings()).agree_db
     for i in range(len(bounds)):
@@ -436,7 +487,7 @@ def tradeoff(
         for n in names:
             solved[n][i] = shared[n]
     for n in names:
-        solved[n] = _carry_up(solved[n], bounds, agree)
+        solved[n] = _carry_up(solved[n], bounds, agree, swept)
     curves = []
     for name in names:
         pts = solved[name]
@@ -463,4 +514,4 @@ def tradeoff(
         )
     by_name = {c.family: c for c in curves}
     limit = None if limit_n is None else _limit(problem, spec, bounds, by_name.get("conventional"), int(limit_n))
-    return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock, limit)
+    return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock, limit, swept)
