@@ -320,31 +320,19 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
 
 
 def _noise_figures(loop, spec: Spec, stable: bool) -> dict:
-    """The encoder's chatter and jitter (white model), exact H2.
+    """The encoder's chatter, jitter and offset (white model, exact H2: ``dobopt.noise.noise_figures``).
 
-    The closed form on the map polynomials (``dobopt.noise.h2_squared``, the
-    NLP's and the scan's); where the spec sets a budget also the discrete
-    Lyapunov equation of python-control's state-space interconnection
-    (``Loop.closed_loop``), an independent realisation, and the larger of the two.
+    Where the spec sets a budget the closed form is checked by the discrete
+    Lyapunov equation of python-control's state-space interconnection, an
+    independent realisation, and the larger figure kept.
     """
-    from .noise import budget_h2, h2_norm_ss, h2_squared
+    from .noise import budget_h2, noise_figures
 
     q = loop.problem.implementation.quantum
-    sigma = q / math.sqrt(12.0)
     if not stable:
         return {"chatter_nm": math.inf, "jitter_rad": math.inf, "jitter_offset_rad": math.nan}
-    figures = {}
-    for key, name in (("chatter_nm", "torque_noise"), ("jitter_rad", "noise")):
-        num, den = loop.map_polys(name)
-        figures[key] = sigma * math.sqrt(max(float(h2_squared(list(num), list(den))), 0.0))
-    if budget_h2(spec, q):
-        cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
-        b, d = cl.B[:, 1:2], cl.D[:, 1:2]
-        figures["chatter_nm"] = max(figures["chatter_nm"], sigma * h2_norm_ss(cl.A, b, cl.C[1:2], d[1:2]))
-        figures["jitter_rad"] = max(figures["jitter_rad"], sigma * h2_norm_ss(cl.A, b, cl.C[0:1], d[0:1]))
-    num, den = loop.map_polys("complementary")
-    figures["jitter_offset_rad"] = q / 2 * float(sum(num) / sum(den))
-    return figures
+    nf = noise_figures(loop, check=bool(budget_h2(spec, q)))
+    return {"chatter_nm": nf.chatter_nm, "jitter_rad": nf.jitter_rad, "jitter_offset_rad": nf.jitter_offset_rad}
 
 
 def judge(ev: Evaluation, spec: Spec, discrete: bool = True) -> Evaluation:

@@ -28,18 +28,33 @@ chatter sees no mean (``K*S`` vanishes at ``z = 1``).
 
 **When it holds.** ``eps`` is a sawtooth of the true angle: over a motion of
 velocity ``v`` it is periodic at the count rate ``2*pi*|v|/q`` [rad/s], its
-power ``q^2/12`` spread over the harmonics ``m`` as ``q^2/(2*pi^2*m^2)``. The
-white model holds when the count rate is high enough that those harmonics
-(aliased at the sampling rate) cover the maps' pass band as white noise does.
-``predict`` computes both the white model and this **count-rate model** (the
+power ``q^2/12`` spread over the harmonics ``m`` as ``q^2/(2*pi^2*m^2)``.
+``predict`` computes, besides the white model, this **count-rate model**: the
 harmonics of the reference's count rate over the measurement window, each
-through the exact map, the harmonics beyond ``HARMONICS`` taken as white)
-and reports which holds: ``white`` where the two agree within
-``AGREE``; ``count-rate`` where they do not (slow motion or a coarse
-encoder: the error is periodic at a count rate within the loop's bandwidth);
-it refuses to predict at standstill or when the window crosses fewer than
-``MIN_COUNTS`` counts (the error is then nearly constant: it depends on where
-the axis stands, not on statistics).
+through the exact map (aliased on the unit circle), those beyond
+``HARMONICS`` taken as white. Then
+
+- ``white``: the two agree within ``AGREE`` (the harmonics cover the maps'
+  pass band as white noise does): the white model is the prediction;
+- ``count-rate``: the count-rate model exceeds the white one (harmonics
+  where the map is large): it is the prediction;
+- ``hunting``: the count-rate model falls below ``HUNTING`` of the white one
+  (slow motion or a coarse encoder: the harmonics sit below the noise band).
+  The motion no longer drives the error: the loop hunts between counts (a
+  limit cycle) and the error follows its own dynamics; measured, the
+  chatter is then well above the count-rate model and above the white one
+  too. Not predicted;
+- ``standstill`` and ``too few counts`` (fewer than ``MIN_COUNTS`` in the
+  window): the same, without motion at all. Not predicted.
+
+The jitter prediction is the count-rate model's wherever something is
+predicted: ``T`` passes the low harmonics the white model spreads thin.
+Accuracy against the simulator (``tests/test_noise.py``,
+``benchmarks/noise_model.py``): chatter within 4 % on the paper's problem
+(its optimum and baselines) and 6 % on 23 random axes; the offset within
+2 %; the jitter fluctuation is coarser, -18 % to +41 % (the loop feeds
+``T*eps`` back into the quantiser, which no open-loop model of the error
+sees).
 """
 
 from __future__ import annotations
@@ -69,9 +84,10 @@ __all__ = [
 
 HARMONICS = 64  # harmonics of the count rate evaluated exactly; beyond, white
 AGREE = 0.05  # white and count-rate models within this (relative): the white model holds
+HUNTING = 0.8  # count-rate chatter below this fraction of the white: the loop hunts, nothing predicted
 MIN_COUNTS = 20.0  # counts crossed in the window below which nothing is predicted
 _TIME_POINTS = 512  # velocity samples over the window in the count-rate model
-VALIDITY = ("white", "count-rate", "standstill", "too few counts")
+VALIDITY = ("white", "count-rate", "hunting", "standstill", "too few counts")
 
 
 def h2_squared(num, den):
@@ -121,23 +137,30 @@ def h2_norm_ss(a, b, c, d) -> float:
     a, b, c, d = (np.atleast_2d(np.asarray(m, float)) for m in (a, b, c, d))
     if a.size and np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
         return math.inf
-    w = solve_discrete_lyapunov(a, b @ b.T) if a.size else np.zeros((0, 0))
+    w = solve_discrete_lyapunov(a, b @ b.T, method="bilinear") if a.size else np.zeros((0, 0))
     value = float((c @ w @ c.T + d @ d.T).sum()) if a.size else float((d @ d.T).sum())
     return math.sqrt(max(value, 0.0))
 
 
 def map_h2(loop, name: str) -> float:
-    """Exact H2 norm of one closed-loop map of a discrete loop (Lyapunov, ``inf`` if unstable).
+    """Exact H2 norm of u/eps (``torque_noise``) or theta/eps (``noise``) of a discrete loop, by Lyapunov.
 
-    ``name`` is ``torque_noise`` (u/eps) or ``noise`` (theta/eps); the map's
-    polynomials (``Loop.map_polys``) are realised in transposed direct form
-    II and their discrete Lyapunov equation solved.
+    The discrete Lyapunov equation of python-control's state-space
+    interconnection of plant, delay, encoder and controller
+    (``Loop.closed_loop``): a realisation independent of the map polynomials
+    that ``h2_squared`` works on. ``inf`` if the loop is unstable.
     """
-    from .simulate import tdf2
+    rows = {"noise": slice(0, 1), "torque_noise": slice(1, 2)}
+    if name not in rows:
+        raise ValueError(f"map {name!r}: one of torque_noise, noise")
+    cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
+    return h2_norm_ss(cl.A, cl.B[:, 1:2], cl.C[rows[name]], cl.D[rows[name], 1:2])
 
+
+def _h2_polys(loop, name: str) -> float:
+    """Exact H2 norm of a map of a stable discrete loop from its polynomials (``h2_squared``)."""
     num, den = loop.map_polys(name)
-    a, b, c, d = tdf2(den, [num])
-    return h2_norm_ss(a, b, c, d)
+    return math.sqrt(max(float(h2_squared(list(num), list(den))), 0.0))
 
 
 def noise_polys(problem, k_polys) -> dict[str, tuple[list, list]]:
@@ -199,13 +222,24 @@ class NoiseFigures:
         return asdict(self)
 
 
-def noise_figures(loop) -> NoiseFigures:
-    """White-model chatter, jitter and offset of a discrete loop (``inf`` figures when unstable)."""
+def noise_figures(loop, check: bool = False) -> NoiseFigures:
+    """White-model chatter, jitter and offset of a discrete loop (``inf`` figures when unstable).
+
+    The H2 norms from the closed form (``h2_squared``); with ``check`` also
+    from the Lyapunov equation of the state-space interconnection
+    (``map_h2``), and the larger of the two is kept (certification does so
+    where a budget is set).
+    """
     q = loop.problem.implementation.quantum
     sigma = q / math.sqrt(12.0)
+    if not loop.is_stable():
+        return NoiseFigures(math.inf, math.inf, math.nan, q)
+    norms = []
+    for name in ("torque_noise", "noise"):
+        norms.append(max(_h2_polys(loop, name), map_h2(loop, name)) if check else _h2_polys(loop, name))
     num, den = loop.map_polys("complementary")
     t_dc = float(np.sum(num) / np.sum(den))  # T at z = 1 (x = 1)
-    return NoiseFigures(sigma * map_h2(loop, "torque_noise"), sigma * map_h2(loop, "noise"), q / 2 * t_dc, q)
+    return NoiseFigures(sigma * norms[0], sigma * norms[1], q / 2 * t_dc, q)
 
 
 def budget_h2(spec, quantum: float) -> dict[str, float]:
@@ -285,10 +319,10 @@ def predict(scenario) -> NoisePrediction:
     if not math.isfinite(white.chatter_nm):
         return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, "unstable loop")
     if not np.any(speed > 0):
-        note = "standstill: the encoder error is constant (it depends on where the axis stands); not predicted"
+        note = "standstill: the loop hunts between counts (the error follows the loop, not a motion); not predicted"
         return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, note)
     if counts < MIN_COUNTS:
-        note = f"{counts:.3g} counts crossed in the window (< {MIN_COUNTS:g}): the error is nearly constant"
+        note = f"{counts:.3g} counts crossed in the window (< {MIN_COUNTS:g}): the loop hunts; not predicted"
         return NoisePrediction(white, None, None, "too few counts", None, None, counts, rate_hz, note)
     sigma = q / math.sqrt(12.0)
     rate = 2 * math.pi * speed / q
@@ -296,17 +330,22 @@ def predict(scenario) -> NoisePrediction:
     for name, h2 in (("torque_noise", white.chatter_nm / sigma), ("noise", white.jitter_rad / sigma)):
         figures.append(math.sqrt(max(_count_rate_power(loop, name, rate, q, h2), 0.0)))
     chatter, jitter = figures
-    agree = abs(chatter / white.chatter_nm - 1) <= AGREE and abs(jitter / white.jitter_rad - 1) <= AGREE
-    if agree:
+    ratio = chatter / white.chatter_nm
+    models = (white, chatter, jitter)
+    if ratio < HUNTING:
+        note = (
+            f"count rate up to {rate_hz:.4g} counts/s: its harmonics lie below the noise band (count-rate model"
+            f" {100 * (ratio - 1):+.0f} % of the white one); the loop hunts between counts; not predicted"
+        )
+        return NoisePrediction(*models, "hunting", None, None, counts, rate_hz, note)
+    if abs(ratio - 1) <= AGREE:
         note = f"white model holds: the count rate (up to {rate_hz:.4g} counts/s) spreads the error like white noise"
-        held = (white.chatter_nm, white.jitter_rad)
-        return NoisePrediction(white, chatter, jitter, "white", *held, counts, rate_hz, note)
+        return NoisePrediction(*models, "white", white.chatter_nm, jitter, counts, rate_hz, note)
     note = (
-        f"white model off by {100 * (white.chatter_nm / chatter - 1):+.0f} % (chatter),"
-        f" {100 * (white.jitter_rad / jitter - 1):+.0f} % (jitter): the error is periodic at a"
-        f" count rate (up to {rate_hz:.4g} counts/s) within the loop's bandwidth; count-rate model used"
+        f"white model off by {100 * (1 / ratio - 1):+.0f} % (chatter): harmonics of the count rate"
+        f" (up to {rate_hz:.4g} counts/s) where |u/eps| is large; count-rate model used"
     )
-    return NoisePrediction(white, chatter, jitter, "count-rate", chatter, jitter, counts, rate_hz, note)
+    return NoisePrediction(*models, "count-rate", chatter, jitter, counts, rate_hz, note)
 
 
 def noise_columns(prediction: NoisePrediction | None, sim) -> dict[str, float | str | None]:

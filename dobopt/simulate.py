@@ -192,7 +192,8 @@ class SimResult:
     encoder_jitter_rad: float | None = None
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        """Every figure; the encoder's only when measured."""
+        return {k: v for k, v in self.__dict__.items() if not (k.startswith("encoder_") and v is None)}
 
 
 @dataclass(frozen=True)
