@@ -50,11 +50,11 @@ through the exact map (aliased on the unit circle), those beyond
 The jitter prediction is the count-rate model's wherever something is
 predicted: ``T`` passes the low harmonics the white model spreads thin.
 Accuracy against the simulator (``tests/test_noise.py``,
-``benchmarks/noise_model.py``): chatter within 4 % on the paper's problem
-(its optimum and baselines) and 6 % on 23 random axes; the offset within
-2 %; the jitter fluctuation is coarser, -18 % to +41 % (the loop feeds
-``T*eps`` back into the quantiser, which no open-loop model of the error
-sees).
+``benchmarks/noise_model.py``): chatter within 8 % on the paper's problem
+(its optimum and baselines, 2000 to 2^17 counts) and 6 % on 23 random axes;
+the offset within 5 %; the jitter fluctuation is coarser, -18 % to +41 %
+(the loop feeds ``T*eps`` back into the quantiser, which no open-loop model
+of the error sees).
 """
 
 from __future__ import annotations

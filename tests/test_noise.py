@@ -29,7 +29,7 @@ H2_RTOL = 1e-6  # exact H2 against independent computations
 PAPER_RTOL = 0.10  # chatter prediction against the simulator, the paper's problem
 CORPUS_RTOL = 0.15  # ... on random axes
 OFFSET_RTOL = 0.10  # the mean angle offset q/2*T(1)
-JITTER_RANGE = (0.75, 1.5)  # predicted/simulated jitter: measured 0.82-1.41 (random axes), 1.06-1.19 (paper)
+JITTER_RANGE = (0.75, 1.5)  # predicted/simulated jitter: measured 0.82-1.41 (random axes), 0.92-1.25 (paper)
 SCAN_RTOL = 1e-5  # the closed form loses digits as poles approach z = 1: 1.9e-6 at |z| = 0.99975 (Lyapunov exact)
 
 # The paper's designs: the first-order optimum at -20 dB and the fixed baselines.
