@@ -296,6 +296,7 @@ def _design(args) -> int:
         validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
     if args.bound is not None:
         check_int("--bound", args.bound, 1, MAX_FIR)
+        _need_db(spec, "--bound")
     report = design(
         pf.problem,
         spec,
@@ -360,6 +361,16 @@ def _spec(pf, args, need_bound: bool = True):
             " or spec.noise_bound in the problem file"
         )
     return spec.resolve(pf.problem.implementation)
+
+
+def _need_db(spec, what: str):
+    """``spec`` if it has a dB noise bound; the limit over all LTI controllers and the report need one (for now)."""
+    if spec.noise_bound_db is None:
+        raise ValueError(
+            f"{what}: needs a dB noise bound (--noise-bound -20dB); with chatter or jitter budgets alone"
+            " the limit over all LTI controllers is not available yet"
+        )
+    return spec
 
 
 def _parse_design(text: str, problem):
@@ -531,7 +542,7 @@ def _bound_cmd(args) -> int:
     from .problems import load_problem
 
     pf = load_problem(args.problem)
-    spec = _spec(pf, args)
+    spec = _need_db(_spec(pf, args), "bound")
     check_target(args.json, "--json")
     try:
         ns = tuple(int(v) for v in str(args.n).split(","))
@@ -594,7 +605,7 @@ def _report(args) -> int:
     from .report import write_report
 
     pf = load_problem(args.problem)
-    spec = _spec(pf, args)
+    spec = _need_db(_spec(pf, args), "report")
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     progress = _progress if sys.stdout.isatty() else None

@@ -339,7 +339,7 @@ class Search:
             nlp = Nlp(self.problem, self.family, spec, grid, *args)
             self._nlps[objective] = nlp
         else:
-            nlp.spec = spec  # only the noise bound differs: it enters the constraint bounds alone
+            nlp.spec = spec  # only the noise bound and the budgets' levels differ: they enter the constraint bounds
             nlp.set_grid(grid)
         return nlp
 
@@ -369,7 +369,8 @@ class Search:
         Parameters
         ----------
         spec : Spec, optional
-            Differs from the search's spec at most in the noise bound.
+            Differs from the search's spec at most in the noise bound and the
+            chatter and jitter budgets.
         objective : str
             ``"disturbance"`` (the design problem) or ``"noise"`` (the
             tightest noise bound under the other limits).

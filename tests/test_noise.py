@@ -183,6 +183,14 @@ def test_budgets_change_the_design_monotone():
     assert_allclose(sim.encoder_chatter_nm, 1e-3, rtol=PAPER_RTOL)
 
 
+def test_jitter_budget_is_active_and_met():
+    problem = Problem()
+    spec = spec_from_settings({"noise_bound": "none", "jitter_bound": "0.08count"}, problem)
+    sol = Search(problem, "first-order", spec).solve()
+    assert sol.status == "optimal", sol.message
+    assert 0.99 * spec.jitter_bound <= sol.evaluation.jitter_rad <= spec.jitter_bound * (1 + 1e-9)
+
+
 def test_chatter_sweep():
     t = tradeoff(Problem(), Spec(noise_bound_db=None), families=["first-order"], chatter_bounds="2mNm:8mNm:2")
     curve = t.curve("first-order")
@@ -198,9 +206,11 @@ def test_spec_takes_strings_and_physical_units():
     assert Spec(ms="6dB").ms == pytest.approx(10 ** (6 / 20))
     s = Spec(chatter_bound="5mNm", jitter_bound="20urad", disturbance_band="1rad/s:100rad/s")
     assert (s.chatter_bound, s.jitter_bound, s.disturbance_band) == (pytest.approx(5e-3), pytest.approx(2e-5), (1, 100))
-    pf = parse_problem({"nominal": {"ktn": 0.5}, "implementation": {"counts_per_rev": 4096}, "spec": {}})
-    s = spec_from_settings({"chatter_bound": "0.2A", "jitter_bound": "0.5count"}, pf.problem)
+    table = {"chatter_bound": "0.2A", "jitter_bound": "0.5count"}
+    pf = parse_problem({"nominal": {"ktn": 0.5}, "implementation": {"counts_per_rev": 4096}, "spec": table})
+    s = pf.spec()
     assert s.chatter_bound == pytest.approx(0.1) and s.jitter_bound == pytest.approx(math.pi / 4096)
+    assert pf.spec(chatter_bound="3mNm").chatter_bound == pytest.approx(3e-3)  # the command line overrides
     assert Spec(noise_bound_db=None).noise_bound_db is None
     for bad in ("-5mNm", "5 mNm", "5mN", "0", "0mNm", "0.2A"):  # amperes need a problem's Ktn
         with pytest.raises(ValueError, match="chatter_bound"):
