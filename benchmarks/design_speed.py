@@ -2,8 +2,12 @@
 
 On the default problem (``Problem()``, ``Spec(noise_bound_db=-20)``) this measures
 
-1. the median time of ``dobopt.optimise(problem, family, spec)`` per family, and
-   the first-order NLP split into build, start scan and IPOPT solves (all starts);
+1. the median time of ``dobopt.optimise(problem, family, spec)`` per family, wall
+   and CPU (the machine is shared: CPU time is the figure the load does not
+   inflate), repeated in one process (the scan and the NLP's construction are
+   cached on their inputs, ``dobopt.memo``) and cold (those caches cleared
+   first), and the first-order NLP split into build, start scan and IPOPT
+   solves (all starts);
 2. the median wall time of ``dobopt design --noise-bound -20dB`` as a subprocess
    (interpreter start and imports included; also with OPENBLAS_NUM_THREADS=1,
    as BLAS threads slow it on a busy machine), and of ``import dobopt``;
@@ -12,10 +16,15 @@ On the default problem (``Problem()``, ``Spec(noise_bound_db=-20)``) this measur
    certify's dense grid, each refined on 200x200 nearby, against the optimiser;
 4. the corpus: on N seeded random problems (``dobopt.corpus``, seed 2026), per
    problem and family, ``dobopt.design``'s optimum and time against
-   ``dobopt.reference.brute_force`` (fine grid, zoom polish, certified).
+   ``dobopt.reference.brute_force`` (fine grid, zoom polish, certified);
+5. whole commands as subprocesses: ``dobopt tradeoff --noise-bounds -40dB:0dB:2dB``
+   and ``dobopt report --noise-bound -20dB`` on the default problem and on the
+   belt axis of issue "global search" (``BELT_TOML``).
 
-Run:  .venv/bin/python benchmarks/design_speed.py [--quick] [--corpus N | --corpus-only]
-(--quick: 2 repeats, not 7; --corpus 0 skips part 4)
+Every row of issue 13's solver table is printed beside its target at the end.
+
+Run:  .venv/bin/python benchmarks/design_speed.py [--quick] [--corpus N | --corpus-only] [--no-commands]
+(--quick: 2 repeats, not 7, and 1 run of each command of part 5, not 3; --corpus 0 skips part 4)
 Times are wall-clock medians (time.perf_counter), printed against targets, never asserted.
 """
 
@@ -26,6 +35,7 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,8 +48,9 @@ from dobopt.corpus import random_problems
 from dobopt.loop import Loop
 from dobopt.model import Problem
 from dobopt.observers import FAMILIES, get_family
-from dobopt.optimize import Grid, Nlp, default_grid
+from dobopt.optimize import Grid, Nlp, _built, default_grid
 from dobopt.reference import brute_force
+from dobopt.scan import _scan
 from dobopt.solve import Search
 from dobopt.spec import Spec
 
@@ -47,6 +58,34 @@ TARGET_SOLVE_S = 0.050  # first-order IPOPT solves, all starts
 TARGET_CLI_S = 3.0  # the whole `dobopt design` command
 TARGET_GAP_DB = 0.01  # to the locally refined grid optimum
 TARGET_SPEEDUP = 50.0  # over the 400x400 grid
+TARGET_FAMILY_S = {"first-order": 0.025, "conventional": 0.060, "second-order": 0.060, "velocity-based": 0.060}
+TARGET_TRADEOFF_S = 3.0  # dobopt tradeoff --noise-bounds -40dB:0dB:2dB, whole process
+TARGET_REPORT_S = {"default": 4.0, "belt": 15.0}  # dobopt report --noise-bound -20dB, whole process
+BELT_TOML = """\
+# The belt axis of issue "global search": two-inertia, one sample of delay, a current lag, Jn 20 % low.
+[plant]
+model = "two-inertia"
+j_motor = 7.0e-5
+j_load = 5.0e-5
+stiffness = 103.6
+damping = 2.2e-3
+b_motor = 1e-5
+b_load = 2e-5
+kt = 1.0
+current_lag = 2e-4
+[nominal]
+jn = 0.96e-4
+ktn = 1.0
+[controller]
+kp = 5625.0
+kv = 150.0
+[implementation]
+ts = 125e-6
+method = "tustin"
+delay = 1
+counts_per_rev = 131072
+torque_limit = 1.9
+"""
 GRID_N, LOCAL_N, LOCAL_CELLS = 400, 200, 2  # the local grid spans +-2 cells of the 400-grid
 ELEMENTS = 1 << 18  # points x frequencies per vectorised block
 CANDIDATES = 1000  # points per block of dense checks
@@ -183,20 +222,43 @@ def local_box(point, box, n):
 # --- the three measurements -----------------------------------------------------
 
 
+def clear_caches():
+    """Forget the cached scans and NLP constructions (``dobopt.memo``): the next search starts cold."""
+    _scan.cache_clear()
+    _built.cache_clear()
+
+
+def timed(fn, repeats, before=None):
+    """Medians of wall and CPU time [s] of ``repeats`` calls (``before()`` untimed ahead of each), the last result."""
+    walls, cpus, out = [], [], None
+    for _ in range(repeats):
+        if before is not None:
+            before()
+        wall, cpu = time.perf_counter(), time.process_time()
+        out = fn()
+        cpus.append(time.process_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+    return float(np.median(walls)), float(np.median(cpus)), out
+
+
 def bench_optimise(problem, spec, bounds, coarse, repeats):
-    """Part 1: optimise() per family, and the first-order NLP by phase."""
-    rows, designs = [("family", "status", "first call s", "median s", "dist dB (certified)", "NLP iterations")], {}
+    """Part 1: optimise() per family, warm and cold, and the first-order NLP by phase."""
+    head = ("family", "status", "first call s", "warm wall s", "warm CPU s", "cold wall s", "cold CPU s")
+    rows, designs, timings = [(*head, "dist dB (certified)", "NLP iterations")], {}, {}
     for name in FAMILIES:  # the first call in the process (IPOPT plugin load etc.) is shown apart
         first = time.perf_counter()
         dobopt.optimise(problem, name, spec)
         first = time.perf_counter() - first
-        t, d = designs[name] = median_time(lambda n=name: dobopt.optimise(problem, n, spec), repeats)
+        wall, cpu, d = timed(lambda n=name: dobopt.optimise(problem, n, spec), repeats)
+        cold_wall, cold_cpu, _ = timed(lambda n=name: dobopt.optimise(problem, n, spec), repeats, clear_caches)
+        designs[name] = (wall, d)
+        timings[name] = (wall, cpu, cold_wall, cold_cpu)
         rows.append(
             (
                 name,
                 d.status,
                 f"{first:.3f}",
-                f"{t:.3f}",
+                *(f"{t:.3f}" for t in timings[name]),
                 f"{d.evaluation.disturbance_db:.4f}" if d.evaluation else "-",
                 d.stats.iterations if d.stats else "-",
             )
@@ -204,6 +266,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
     print("\n1. dobopt.optimise(problem, family, spec)\n" + table(rows))
     samples = []
     for _ in range(repeats):
+        clear_caches()
         clock = [time.perf_counter()]
         nlp = Nlp(problem, get_family("first-order"), spec, coarse, bounds)
         clock.append(time.perf_counter())
@@ -224,7 +287,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
     print(
         table([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
     )
-    return designs, phases, min(accepted, key=lambda r: r.objective) if accepted else None
+    return designs, timings, phases, min(accepted, key=lambda r: r.objective) if accepted else None
 
 
 def bench_command(repeats):
@@ -333,6 +396,33 @@ def bench_brute_force(problem, spec, box, coarse, dense, nlp_best, opt):
     return coarse_obj, certified, t_grid, t_check
 
 
+def bench_commands(repeats: int) -> dict:
+    """Part 5: ``dobopt tradeoff`` and ``dobopt report`` as whole processes (medians of wall time [s])."""
+    script = Path(sys.executable).with_name("dobopt")
+    base = [str(script)] if script.exists() else [sys.executable, "-m", "dobopt.cli"]
+    out, rows = {}, [("command", "runs", "median wall s", "exit codes")]
+    with tempfile.TemporaryDirectory() as tmp:
+        belt = Path(tmp) / "belt.toml"
+        belt.write_text(BELT_TOML)
+        commands = {
+            "tradeoff": ["tradeoff", "--noise-bounds", "-40dB:0dB:2dB"],
+            "report default": ["report", "--noise-bound", "-20dB", "--out", str(Path(tmp) / "default")],
+            "report belt": ["report", str(belt), "--noise-bound", "-20dB", "--out", str(Path(tmp) / "belt")],
+        }
+        for label, args in commands.items():
+            codes = []
+
+            def run(args=args, codes=codes):
+                codes.append(subprocess.run(base + args, capture_output=True).returncode)
+
+            out[label], _ = median_time(run, repeats)
+            rows.append((f"dobopt {' '.join(a if tmp not in a else '...' for a in args)}", repeats, f"{out[label]:.2f}",
+                         "all 0" if set(codes) == {0} else str(codes)))
+            out[label + " ok"] = set(codes) == {0}
+    print("\n5. whole commands (subprocesses; interpreter start and imports included)\n" + table(rows))
+    return out
+
+
 def bench_corpus(count: int, seed: int) -> bool:
     """Part 4: the search against the brute force (dobopt.reference) on a random corpus, problem by problem."""
     rows = [("problem", "family", "status", "dobopt dB", "time s", "brute dB", "brute s", "dobopt - brute")]
@@ -377,6 +467,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="2 repeats instead of 7")
     parser.add_argument("--corpus", type=int, default=20, metavar="N", help="random problems in part 4 (0: none)")
     parser.add_argument("--corpus-only", action="store_true", help="only part 4")
+    parser.add_argument("--no-commands", action="store_true", help="skip part 5 (tradeoff and report commands)")
     args = parser.parse_args()
     repeats = 2 if args.quick else 7
     if args.corpus_only:
@@ -390,7 +481,7 @@ def main() -> int:
         f"{os.getloadavg()[0]:.2f}; {repeats} repeats, medians of wall time"
     )
 
-    designs, (build, scan, solve), nlp_best = bench_optimise(problem, spec, bounds, coarse, repeats)
+    designs, timings, (build, scan, solve), nlp_best = bench_optimise(problem, spec, bounds, coarse, repeats)
     t_opt, opt = designs["first-order"]
     t_cli, t_cli1, t_import, codes = bench_command(repeats)
     if nlp_best is None or opt.status != "optimal":
@@ -402,7 +493,39 @@ def main() -> int:
     )
     nlp_total = build + scan + solve
     corpus_ok = bench_corpus(args.corpus, 2026) if args.corpus else True
+    commands = {} if args.no_commands else bench_commands(1 if args.quick else 3)
     print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
+    print("\nissue 13, the certified search (medians; warm: repeated in one process; cold: caches cleared)")
+    rows = [("figure", "measured", "target", "")]
+    for name, (wall, cpu, cold_wall, cold_cpu) in timings.items():
+        target = TARGET_FAMILY_S[name]
+        rows.append(
+            (
+                f"{name} certified optimum",
+                f"{wall * 1e3:.0f} ms warm ({cpu * 1e3:.0f} ms CPU), "
+                f"{cold_wall * 1e3:.0f} ms cold ({cold_cpu * 1e3:.0f} ms CPU)",
+                f"<= {target * 1e3:g} ms",
+                "met" if wall <= target else "missed",
+            )
+        )
+    t_cold = timings["first-order"][2]
+    rows.append(
+        (
+            "first-order optimum vs 400x400 numpy grid",
+            f"{t_grid / t_opt:.1f}x warm, {t_grid / t_cold:.1f}x cold (grid {t_grid:.3f} s)",
+            f">= {TARGET_SPEEDUP:g}x",
+            "met" if t_grid / t_opt >= TARGET_SPEEDUP else "missed",
+        )
+    )
+    for label, target in (
+        ("tradeoff", TARGET_TRADEOFF_S),
+        ("report default", TARGET_REPORT_S["default"]),
+        ("report belt", TARGET_REPORT_S["belt"]),
+    ):
+        if label in commands:
+            ok = commands[label] <= target and commands[label + " ok"]
+            rows.append((f"dobopt {label}", f"{commands[label]:.2f} s", f"<= {target:g} s", "met" if ok else "missed"))
+    print(table(rows))
     for text, met, detail in [
         (
             f"first-order NLP solve, all starts < {TARGET_SOLVE_S * 1e3:g} ms",

@@ -14,6 +14,7 @@ from functools import cached_property
 import control
 
 from .checks import check_int, check_physical, check_range
+from .memo import memoise
 from .plants import LtiPlant, Plant, TwoInertiaPlant, as_plant
 
 __all__ = ["Plant", "TwoInertiaPlant", "LtiPlant", "Nominal", "Outer", "Implementation", "Problem", "check_range"]
@@ -162,9 +163,7 @@ class Problem:
             return sys
         if not discrete:
             return sys
-        return control.c2d(
-            sys, self.implementation.ts if dt is None else dt, "zoh", inputs=["u", "tau_l"], outputs=["theta"]
-        )
+        return _zoh(self, self.implementation.ts if dt is None else dt)
 
     def plant_systems(self, discrete: bool = True) -> tuple[control.TransferFunction, control.TransferFunction]:
         """Plant maps ``(theta/u including Kt/Ktn, theta/(-tau_l))``, ZOH-discretised if ``discrete``.
@@ -196,3 +195,10 @@ class _LazySystems(dict):
         value = self._problem._compute_systems(discrete)
         self[discrete] = value
         return value
+
+
+@memoise(maxsize=64)
+def _zoh(problem: Problem, dt: float) -> control.StateSpace:
+    """The plant's exact ZOH discretisation, once per problem and period (every certification needs it)."""
+    sys = problem.plant.state_space(problem.nominal.ktn)
+    return control.c2d(sys, dt, "zoh", inputs=["u", "tau_l"], outputs=["theta"])

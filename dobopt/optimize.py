@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .loop import bilinear_char_poly, char_poly, controller_polys, plant_polys
+from .memo import memoise
 from .model import Problem
 from .observers import Family
 from .poly import routh_column
@@ -146,7 +147,7 @@ class Nlp:
             if limit is not None
         )
         self.capacity = {b: len(getattr(self.grid, b)) + SPARE for b in self._bands}
-        self._build()
+        self._use_built()
         self.set_grid(self.grid)
 
     # -- construction ---------------------------------------------------------
@@ -156,6 +157,12 @@ class Nlp:
         """The problem with each plant of the robust set (the nominal plant first)."""
         extra = tuple(dataclasses.replace(self.problem, plant=p) for p in self.plants)
         return (self.problem, *extra)
+
+    def _use_built(self) -> None:
+        """The casadi functions and IPOPT solvers of this structure: built once per process (``_built``)."""
+        spec = dataclasses.replace(self.spec, noise_bound_db=0.0)  # the bound enters the constraint bounds alone
+        structure = (self.problem, self.family, spec, dict(self.bounds), dict(self.fixed), self.objective)
+        self.__dict__.update(_built(*structure, tuple(self.plants), self.settings, dict(self.capacity)))
 
     def _build(self) -> None:
         x = ca.SX.sym("x", len(self.free))
@@ -247,7 +254,7 @@ class Nlp:
         if any(len(getattr(grid, b)) > self.capacity[b] for b in self._bands):
             self.grid = grid
             self.capacity = {b: len(getattr(grid, b)) + SPARE for b in self._bands}
-            self._build()
+            self._use_built()
         self.grid = grid
         pv = np.polynomial.polynomial.polyval
         padded, used = {}, {}
@@ -306,7 +313,11 @@ class Nlp:
         return out
 
     def _solver(self, fallback: bool):
-        """IPOPT with the settings' options, or with the fallback options on top (built on first use)."""
+        """IPOPT with the settings' options, or with the fallback options on top (built on first use).
+
+        The solvers belong to the cached structure (``_built``, whose key holds
+        the settings): equal NLPs share them.
+        """
         if fallback not in self._solvers:
             options = {**self.settings.ipopt, **(self.settings.ipopt_fallback if fallback else {})}
             self._solvers[fallback] = ca.nlpsol("dobopt", "ipopt", self._nlp, options)
@@ -336,3 +347,28 @@ class Nlp:
             if result.success:
                 break
         return result
+
+
+_BUILT = ("_blocks", "_objective_fn", "_nlp", "_solvers", "_lbx", "_ubx")
+
+
+@memoise(maxsize=32)
+def _built(problem, family, spec, bounds, fixed, objective, plants, settings, capacity) -> dict:
+    """``Nlp._build``'s products for one structure, shared by every equal NLP.
+
+    Building the casadi expressions (~0.1 s) and IPOPT's derivatives
+    (``nlpsol``, ~0.4 s) is most of a cold solve; they depend on the problem,
+    the family, the spec but for its noise bound, the box, the fixed
+    parameters, the objective, the robust set, the settings and the grid's slot
+    counts, not on the grid's frequencies or the bound (parameters and
+    constraint bounds). A trade-off sweep, ``design`` and ``report`` reuse them.
+    """
+    nlp = object.__new__(Nlp)  # the structure alone: no grid values yet
+    nlp.__dict__.update(
+        problem=problem, family=family, spec=spec, bounds=bounds, fixed=fixed, objective=objective,
+        plants=plants, settings=settings, capacity=capacity, exact_margins=False,
+        free=tuple(p for p in family.params if p not in fixed),
+    )
+    nlp._bands = BANDS + tuple(b for b in CROSSOVERS if b in capacity)
+    nlp._build()
+    return {name: getattr(nlp, name) for name in _BUILT}

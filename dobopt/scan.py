@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .loop import char_poly, controller_polys, plant_polys
+from .memo import memoise
 from .model import Problem
 from .observers import Family
 from .spec import Spec
@@ -313,6 +314,13 @@ def scan_box(
         Points of the whole-band frequency grid (the disturbance and noise
         bands get a quarter and a half of it), besides each point's pole frequencies.
     """
+    spec = dataclasses.replace(spec, noise_bound_db=0.0)  # not used: equal for every bound of a sweep
+    return _scan(problem, family, spec, dict(bounds), points, dict(fixed or {}), tuple(plants), frequencies)
+
+
+@memoise(maxsize=32)
+def _scan(problem, family, spec, bounds, points, fixed, plants, frequencies) -> Scan:
+    """``scan_box``, computed once per process for equal inputs (the arrays are read-only)."""
     fixed = dict(fixed or {})
     free = tuple(p for p in family.params if p not in fixed)
     axes = [np.linspace(math.log(bounds[p][0]), math.log(bounds[p][1]), points) for p in free]
@@ -354,4 +362,6 @@ def scan_box(
         worst["gain_margin_db"] = np.fmin(worst["gain_margin_db"], got["gain_margin_db"])
         take = np.abs(got["phase_margin_deg"]) < np.abs(worst["phase_margin_deg"])
         worst["phase_margin_deg"] = np.where(take, got["phase_margin_deg"], worst["phase_margin_deg"])
+    for a in (log_points, ordered, *worst.values()):
+        a.setflags(write=False)
     return Scan(free, shape, log_points, ordered=ordered, **worst)
