@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -400,7 +401,7 @@ def bench_commands(repeats: int) -> dict:
     """Part 5: ``dobopt tradeoff`` and ``dobopt report`` as whole processes (medians of wall time [s])."""
     script = Path(sys.executable).with_name("dobopt")
     base = [str(script)] if script.exists() else [sys.executable, "-m", "dobopt.cli"]
-    out, rows = {}, [("command", "runs", "median wall s", "exit codes")]
+    out, rows = {}, [("command", "runs", "median wall s", "median CPU s", "exit codes")]
     with tempfile.TemporaryDirectory() as tmp:
         belt = Path(tmp) / "belt.toml"
         belt.write_text(BELT_TOML)
@@ -410,14 +411,19 @@ def bench_commands(repeats: int) -> dict:
             "report belt": ["report", str(belt), "--noise-bound", "-20dB", "--out", str(Path(tmp) / "belt")],
         }
         for label, args in commands.items():
-            codes = []
+            codes, cpus = [], []
 
-            def run(args=args, codes=codes):
+            def run(args=args, codes=codes, cpus=cpus):
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
                 codes.append(subprocess.run(base + args, capture_output=True).returncode)
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
 
             out[label], _ = median_time(run, repeats)
-            rows.append((f"dobopt {' '.join(a if tmp not in a else '...' for a in args)}", repeats, f"{out[label]:.2f}",
-                         "all 0" if set(codes) == {0} else str(codes)))
+            out[label + " cpu"] = float(np.median(cpus))
+            shown = " ".join(a if tmp not in a else "..." for a in args)
+            codes_text = "all 0" if set(codes) == {0} else str(codes)
+            rows.append((f"dobopt {shown}", repeats, f"{out[label]:.2f}", f"{out[label + ' cpu']:.2f}", codes_text))
             out[label + " ok"] = set(codes) == {0}
     print("\n5. whole commands (subprocesses; interpreter start and imports included)\n" + table(rows))
     return out
@@ -524,7 +530,8 @@ def main() -> int:
     ):
         if label in commands:
             ok = commands[label] <= target and commands[label + " ok"]
-            rows.append((f"dobopt {label}", f"{commands[label]:.2f} s", f"<= {target:g} s", "met" if ok else "missed"))
+            measured = f"{commands[label]:.2f} s ({commands[label + ' cpu']:.2f} s CPU)"
+            rows.append((f"dobopt {label}", measured, f"<= {target:g} s", "met" if ok else "missed"))
     print(table(rows))
     for text, met, detail in [
         (

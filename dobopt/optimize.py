@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -337,8 +338,9 @@ class Nlp:
             if fallback and not self.settings.ipopt_fallback:
                 break
             solver = self._solver(fallback)
-            out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-            stats = solver.stats()
+            with self._lock:  # the solver may be shared (``_built``): its stats are those of the last call
+                out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+                stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             z = np.asarray(out["x"]).ravel()
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
@@ -371,4 +373,4 @@ def _built(problem, family, spec, bounds, fixed, objective, plants, settings, ca
     )
     nlp._bands = BANDS + tuple(b for b in CROSSOVERS if b in capacity)
     nlp._build()
-    return {name: getattr(nlp, name) for name in _BUILT}
+    return {**{name: getattr(nlp, name) for name in _BUILT}, "_lock": threading.Lock()}
