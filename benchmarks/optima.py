@@ -25,10 +25,10 @@ from dobopt.model import Problem
 from dobopt.spec import Spec
 
 
-def optima(count: int) -> dict:
-    """``{problem label: {family: {status, disturbance_db, params}}}``."""
-    cases = [("default", Problem(), Spec(noise_bound_db=-20))]
-    cases += [(cp.label, cp.problem, cp.spec) for cp in random_problems(50, 2026)[:count]]
+def optima(count: int, before: dict | None = None, tolerance: float = 0.01, start: int = 0) -> dict:
+    """``{problem label: {family: {status, disturbance_db, params}}}``, each compared on the way to ``before``."""
+    cases = [("default", Problem(), Spec(noise_bound_db=-20))] if start == 0 else []
+    cases += [(cp.label, cp.problem, cp.spec) for cp in random_problems(50, 2026)[start:count]]
     out = {}
     for label, problem, spec in cases:
         clock = time.perf_counter()
@@ -41,8 +41,25 @@ def optima(count: int) -> dict:
             }
             for d in report.designs
         }
-        print(f"{time.perf_counter() - clock:6.2f} s  {label}", file=sys.stderr)
+        verdict = ""
+        if before is not None:
+            moved = compare(before, {label: out[label]}, tolerance)
+            verdict = f"  largest change {_largest(before, {label: out[label]}):.1e} dB" + "".join(
+                f"\n    MOVED {m}" for m in moved
+            )
+        print(f"{time.perf_counter() - clock:6.2f} s  {label}{verdict}", file=sys.stderr, flush=True)
     return out
+
+
+def _largest(before: dict, after: dict) -> float:
+    """The largest change of a certified optimum present in both [dB]."""
+    worst = 0.0
+    for label, families in after.items():
+        for family, a in families.items():
+            x, y = before[label][family]["disturbance_db"], a["disturbance_db"]
+            if x is not None and y is not None:
+                worst = max(worst, abs(x - y))
+    return worst
 
 
 def compare(before: dict, after: dict, tolerance: float) -> list[str]:
@@ -65,25 +82,22 @@ def main() -> int:
     group.add_argument("--compare", metavar="JSON")
     parser.add_argument("--count", type=int, default=50, help="corpus problems (default 50)")
     parser.add_argument("--tolerance", type=float, default=0.01, help="dB")
+    parser.add_argument("--start", type=int, default=0, help="first corpus problem (0: with the default one)")
     args = parser.parse_args()
     clock = time.perf_counter()
-    found = optima(args.count)
+    before = None
+    if args.compare:
+        with open(args.compare) as f:
+            before = json.load(f)
+    found = optima(args.count, before, args.tolerance, args.start)
     print(f"total {time.perf_counter() - clock:.1f} s", file=sys.stderr)
     if args.write:
         with open(args.write, "w") as f:
             json.dump(found, f, indent=1)
         return 0
-    with open(args.compare) as f:
-        moved = compare(json.load(f), found, args.tolerance)
-    worst = 0.0
-    with open(args.compare) as f:
-        before = json.load(f)
-    for label, families in found.items():
-        for family, a in families.items():
-            x, y = before[label][family]["disturbance_db"], a["disturbance_db"]
-            if x is not None and y is not None:
-                worst = max(worst, abs(x - y))
-    print(f"largest change {worst:.2e} dB; moved beyond {args.tolerance:g} dB: {len(moved)}")
+    moved = compare(before, found, args.tolerance)
+    worst = _largest(before, found)
+    print(f"{len(found)} problems; largest change {worst:.2e} dB; moved beyond {args.tolerance:g} dB: {len(moved)}")
     for line in moved:
         print("  " + line)
     return 1 if moved or math.isnan(worst) else 0
