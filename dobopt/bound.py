@@ -45,7 +45,7 @@ import cvxpy as cp
 import numpy as np
 
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
-from .checks import MAX_FIR, check_int, check_type
+from .checks import MAX_FIR, check_int, check_range, check_type
 from .loop import ControllerLoop
 from .model import Problem
 from .optimize import BACKOFF_DB, Grid, default_grid
@@ -54,8 +54,12 @@ from .solve import Status, refine_until_certified
 from .spec import Spec
 from .youla import AffineMap as AffineMap
 from .youla import NominalController as NominalController
+from .youla import NormMap as NormMap
 from .youla import YoulaMaps as YoulaMaps
 from .youla import bode_floor_db as bode_floor_db
+from .youla import chatter_rms as chatter_rms
+from .youla import h2_norm as h2_norm
+from .youla import noise_rms, youla_h2
 from .youla import nominal_controller as nominal_controller
 from .youla import youla_controller as youla_controller
 from .youla import youla_maps as youla_maps
@@ -65,10 +69,13 @@ __all__ = [
     "YoulaMaps",
     "Bound",
     "NominalController",
+    "NormMap",
     "bound",
     "bound_sweep",
     "bode_floor_db",
+    "chatter_rms",
     "gap_to_bound_db",
+    "h2_norm",
     "nominal_controller",
     "youla_controller",
     "youla_maps",
@@ -83,6 +90,8 @@ LINEAR_PER_TAP = 1  # linearly spaced grid points per FIR tap in each band (twic
 RCOND = 1e-12  # relative singular value below which a direction of the taps is dropped
 _INACCURATE = (cp.OPTIMAL_INACCURATE,)
 _BACKOFF = 10 ** (-BACKOFF_DB / 20)  # gridded levels are kept this factor inside the spec
+H2_BACKOFF = 1e-6  # the exact chatter cone is kept this share inside the budget (Clarabel's accuracy)
+CHATTER_RANGE = (1e-9, 1e6)  # a chatter budget [N*m RMS]: positive and finite
 
 
 # -- the result ------------------------------------------------------------------
@@ -124,10 +133,15 @@ class Bound:
     problem: Problem = field(repr=False)
     spec: Spec = field(repr=False)
     basis: str = "fir"
+    chatter_bound: float | None = None  # the budget [N*m RMS] the program kept, None without one
+    chatter_rms: float | None = None  # the recovered controller's chatter, exact H2 [N*m RMS]
 
     @property
     def meets_spec(self) -> bool:
-        return self.evaluation is not None and self.evaluation.meets_spec
+        """Certified within the spec and, with a budget, within the chatter budget."""
+        if self.evaluation is None or not self.evaluation.meets_spec:
+            return False
+        return self.chatter_bound is None or (self.chatter_rms is not None and self.chatter_rms <= self.chatter_bound)
 
     def loop(self) -> ControllerLoop:
         """The recovered controller's closed loop."""
@@ -157,6 +171,8 @@ class Bound:
             "bound_db": self.bound_db,
             "grid_objective_db": self.grid_objective_db,
             "floor_db": self.floor_db,
+            "chatter_bound_nm": self.chatter_bound,
+            "chatter_rms_nm": self.chatter_rms,
             "meets_spec": self.meets_spec,
             "order": self.order,
             "solve_time_s": self.solve_time_s,
@@ -178,10 +194,13 @@ def gap_to_bound_db(design: Design, bound: Bound) -> float | None:
     """How far a design lies above the bound [dB].
 
     ``design.evaluation.disturbance_db - bound.bound_db``: positive when the
-    design is worse. None unless the design meets the spec and the bound is
-    ``optimal``.
+    design is worse. None unless the design meets the spec (and, for a bound
+    under a chatter budget, the budget: ``chatter_rms`` exact) and the bound
+    is ``optimal``.
     """
     if not design.meets_spec or bound.status != Status.OPTIMAL or bound.bound_db is None:
+        return None
+    if bound.chatter_bound is not None and chatter_rms(design.loop()) > bound.chatter_bound:
         return None
     return design.evaluation.disturbance_db - bound.bound_db
 
@@ -251,14 +270,20 @@ def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: Grid
     return [_rows(m, level) for m, level in levels]
 
 
-def _solve(blocks: list, white: np.ndarray, options: dict) -> _Solution:
-    """The SOCP in whitened taps ``q = white @ z``; objective level relative to the rows' scale."""
+def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = ()) -> _Solution:
+    """The SOCP in whitened taps ``q = white @ z``; objective level relative to the rows' scale.
+
+    ``norms``: ``(offset, gain)`` rows of exact H2 cones, each divided by its
+    budget (``||offset + gain @ q|| <= 1``).
+    """
     z, t = cp.Variable(white.shape[1]), cp.Variable()
     cons = []
     for (off, gain), level in zip(blocks, (t, _BACKOFF, _BACKOFF), strict=True):
         m = len(off) // 2
         expr = (gain @ white) @ z + off
         cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= level)
+    for off, gain in norms:
+        cons.append(cp.norm((gain @ white) @ z + off, 2) <= 1.0 - H2_BACKOFF)
     prob = cp.Problem(cp.Minimize(t), cons)
     try:
         with warnings.catch_warnings():  # the status says it: no "may be inaccurate" warning
@@ -305,6 +330,7 @@ def bound(
     n: int = 32,
     nominal: Any = None,
     solver_options: Mapping[str, Any] | None = None,
+    chatter_bound: float | None = None,
 ) -> Bound:
     """Limit of performance with an FIR Youla parameter of length n.
 
@@ -326,6 +352,11 @@ def bound(
     solver_options : mapping, optional
         Passed to Clarabel through ``cvxpy.Problem.solve`` (e.g.
         ``tol_gap_rel``, ``max_iter``).
+    chatter_bound : float, optional
+        Budget on the RMS torque-reference noise the encoder causes [N*m RMS],
+        in ``CHATTER_RANGE``: ``sqrt(q_enc^2/12)*||u/eps||_2 <= chatter_bound``,
+        an exact second-order cone in the coefficients (``dobopt.youla.youla_h2``).
+        Default: the spec's ``chatter_bound`` if it has one, else no budget.
 
     Returns
     -------
@@ -336,13 +367,31 @@ def bound(
     check_type("problem", problem, Problem, "a dobopt.Problem")
     check_type("spec", spec, Spec, "a dobopt.Spec")
     n = check_int("n", n, 1, MAX_FIR)
+    chatter = _chatter_budget(spec, chatter_bound)
     spec = spec.resolve(problem.implementation)
     clock = time.perf_counter()
     nom = nominal_controller(problem, spec, nominal)
-    return _bound(problem, spec, n, nom, clock, dict(solver_options or {}))
+    return _bound(problem, spec, n, nom, clock, dict(solver_options or {}), chatter)
 
 
-def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: float, options: dict) -> Bound:
+def _chatter_budget(spec: Spec, chatter_bound: float | None) -> float | None:
+    """The chatter budget [N*m RMS]: the argument, else the spec's field (once ``Spec`` has one)."""
+    if chatter_bound is None:
+        chatter_bound = getattr(spec, "chatter_bound", None)
+    if chatter_bound is None:
+        return None
+    return check_range("chatter_bound [N*m RMS]", chatter_bound, *CHATTER_RANGE)
+
+
+def _bound(
+    problem: Problem,
+    spec: Spec,
+    n: int,
+    nom: NominalController,
+    clock: float,
+    options: dict,
+    chatter: float | None = None,
+) -> Bound:
     nyq = problem.implementation.nyquist
     floor = bode_floor_db(problem, spec)
     grid, dense = _initial_grid(spec, nyq, n), _dense_grid(spec, nyq)
@@ -350,12 +399,17 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     # them to the current optimum triples Clarabel's iterations on re-solves.
     scale = float(np.max(np.abs(youla_maps(problem, nom, grid.disturbance, 0).disturbance.offset)))
     first = _blocks(problem, spec, nom, grid, n, scale)
-    white = _whitening(np.vstack([g for _, g in first]))  # from the first grid; refinement adds few rows
+    norms = ()
+    if chatter is not None:  # sqrt(q^2/12)*||u/eps||_2 <= budget, rows divided by the budget in Nm/rad
+        h2 = youla_h2(problem, nom, n, "torque_noise")
+        level = chatter / noise_rms(problem)
+        norms = ((h2.offset / level, h2.gain / level),)
+    white = _whitening(np.vstack([g for _, g in (*first, *norms)]))  # first grid; refinement adds few rows
     solver_time = 0.0
 
     def solve_on(g):
         nonlocal solver_time
-        sol = _solve(first if g is grid else _blocks(problem, spec, nom, g, n, scale), white, options)
+        sol = _solve(first if g is grid else _blocks(problem, spec, nom, g, n, scale), white, options, norms)
         solver_time += sol.solve_time_s
         loop = ControllerLoop(problem, *youla_controller(problem, nom, sol.q)) if sol.q is not None else None
         return g, sol, loop
@@ -374,6 +428,7 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     def result(status, message, evaluation=None, grid_db=None):
         num, den = (loop.num, loop.den) if loop is not None and evaluation is not None else ((), ())
         order = len(num) - 1 if num else None
+        measured = chatter_rms(loop) if num else None
         return Bound(
             status,
             n,
@@ -395,6 +450,9 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
             nom,
             problem,
             spec,
+            "fir",
+            chatter,
+            measured,
         )
 
     if sol.q is None:
@@ -417,6 +475,10 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     if not ev.meets_spec:
         msg = f"certification rejected the optimum after {rounds} refinements ({'; '.join(ev.violations)})"
         return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
+    if chatter is not None and chatter_rms(loop) > chatter:
+        got = chatter_rms(loop) * 1e3
+        msg = f"the recovered controller's chatter {got:.6g} mNm exceeds the budget {chatter * 1e3:.6g} mNm"
+        return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
     if ev.disturbance_db > objective_db + AGREE_DB + TOLERANCE_DB:
         msg = f"certified {ev.disturbance_db:.4f} dB, grid optimum {objective_db:.4f} dB (grid refinement capped)"
         return result(Status.OPTIMAL, msg, ev, objective_db)
@@ -429,6 +491,7 @@ def bound_sweep(
     ns: Iterable[int] = (8, 16, 32, 64),
     nominal: Any = None,
     solver_options: Mapping[str, Any] | None = None,
+    chatter_bound: float | None = None,
 ) -> tuple[Bound, ...]:
     """``bound`` for each FIR length in ``ns``, around one nominal.
 
@@ -438,7 +501,8 @@ def bound_sweep(
     ns = list(ns)
     for n in ns:
         check_int("ns: n", n, 1, MAX_FIR)
+    chatter = _chatter_budget(spec, chatter_bound)
     spec = spec.resolve(problem.implementation)
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})
-    return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options) for n in ns)
+    return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options, chatter) for n in ns)

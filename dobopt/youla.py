@@ -31,11 +31,27 @@ rounding noise.
 
 ``bode_floor_db`` is a lower bound over all LTI controllers, from Bode's
 sensitivity integral on the same discrete plant.
+
+The H2 norms. ``h2_norm(num, den)`` is the exact discrete-time H2 norm of a
+stable SISO map (the controllability Gramian of a realisation, a discrete
+Lyapunov equation; no frequency grid). ``youla_h2`` writes the H2 norm of a
+closed-loop map as a Euclidean norm affine in the FIR coefficients: with
+``u/eps = h0 + sum_k q_k x^k g`` (``h0 = -dP*nK0/c0``, ``g = -dP^2/c0``, fixed
+IIR parts),
+
+    ||u/eps||_2^2 = [1; q]' M [1; q],  M = [[r_hh(0), r_hg(k)], [r_hg(j), r_gg(|j-k|)]],
+
+with the auto- and cross-correlations ``r`` of the impulse responses, exact
+from the same Gramian; ``M = F'F`` gives ``||u/eps||_2 = ||F[:, 0] + F[:, 1:] @ q||``,
+a second-order cone in ``q``. Encoder quantisation as white noise of variance
+``q_enc^2/12`` (``q_enc = 2*pi/counts_per_rev``) makes ``sqrt(q_enc^2/12)*||u/eps||_2``
+the RMS torque-reference noise it causes (the chatter, N*m RMS).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,10 +68,15 @@ from .spec import Spec
 __all__ = [
     "AffineMap",
     "YoulaMaps",
+    "NormMap",
     "NominalController",
     "bode_floor_db",
+    "chatter_rms",
+    "h2_norm",
+    "noise_rms",
     "nominal_controller",
     "youla_controller",
+    "youla_h2",
     "youla_maps",
 ]
 
@@ -349,3 +370,201 @@ def bode_floor_db(problem: Problem, spec: Spec, points: int = 4001) -> float:
             rest += ln_ms * (b - a) * ts
     bode = 20 / math.log(10) * (band - rest) / ((hi - lo) * ts)
     return float(max(bode, 20 * math.log10(overlap) if overlap > 0 else -math.inf))
+
+
+# -- exact H2 norms ----------------------------------------------------------------
+
+H2_MAPS = ("torque_noise", "noise")  # maps youla_h2 writes as a cone: u/eps [Nm/rad], theta/eps [rad/rad]
+
+
+def _realisation(nums: Sequence[Sequence[float]], den: Sequence[float], name: str = "h2_norm"):
+    """``(A, B, C, D)`` of ``num_i/den`` (ascending in ``x = z^-1``), one common state.
+
+    Controllable canonical form: ``A`` the companion matrix of ``den``
+    (normalised to ``den[0] = 1``), ``B = e_1``, one row of ``C`` per numerator.
+    """
+    den = np.asarray(den, float)
+    nums = [np.asarray(n, float) for n in nums]
+    if den.ndim != 1 or den.size == 0 or any(n.ndim != 1 or n.size == 0 for n in nums):
+        raise ValueError(f"{name}: num and den must be non-empty sequences of coefficients (ascending in z^-1)")
+    if not (np.all(np.isfinite(den)) and all(np.all(np.isfinite(n)) for n in nums)):
+        raise ValueError(f"{name}: coefficients must be finite")
+    if den[0] == 0.0:
+        raise ValueError(f"{name}: den[0] must be nonzero (a causal map; den ascends in z^-1)")
+    length = max(den.size, *(n.size for n in nums))
+    num = np.vstack([np.r_[n, np.zeros(length - n.size)] for n in nums]) / den[0]
+    den = np.r_[den, np.zeros(length - den.size)] / den[0]
+    k = length - 1
+    a = np.zeros((k, k))
+    if k:
+        a[0, :] = -den[1:]
+        a[np.arange(1, k), np.arange(k - 1)] = 1.0
+    b = np.zeros((k, 1))
+    if k:
+        b[0, 0] = 1.0
+    c = num[:, 1:] - num[:, :1] * den[None, 1:]
+    return a, b, c, num[:, 0]
+
+
+TAIL_RTOL = 1e-13  # the Gramian tail of a correlation sum is kept below this share of the total
+_TAIL_DECAY = 1e-9  # the direct sum runs until the slowest mode has decayed by this factor
+_MIN_TERMS, _MAX_TERMS = 256, 2**22
+
+
+def _correlations(nums, den, lags: int, name: str = "h2_norm") -> np.ndarray:
+    """``r[i, j, l] = sum_t h_i(t + l)*h_j(t)``, ``l = 0 .. lags-1``, exactly.
+
+    ``h_i`` is the impulse response of ``nums[i]/den``. The first ``T`` terms
+    are summed directly (the impulse responses by the difference equation);
+    the rest is ``C_i A^l Y C_j'`` with ``Y = A Y A' + s s'`` (a discrete
+    Lyapunov equation), ``s = A^(T-1) B`` the state at ``T``. ``T`` is where
+    the slowest mode has decayed by ``_TAIL_DECAY``, doubled until the tail is
+    below ``TAIL_RTOL`` of the sum: the Lyapunov equation of a companion
+    matrix with poles near ``z = 1`` loses digits (1e-4 relative seen), and
+    it only carries the negligible tail here.
+
+    Raises
+    ------
+    ValueError
+        If ``den`` has a root with ``|z| >= 1`` (the norm is infinite).
+    """
+    from scipy.linalg import LinAlgWarning, solve_discrete_lyapunov
+    from scipy.signal import lfilter
+
+    a, b, c, d = _realisation(nums, den, name)
+    k, m = a.shape[0], len(d)
+    den = np.asarray(den, float)
+    nums = [np.asarray(v, float) for v in nums]
+    radius = float(np.max(np.abs(np.linalg.eigvals(a)))) if k else 0.0
+    if not radius < 1.0:
+        raise ValueError(
+            f"{name}: den has a root at |z| = {radius:.6g} >= 1; the H2 norm of an unstable map is infinite"
+        )
+    terms = _MIN_TERMS if radius == 0.0 else int(min(max(math.log(_TAIL_DECAY) / math.log(radius), 1), _MAX_TERMS))
+    terms = max(terms, _MIN_TERMS, 2 * k)
+    while True:
+        impulse = np.zeros(terms + lags)
+        impulse[0] = 1.0
+        h = np.vstack([lfilter(v, den, impulse) for v in nums])
+        head = np.empty((m, m, lags))
+        for lag in range(lags):
+            head[:, :, lag] = h[:, lag : lag + terms] @ h[:, :terms].T
+        if k == 0:
+            return head
+        w = lfilter([1.0], den, impulse[:terms])  # s = A^(T-1) B = [w(T-1), ..., w(T-k)]
+        state = w[terms - 1 :: -1][:k] if terms >= k else np.r_[w[::-1], np.zeros(k - terms)]
+        if not np.any(state):
+            return head
+        with warnings.catch_warnings():  # a companion matrix near z = 1 is ill-conditioned; only the tail uses it
+            warnings.simplefilter("ignore", LinAlgWarning)
+            y = solve_discrete_lyapunov(a, np.outer(state, state))
+        y = 0.5 * (y + y.T)
+        tail = np.empty((m, m, lags))
+        ay = y
+        for lag in range(lags):
+            if lag:
+                ay = a @ ay
+            tail[:, :, lag] = c @ ay @ c.T
+        total = np.max(np.abs(np.diagonal(head[:, :, 0])))
+        if np.max(np.abs(tail)) <= TAIL_RTOL * total or terms >= _MAX_TERMS:
+            return head + tail
+        terms = min(2 * terms, _MAX_TERMS)
+
+
+def h2_norm(num: Sequence[float], den: Sequence[float]) -> float:
+    """Exact H2 norm of a stable discrete SISO map.
+
+    ``||H||_2 = sqrt(sum_t h(t)^2) = sqrt((1/2pi) integral_{-pi}^{pi} |H(e^{jw})|^2 dw``,
+    from the controllability Gramian of a realisation (a discrete Lyapunov
+    equation), not a frequency grid.
+
+    Parameters
+    ----------
+    num, den : sequence of float
+        ``H = num/den``, both ascending in ``x = z^-1`` (as every polynomial
+        in dobopt); ``den[0] != 0``. Units: those of the map (e.g. Nm/rad
+        for ``u/eps``).
+
+    Returns
+    -------
+    float
+        The H2 norm, in the map's units (per unit RMS white input of unit
+        variance per sample).
+
+    Raises
+    ------
+    ValueError
+        If a coefficient is not finite, ``den[0] = 0``, or ``den`` has a root
+        with ``|z| >= 1``.
+    """
+    return math.sqrt(max(float(_correlations([num], den, 1)[0, 0, 0]), 0.0))
+
+
+def noise_rms(problem: Problem) -> float:
+    """RMS of the encoder's quantisation error as white noise, ``q_enc/sqrt(12)`` [rad]."""
+    return problem.implementation.quantum / math.sqrt(12.0)
+
+
+def chatter_rms(loop: Loop | ControllerLoop) -> float:
+    """RMS torque-reference noise the encoder causes, white-noise model [N*m RMS].
+
+    ``sqrt(q_enc^2/12)*||u/eps||_2``, exact (``h2_norm`` of the loop's
+    ``torque_noise`` map).
+    """
+    if not loop.discrete:
+        raise ValueError("chatter_rms: the loop must be discrete (discrete=True)")
+    return noise_rms(loop.problem) * h2_norm(*loop.map_polys("torque_noise"))
+
+
+@dataclass(frozen=True)
+class NormMap:
+    """An H2 norm affine in the FIR coefficients: ``||H(q)||_2 = ||offset + gain @ q||``.
+
+    ``offset`` (r,) and ``gain`` (r, n) are real: ``[offset, gain]`` is a
+    factor ``F`` of the Gram matrix ``M = F'F`` of ``[h0, g, x*g, ...]``.
+    """
+
+    offset: np.ndarray
+    gain: np.ndarray
+
+    def __call__(self, q: Sequence[float]) -> float:
+        """The H2 norm at coefficients ``q``."""
+        return float(np.linalg.norm(self.offset + self.gain @ np.asarray(q, float)))
+
+
+def youla_h2(problem: Problem, nominal: NominalController, n: int, name: str = "torque_noise") -> NormMap:
+    """The H2 norm of a closed-loop map as a Euclidean norm affine in the FIR coefficients.
+
+    Parameters
+    ----------
+    problem : Problem
+    nominal : NominalController
+    n : int
+        FIR length.
+    name : str
+        ``"torque_noise"`` (``u/eps`` [Nm/rad], the chatter) or ``"noise"``
+        (``theta/eps`` [rad/rad], the position jitter).
+
+    Returns
+    -------
+    NormMap
+        ``q -> ||map(q)||_2`` exactly (no frequency grid).
+    """
+    if name not in H2_MAPS:
+        raise ValueError(f"youla_h2: map {name!r} is not allowed: one of {', '.join(H2_MAPS)}")
+    n_p, d_p, _, _ = _plant_of(problem, nominal)
+    nk, dk = list(nominal.num), list(nominal.den)
+    c0 = padd(pmul(d_p, dk), pmul(n_p, nk))
+    if name == "torque_noise":  # u/eps = -(dP*nK0 + dP^2*Q)/c0
+        h0, g = pmul(d_p, nk), pmul(d_p, d_p)
+    else:  # theta/eps = -T = -(Np*nK0 + Np*dP*Q)/c0
+        h0, g = pmul(n_p, nk), pmul(n_p, d_p)
+    r = _correlations([h0, g], c0, max(n, 1), "youla_h2")
+    gram = np.empty((n + 1, n + 1))
+    gram[0, 0] = r[0, 0, 0]
+    gram[0, 1:] = gram[1:, 0] = r[0, 1, :n]  # sum_t h0(t)*g(t - k)
+    lag = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
+    gram[1:, 1:] = r[1, 1, lag]
+    lam, vec = np.linalg.eigh(0.5 * (gram + gram.T))
+    factor = np.sqrt(np.clip(lam, 0.0, None))[:, None] * vec.T
+    return NormMap(factor[:, 0].copy(), factor[:, 1:].copy())
