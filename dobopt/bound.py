@@ -68,10 +68,12 @@ __all__ = [
     "AffineMap",
     "YoulaMaps",
     "Bound",
+    "Convergence",
     "NominalController",
     "NormMap",
     "bound",
     "bound_sweep",
+    "convergence",
     "bode_floor_db",
     "chatter_rms",
     "gap_to_bound_db",
@@ -81,6 +83,7 @@ __all__ = [
     "youla_maps",
     "SOLVER",
     "MAX_ROUNDS",
+    "CONVERGED_DB",
 ]
 
 SOLVER = "CLARABEL"
@@ -90,6 +93,7 @@ LINEAR_PER_TAP = 1  # linearly spaced grid points per FIR tap in each band (twic
 RCOND = 1e-12  # relative singular value below which a direction of the taps is dropped
 _INACCURATE = (cp.OPTIMAL_INACCURATE,)
 _BACKOFF = 10 ** (-BACKOFF_DB / 20)  # gridded levels are kept this factor inside the spec
+CONVERGED_DB = 0.1  # a sweep has converged when its two longest FIR lengths agree to this [dB]
 H2_BACKOFF = 1e-6  # the exact chatter cone is kept this share inside the budget (Clarabel's accuracy)
 CHATTER_RANGE = (1e-9, 1e6)  # a chatter budget [N*m RMS]: positive and finite
 
@@ -506,3 +510,77 @@ def bound_sweep(
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})
     return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options, chatter) for n in ns)
+
+
+# -- convergence in N ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """Whether a sweep's bound has settled as N grows.
+
+    ``converged`` when the bounds at the two longest FIR lengths (both
+    ``optimal``) agree within ``tol_db``; ``change_db`` is the later minus
+    the earlier (negative: still falling); ``order`` the controller order of
+    the last one. ``text`` says what the figures mean either way.
+    """
+
+    converged: bool
+    tol_db: float
+    n_from: int | None
+    n_to: int | None
+    change_db: float | None
+    order: int | None
+    text: str
+
+    def to_dict(self) -> dict:
+        return {
+            "converged": self.converged,
+            "tol_db": self.tol_db,
+            "n_from": self.n_from,
+            "n_to": self.n_to,
+            "change_db": self.change_db,
+            "order": self.order,
+            "text": self.text,
+        }
+
+
+def convergence(bounds: Iterable[Bound], tol_db: float = CONVERGED_DB) -> Convergence:
+    """Has the bound converged in N? From a sweep (``bound_sweep``).
+
+    Parameters
+    ----------
+    bounds : iterable of Bound
+        One spec and nominal, any order of N.
+    tol_db : float
+        Largest change [dB] between the two longest FIR lengths that counts
+        as converged, in (0, 100].
+
+    Returns
+    -------
+    Convergence
+        Not converged with fewer than two ``optimal`` bounds: one N cannot
+        show convergence.
+    """
+    tol_db = check_range("tol_db", tol_db, 0.0, 100.0, lo_open=True)
+    done = sorted((b for b in bounds if b.status == Status.OPTIMAL and b.bound_db is not None), key=lambda b: b.n)
+    floor = f"; no LTI controller beats {done[0].floor_db:.1f} dB (Bode integral)" if done else ""
+    if len(done) < 2:
+        one = f" (N={done[0].n}: {done[0].bound_db:.2f} dB, controller order {done[0].order})" if done else ""
+        text = f"convergence in N not shown: fewer than two certified bounds{one}{floor}"
+        last = done[0] if done else None
+        return Convergence(False, tol_db, None, last and last.n, None, last and last.order, text)
+    a, b = done[-2], done[-1]
+    change = b.bound_db - a.bound_db
+    if abs(change) <= tol_db:
+        text = (
+            f"the bound has converged: {b.bound_db:.2f} dB at N={b.n}, {change:+.3f} dB from N={a.n} "
+            f"(tolerance {tol_db:g} dB): the limit over all LTI controllers, within the FIR basis"
+        )
+    else:
+        text = (
+            f"the bound has NOT converged: {change:+.2f} dB from N={a.n} to N={b.n} (tolerance {tol_db:g} dB); "
+            f"each row is what a controller of that order reaches (order {b.order} at N={b.n}), not a limit over "
+            f"all LTI controllers{floor}"
+        )
+    return Convergence(abs(change) <= tol_db, tol_db, a.n, b.n, change, b.order, text)

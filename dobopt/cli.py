@@ -134,10 +134,11 @@ def _align(rows: list[tuple[str, ...]]) -> str:
 def _bound_line(b) -> str:
     if b.status != "optimal":
         return f"bound (all LTI controllers, FIR Youla N={b.n}): {b.status}: {b.message}"
+    chatter = f", chatter {b.chatter_rms * 1e3:.2f} mNm" if b.chatter_rms is not None else ""
     return (
-        f"bound (all LTI controllers, FIR Youla N={b.n}, controller order {b.order}): {b.bound_db:.2f} dB "
-        f"certified; no LTI controller beats {b.floor_db:.1f} dB (Bode integral). The bound keeps falling with N "
-        "on specs that leave the mid band free: gaps are to an order-N controller, not to a converged limit"
+        f"bound (FIR Youla N={b.n}, controller order {b.order}): {b.bound_db:.2f} dB certified{chatter}; "
+        f"no LTI controller beats {b.floor_db:.1f} dB (Bode integral). One N does not show convergence: gaps are "
+        "to a controller of that order (`dobopt bound --n 8,16,32,64` prints the bound against N)"
     )
 
 
@@ -466,7 +467,7 @@ def _export(args) -> int:
 
 
 def _bound_cmd(args) -> int:
-    from .bound import bound_sweep, gap_to_bound_db
+    from .bound import bound_sweep, convergence, gap_to_bound_db
     from .designs import design
     from .problems import load_problem
 
@@ -486,7 +487,8 @@ def _bound_cmd(args) -> int:
     print(_header(pf, spec))
     print()
     rows = [
-        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "time s", *(f"gap {d.name} dB" for d in families))
+        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "time s")
+        + tuple(f"gap {d.name} dB" for d in families)
     ]
     for b in bounds:
         rows.append(
@@ -497,6 +499,7 @@ def _bound_cmd(args) -> int:
                 str(b.order),
                 fmt(b.evaluation and b.evaluation.noise_db),
                 fmt(b.evaluation and b.evaluation.ms_db),
+                fmt(b.chatter_rms and b.chatter_rms * 1e3),
                 f"{b.solve_time_s:.3f}",
                 *(fmt(gap_to_bound_db(d, b)) for d in families),
             )
@@ -505,17 +508,15 @@ def _bound_cmd(args) -> int:
     print()
     for d in families:
         print(f"{d.name}: {d.status}, {fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
-    if bounds:
-        print(
-            f"no LTI controller beats {bounds[0].floor_db:.1f} dB (Bode sensitivity integral); the bound at order N "
-            "is what an order-N controller reaches, and need not converge when the spec leaves a band free"
-        )
+    conv_n = convergence(bounds)
+    print(conv_n.text)
     if args.json:
         _write_json(
             args.json,
             {
                 "spec": spec.to_dict(),
                 "bounds": [b.to_dict() for b in bounds],
+                "convergence": conv_n.to_dict(),
                 "designs": [
                     {
                         "name": d.name,

@@ -18,7 +18,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from dobopt import Loop, Spec
-from dobopt.bound import bound_sweep
+from dobopt.bound import CONVERGED_DB, bound_sweep, convergence
 from dobopt.loop import ControllerLoop
 from dobopt.solve import Status
 from dobopt.youla import chatter_rms, h2_norm, noise_rms, nominal_controller, youla_controller, youla_h2
@@ -129,7 +129,8 @@ def chatter_sweep(problem, default_report):
     """Bounds at N = 8 and 16 under the first-order optimum's own chatter as the budget."""
     fo = default_report.get("first-order")
     budget = chatter_rms(fo.loop())
-    return fo, budget, bound_sweep(problem, SPEC, (8, 16), chatter_bound=budget)
+    nominal = default_report.get("conventional")  # the default nominal, already certified
+    return fo, budget, bound_sweep(problem, SPEC, (8, 16), nominal=nominal, chatter_bound=budget)
 
 
 def test_chatter_bound_is_certified_and_the_cone_binds(chatter_sweep):
@@ -156,3 +157,20 @@ def test_chatter_bound_lies_below_the_family_within_the_budget_and_falls_with_n(
     # a design over the budget has no gap to a bound under it: it does not meet the same constraints
     tighter = dataclasses.replace(b8, chatter_bound=0.99 * budget)
     assert tighter.gap_db(fo) is None
+
+
+def test_convergence_says_what_the_sweep_shows(chatter_sweep):
+    _, _, (b8, b16) = chatter_sweep
+    c = convergence([b16, b8])
+    assert not c.converged and (c.n_from, c.n_to) == (8, 16)
+    assert c.change_db == pytest.approx(b16.bound_db - b8.bound_db)
+    assert c.change_db < -CONVERGED_DB  # under the chatter budget alone the bound still falls with N
+    assert "NOT converged" in c.text and f"order {b16.order}" in c.text
+    settled = dataclasses.replace(b16, bound_db=b8.bound_db - 0.5 * CONVERGED_DB)
+    c = convergence([b8, settled])
+    assert c.converged and "has converged" in c.text
+    assert not convergence([b8]).converged and "not shown" in convergence([b8]).text
+    assert not convergence([b8, dataclasses.replace(settled, status=Status.SOLVER_FAILURE)]).converged
+    with pytest.raises(ValueError, match="tol_db"):
+        convergence([b8, b16], tol_db=0.0)
+

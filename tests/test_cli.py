@@ -209,6 +209,8 @@ def test_bound_command_and_design_bound_column(tmp_path, capsys):
     data = json.loads(out.read_text())
     (b,) = data["bounds"]
     assert b["status"] == "optimal" and b["n"] == 8
+    assert not data["convergence"]["converged"]  # one N cannot show convergence, and the output says so
+    assert data["convergence"]["text"] in capsys.readouterr().out
     for d in data["designs"]:
         assert d["gap_to_bound_db"]["8"] == pytest.approx(d["disturbance_db"] - b["bound_db"])
         assert d["gap_to_bound_db"]["8"] >= 0
