@@ -22,13 +22,36 @@ controller (of order about ``n``): the limit is no worse than it. The FIR set
 grows with ``n``, so it should not get worse as ``n`` grows. ``floor_db`` is
 a lower bound over all LTI controllers, from Bode's sensitivity integral
 (``dobopt.youla.bode_floor_db``): the limit lies in
-``[floor_db, bound_db]``. On the paper's problem at -20 dB the bound falls
-steadily with ``n`` (about -25 dB at ``n = 8``, -59 dB at 64, -83 dB at
-128, against -8.2 dB for the best observer; floor -255 dB): the spec limits
-noise only above 3000 rad/s and ``|S|`` only at its peak, so a high-order
-controller buys low-band suppression with loop gain between the bands. The
-gap of a family to the bound is a gap at a stated controller order, not to
-a converged limit.
+``[floor_db, bound_db]``. ``convergence`` says whether a sweep has settled
+(``CONVERGED_DB``); where it has not, each bound is what a controller of
+that order reaches, and a family's gap is a gap at that order.
+
+The chatter budget. ``chatter_bound`` [N*m RMS] adds
+``sqrt(q_enc^2/12)*||u/eps||_2 <= chatter_bound``, the encoder's white-noise
+torque ripple, as one exact second-order cone (``dobopt.youla.youla_h2``; no
+frequency grid) and certifies the recovered controller's chatter exactly
+(``chatter_rms``). A family's gap is reported only if the family meets the
+same budget.
+
+What does not converge (``benchmarks/bound_chatter.py``, the paper's problem
+at -20 dB): without a budget the bound falls about 5-24 dB per doubling of
+``n`` (-25 dB at ``n = 8``, -59 at 64, -83 at 128), and with the first-order
+optimum's chatter as the budget (21.76 mNm) still -7.4, -10.5, -19.9, -30.0,
+-40.5 dB at ``n = 8 .. 128``: a long ``Q`` builds loop gain below 100 rad/s,
+where ``u/eps`` is about ``1/P`` (cheap in chatter) and ``|S|`` is far below
+its limit, and pays for it with a conditionally stable loop (the lower gain
+margin shrinks from -34 dB for the first-order optimum to -8 dB at
+``n = 64``). None of the convex constraints examined stops this (each still
+falls 8-11 dB from ``n = 16`` to 32): a disk margin for the gain spread of
+``J/Jn`` in [0.5, 2] (``|S - 0.5| <= 1.5``), a peak limit on ``|u/eps|``
+over the whole band, a position-jitter budget (H2 of ``theta/eps``), and all
+three together. A pointwise disk around ``S = 0`` cannot: loop gain far
+above 1 keeps ``S`` near 0 inside every such disk. A disk margin for a
+lower gain margin (``k`` down to 0.5 or less) already rules out the first-
+and second-order optima. What the long ``Q`` gives up, stability when the
+gain drops (the exact lower gain margin, torque saturation), is not convex
+in ``Q``. So the limit is reported against the controller order, which is
+what firmware bounds, and ``convergence`` says so.
 """
 
 from __future__ import annotations
@@ -274,11 +297,13 @@ def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: Grid
     return [_rows(m, level) for m, level in levels]
 
 
-def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = ()) -> _Solution:
+def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = (), pointwise: tuple = ()) -> _Solution:
     """The SOCP in whitened taps ``q = white @ z``; objective level relative to the rows' scale.
 
     ``norms``: ``(offset, gain)`` rows of exact H2 cones, each divided by its
-    budget (``||offset + gain @ q|| <= 1``).
+    budget (``||offset + gain @ q|| <= 1``); ``pointwise``: more ``(offset,
+    gain)`` blocks like ``blocks``' (real rows ``[re; im]``), each response
+    ``<= 1`` at every row.
     """
     z, t = cp.Variable(white.shape[1]), cp.Variable()
     cons = []
@@ -288,6 +313,10 @@ def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = ()) ->
         cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= level)
     for off, gain in norms:
         cons.append(cp.norm((gain @ white) @ z + off, 2) <= 1.0 - H2_BACKOFF)
+    for off, gain in pointwise:
+        m = len(off) // 2
+        expr = (gain @ white) @ z + off
+        cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= _BACKOFF)
     prob = cp.Problem(cp.Minimize(t), cons)
     try:
         with warnings.catch_warnings():  # the status says it: no "may be inaccurate" warning
@@ -395,7 +424,10 @@ def _bound(
     clock: float,
     options: dict,
     chatter: float | None = None,
+    extra=None,
 ) -> Bound:
+    # ``extra(grid) -> (norms, pointwise)``: more cones for ``_solve`` (benchmarks/bound_chatter.py
+    # examines candidate constraints with it; the result is not certified against them)
     nyq = problem.implementation.nyquist
     floor = bode_floor_db(problem, spec)
     grid, dense = _initial_grid(spec, nyq, n), _dense_grid(spec, nyq)
@@ -408,12 +440,15 @@ def _bound(
         h2 = youla_h2(problem, nom, n, "torque_noise")
         level = chatter / noise_rms(problem)
         norms = ((h2.offset / level, h2.gain / level),)
-    white = _whitening(np.vstack([g for _, g in (*first, *norms)]))  # first grid; refinement adds few rows
+    more_norms, pointwise = extra(grid) if extra is not None else ((), ())
+    norms = (*norms, *more_norms)
+    white = _whitening(np.vstack([g for _, g in (*first, *norms, *pointwise)]))  # first grid; refinement adds few
     solver_time = 0.0
 
     def solve_on(g):
         nonlocal solver_time
-        sol = _solve(first if g is grid else _blocks(problem, spec, nom, g, n, scale), white, options, norms)
+        rows = first if g is grid else _blocks(problem, spec, nom, g, n, scale)
+        sol = _solve(rows, white, options, norms, extra(g)[1] if extra is not None else ())
         solver_time += sol.solve_time_s
         loop = ControllerLoop(problem, *youla_controller(problem, nom, sol.q)) if sol.q is not None else None
         return g, sol, loop
