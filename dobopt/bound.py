@@ -24,7 +24,9 @@ a lower bound over all LTI controllers, from Bode's sensitivity integral
 (``dobopt.youla.bode_floor_db``): the limit lies in
 ``[floor_db, bound_db]``. ``convergence`` says whether a sweep has settled
 (``CONVERGED_DB``); where it has not, each bound is what a controller of
-that order reaches, and a family's gap is a gap at that order.
+that order reaches, and a family's gap is a gap at that order: it can be
+negative (under the chatter budget the second-order optimum, -8.18 dB, beats
+the ``n = 8`` bound, -7.43 dB; ``n = 16`` reaches -10.47 dB).
 
 The chatter budget. ``chatter_bound`` [N*m RMS] adds
 ``sqrt(q_enc^2/12)*||u/eps||_2 <= chatter_bound``, the encoder's white-noise

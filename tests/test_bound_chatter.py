@@ -147,13 +147,21 @@ def test_chatter_bound_is_certified_and_the_cone_binds(chatter_sweep):
         assert d["chatter_bound_nm"] == budget and d["chatter_rms_nm"] == b.chatter_rms
 
 
-def test_chatter_bound_lies_below_the_family_within_the_budget_and_falls_with_n(chatter_sweep):
+def test_chatter_bound_lies_below_every_design_within_the_budget_and_falls_with_n(chatter_sweep, default_report):
     fo, budget, (b8, b16) = chatter_sweep
     assert b16.bound_db <= b8.bound_db + TOL_DB  # FIR(8) is a subset of FIR(16)
     # the first-order optimum meets the same constraints (spec and its own chatter), so no limit is above it
     for b in (b8, b16):
         assert b.bound_db <= fo.evaluation.disturbance_db + TOL_DB
         assert b.gap_db(fo) == pytest.approx(fo.evaluation.disturbance_db - b.bound_db)
+    within = [d for d in default_report.designs if d.meets_spec and chatter_rms(d.loop()) <= budget]
+    assert {d.family for d in within} >= {"first-order", "conventional"}  # conventional optimum: 21.62 mNm
+    for d in within:
+        assert b16.gap_db(d) >= -TOL_DB, d.name
+    # at N = 8 the FIR class does not contain the second-order optimum, which beats it under the same budget:
+    # a short Q's figure is a controller of that order, not a limit (hence bound against N)
+    second = default_report.get("second-order")
+    assert second in within and b8.gap_db(second) < -TOL_DB
     # a design over the budget has no gap to a bound under it: it does not meet the same constraints
     tighter = dataclasses.replace(b8, chatter_bound=0.99 * budget)
     assert tighter.gap_db(fo) is None
