@@ -359,6 +359,22 @@ def _refinement(loop: ControllerLoop, spec: Spec, dense: Grid, objective_db: flo
     return out
 
 
+def _violated_peaks(ev: Evaluation) -> dict[str, np.ndarray]:
+    """The certified worst frequencies of the limits ``ev`` breaks (noise, |S|), to add to the grid.
+
+    ``evaluate`` locates true maxima between the dense grid's points; a peak
+    there can break a limit the grid points all meet (seen at N = 64: noise
+    -20.000 dB at 15290 rad/s, 4e-4 dB over).
+    """
+    kinds = {kind for kind, _ in ev.violated}
+    out = {}
+    if "noise" in kinds:
+        out["noise"] = np.array([ev.noise_at])
+    if "ms" in kinds:
+        out["sensitivity"] = np.array([ev.ms_at])
+    return out
+
+
 def bound(
     problem: Problem,
     spec: Spec,
@@ -460,6 +476,8 @@ def _bound(
         if loop is None or sol.status != cp.OPTIMAL:
             return False, None
         extra = _refinement(loop, spec, dense, 20 * math.log10(sol.objective * scale))
+        if not extra:  # the dense grid agrees: a true peak between its points may still break a limit
+            extra = _violated_peaks(evaluate(loop, spec))
         return not extra, extra
 
     (grid, sol, loop), _, rounds = refine_until_certified(solve_on, certify, grid, MAX_ROUNDS)

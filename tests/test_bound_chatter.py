@@ -182,3 +182,15 @@ def test_convergence_says_what_the_sweep_shows(chatter_sweep):
     with pytest.raises(ValueError, match="tol_db"):
         convergence([b8, b16], tol_db=0.0)
 
+
+
+def test_a_true_peak_over_a_limit_refines_the_grid_there(chatter_sweep):
+    """Certification finds true maxima between dense points; the bound's refinement adds those frequencies."""
+    from dobopt.bound import _violated_peaks
+
+    _, _, (b8, _) = chatter_sweep
+    ev = b8.evaluation
+    assert _violated_peaks(ev) == {}  # certified: nothing to add
+    broken = dataclasses.replace(ev, violated=(("noise", "noise over"), ("ms", "Ms over")))
+    extra = _violated_peaks(broken)
+    assert extra["noise"].tolist() == [ev.noise_at] and extra["sensitivity"].tolist() == [ev.ms_at]
