@@ -361,11 +361,11 @@ def _limit_text(t: Tradeoff) -> str:
         return ""
     n = t.limit.n
     return (
-        f" Black dashed: the limit over all LTI controllers, the certified optimum of a controller K(Q) with a "
-        f"Youla parameter Q of FIR length N={n} around the conventional optimum at that bound (a controller of "
-        f"order about N+1), which need not converge with N when the spec leaves the band between the disturbance "
-        f"and the noise band free (at -20 dB on the paper's problem it falls from about -25 dB at N=8 to -59 dB "
-        f"at N=64)."
+        f" Black dashed: the certified optimum of a controller K(Q) with a Youla parameter Q of FIR length N={n} "
+        f"around the conventional optimum at that bound (a controller of order about N+1): the best of that "
+        f"order, not a limit over all LTI controllers. On the paper's problem it does not converge with N, with "
+        f"or without a chatter budget (at -20 dB: -25 dB at N=8, -59 dB at N=64; `dobopt bound --n 8,16,32,64` "
+        f"prints the bound against N)."
     )
 
 

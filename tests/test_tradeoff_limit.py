@@ -95,7 +95,7 @@ def test_the_report_data_holds_the_limit_curve():
     d = data.to_dict()
     assert d["tradeoff"]["limit"]["bound_db"] == [float(x) for x in lim.bound_db]
     md = render_markdown(data)
-    assert f"limit (FIR N={N}) dB" in md and "need not converge with N" in md
+    assert f"limit (FIR N={N}) dB" in md and "not a limit over all LTI controllers" in md
 
 
 def test_without_limit_n_the_report_json_has_no_limit_key():
