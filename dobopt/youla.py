@@ -451,7 +451,7 @@ def _correlations(nums, den, lags: int, name: str = "h2_norm") -> np.ndarray:
             head[:, :, lag] = h[:, lag : lag + terms] @ h[:, :terms].T
         if k == 0:
             return head
-        w = lfilter([1.0], den, impulse[:terms])  # s = A^(T-1) B = [w(T-1), ..., w(T-k)]
+        w = lfilter([1.0], den / den[0], impulse[:terms])  # s = A^(T-1) B = [w(T-1), ..., w(T-k)]
         state = w[terms - 1 :: -1][:k] if terms >= k else np.r_[w[::-1], np.zeros(k - terms)]
         if not np.any(state):
             return head

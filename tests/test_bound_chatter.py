@@ -94,6 +94,24 @@ def test_h2_norm_of_a_first_order_map_is_the_closed_form():
     h1 = b1 + a * b0  # impulse response b0, (b1 + a b0) a^(t-1), ...
     assert_allclose(h2_norm([b0, b1], [1.0, -a]), math.sqrt(b0**2 + h1**2 / (1 - a * a)), rtol=1e-12)
     assert h2_norm([1.0, 2.0, 3.0], [1.0]) == pytest.approx(math.sqrt(14.0))  # FIR
+    assert_allclose(h2_norm([3.0 * b0, 3.0 * b1], [3.0, -3.0 * a]), h2_norm([b0, b1], [1.0, -a]), rtol=1e-12)
+
+
+def test_h2_norm_gramian_tail_carries_a_short_sum(monkeypatch):
+    """With the direct sum cut after a few terms the Lyapunov tail carries the rest, exactly."""
+    import dobopt.youla as youla
+
+    monkeypatch.setattr(youla, "_TAIL_DECAY", 0.5)
+    monkeypatch.setattr(youla, "_MIN_TERMS", 4)
+    a = 0.99  # 4 terms hold 4 % of the energy of 1/(1 - a x)
+    assert_allclose(h2_norm([1.0], [2.0, -2.0 * a]), 0.5 / math.sqrt(1 - a * a), rtol=1e-12)
+    # second order, complex poles 0.95*exp(+-0.3j), against the long direct sum
+    den = [1.0, -2 * 0.95 * math.cos(0.3), 0.95**2]
+    h = np.zeros(20000)
+    for t in range(h.size):
+        h[t] = (1.0 if t == 0 else 0.0) + (0.5 if t == 1 else 0.0) - den[1] * (h[t - 1] if t >= 1 else 0.0)
+        h[t] -= den[2] * (h[t - 2] if t >= 2 else 0.0)
+    assert_allclose(h2_norm([1.0, 0.5], den), math.sqrt(float(np.sum(h**2))), rtol=1e-12)
 
 
 @pytest.mark.parametrize(
