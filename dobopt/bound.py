@@ -43,8 +43,8 @@ optimum's chatter as the budget (21.76 mNm) still -7.4, -10.5, -19.9, -30.0,
 where ``u/eps`` is about ``1/P`` (cheap in chatter) and ``|S|`` is far below
 its limit, and pays for it with a conditionally stable loop (the lower gain
 margin shrinks from -34 dB for the first-order optimum to -8 dB at
-``n = 64`` and -5 dB at 128). None of the convex constraints examined stops this (each still
-falls 8-11 dB from ``n = 16`` to 32): a disk margin for the gain spread of
+``n = 64`` and -5 dB at 128). None of the convex constraints examined stops
+this (each still falls 6-10 dB from ``n = 64`` to 128): a disk margin for the gain spread of
 ``J/Jn`` in [0.5, 2] (``|S - 0.5| <= 1.5``), a peak limit on ``|u/eps|``
 over the whole band, a position-jitter budget (H2 of ``theta/eps``), and all
 three together. A pointwise disk around ``S = 0`` cannot: loop gain far
