@@ -22,13 +22,38 @@ controller (of order about ``n``): the limit is no worse than it. The FIR set
 grows with ``n``, so it should not get worse as ``n`` grows. ``floor_db`` is
 a lower bound over all LTI controllers, from Bode's sensitivity integral
 (``dobopt.youla.bode_floor_db``): the limit lies in
-``[floor_db, bound_db]``. On the paper's problem at -20 dB the bound falls
-steadily with ``n`` (about -25 dB at ``n = 8``, -59 dB at 64, -83 dB at
-128, against -8.2 dB for the best observer; floor -255 dB): the spec limits
-noise only above 3000 rad/s and ``|S|`` only at its peak, so a high-order
-controller buys low-band suppression with loop gain between the bands. The
-gap of a family to the bound is a gap at a stated controller order, not to
-a converged limit.
+``[floor_db, bound_db]``. ``convergence`` says whether a sweep has settled
+(``CONVERGED_DB``); where it has not, each bound is what a controller of
+that order reaches, and a family's gap is a gap at that order: it can be
+negative (under the chatter budget the second-order optimum, -8.18 dB, beats
+the ``n = 8`` bound, -7.43 dB; ``n = 16`` reaches -10.47 dB).
+
+The chatter budget. ``chatter_bound`` [N*m RMS] adds
+``sqrt(q_enc^2/12)*||u/eps||_2 <= chatter_bound``, the encoder's white-noise
+torque ripple, as one exact second-order cone (``dobopt.youla.youla_h2``; no
+frequency grid) and certifies the recovered controller's chatter exactly
+(``chatter_rms``). A family's gap is reported only if the family meets the
+same budget.
+
+What does not converge (``benchmarks/bound_chatter.py``, the paper's problem
+at -20 dB): without a budget the bound falls about 5-24 dB per doubling of
+``n`` (-25 dB at ``n = 8``, -59 at 64, -83 at 128), and with the first-order
+optimum's chatter as the budget (21.76 mNm) still -7.4, -10.5, -19.9, -30.0,
+-40.5 dB at ``n = 8 .. 128``: a long ``Q`` builds loop gain below 100 rad/s,
+where ``u/eps`` is about ``1/P`` (cheap in chatter) and ``|S|`` is far below
+its limit, and pays for it with a conditionally stable loop (the lower gain
+margin shrinks from -34 dB for the first-order optimum to -8 dB at
+``n = 64`` and -5 dB at 128). None of the convex constraints examined stops
+this (each still falls 6-10 dB from ``n = 64`` to 128): a disk margin for the gain spread of
+``J/Jn`` in [0.5, 2] (``|S - 0.5| <= 1.5``), a peak limit on ``|u/eps|``
+over the whole band, a position-jitter budget (H2 of ``theta/eps``), and all
+three together. A pointwise disk around ``S = 0`` cannot: loop gain far
+above 1 keeps ``S`` near 0 inside every such disk. A disk margin for a
+lower gain margin (``k`` down to 0.5 or less) already rules out the first-
+and second-order optima. What the long ``Q`` gives up, stability when the
+gain drops (the exact lower gain margin, torque saturation), is not convex
+in ``Q``. So the limit is reported against the controller order, which is
+what firmware bounds, and ``convergence`` says so.
 """
 
 from __future__ import annotations
@@ -44,7 +69,7 @@ import cvxpy as cp
 import numpy as np
 
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
-from .checks import MAX_FIR, check_int, check_type
+from .checks import MAX_FIR, check_int, check_range, check_type
 from .loop import ControllerLoop
 from .model import Problem
 from .optimize import BACKOFF_DB, Grid, default_grid
@@ -53,8 +78,12 @@ from .solve import Status, refine_until_certified
 from .spec import Spec
 from .youla import AffineMap as AffineMap
 from .youla import NominalController as NominalController
+from .youla import NormMap as NormMap
 from .youla import YoulaMaps as YoulaMaps
 from .youla import bode_floor_db as bode_floor_db
+from .youla import chatter_rms as chatter_rms
+from .youla import h2_norm as h2_norm
+from .youla import noise_rms, youla_h2
 from .youla import nominal_controller as nominal_controller
 from .youla import youla_controller as youla_controller
 from .youla import youla_maps as youla_maps
@@ -66,16 +95,22 @@ __all__ = [
     "AffineMap",
     "YoulaMaps",
     "Bound",
+    "Convergence",
     "NominalController",
+    "NormMap",
     "bound",
     "bound_sweep",
+    "convergence",
     "bode_floor_db",
+    "chatter_rms",
     "gap_to_bound_db",
+    "h2_norm",
     "nominal_controller",
     "youla_controller",
     "youla_maps",
     "SOLVER",
     "MAX_ROUNDS",
+    "CONVERGED_DB",
 ]
 
 SOLVER = "CLARABEL"
@@ -85,6 +120,9 @@ LINEAR_PER_TAP = 1  # linearly spaced grid points per FIR tap in each band (twic
 RCOND = 1e-12  # relative singular value below which a direction of the taps is dropped
 _INACCURATE = (cp.OPTIMAL_INACCURATE,)
 _BACKOFF = 10 ** (-BACKOFF_DB / 20)  # gridded levels are kept this factor inside the spec
+CONVERGED_DB = 0.1  # a sweep has converged when its two longest FIR lengths agree to this [dB]
+H2_BACKOFF = 1e-6  # the exact chatter cone is kept this share inside the budget (Clarabel's accuracy)
+CHATTER_RANGE = (1e-9, 1e6)  # a chatter budget [N*m RMS]: positive and finite
 
 
 # -- the result ------------------------------------------------------------------
@@ -126,10 +164,15 @@ class Bound:
     problem: Problem = field(repr=False)
     spec: Spec = field(repr=False)
     basis: str = "fir"
+    chatter_bound: float | None = None  # the budget [N*m RMS] the program kept, None without one
+    chatter_rms: float | None = None  # the recovered controller's chatter, exact H2 [N*m RMS]
 
     @property
     def meets_spec(self) -> bool:
-        return self.evaluation is not None and self.evaluation.meets_spec
+        """Certified within the spec and, with a budget, within the chatter budget."""
+        if self.evaluation is None or not self.evaluation.meets_spec:
+            return False
+        return self.chatter_bound is None or (self.chatter_rms is not None and self.chatter_rms <= self.chatter_bound)
 
     def loop(self) -> ControllerLoop:
         """The recovered controller's closed loop."""
@@ -159,6 +202,8 @@ class Bound:
             "bound_db": self.bound_db,
             "grid_objective_db": self.grid_objective_db,
             "floor_db": self.floor_db,
+            "chatter_bound_nm": self.chatter_bound,
+            "chatter_rms_nm": self.chatter_rms,
             "meets_spec": self.meets_spec,
             "order": self.order,
             "solve_time_s": self.solve_time_s,
@@ -180,10 +225,13 @@ def gap_to_bound_db(design: Design, bound: Bound) -> float | None:
     """How far a design lies above the bound [dB].
 
     ``design.evaluation.disturbance_db - bound.bound_db``: positive when the
-    design is worse. None unless the design meets the spec and the bound is
-    ``optimal``.
+    design is worse. None unless the design meets the spec (and, for a bound
+    under a chatter budget, the budget: ``chatter_rms`` exact) and the bound
+    is ``optimal``.
     """
     if not design.meets_spec or bound.status != Status.OPTIMAL or bound.bound_db is None:
+        return None
+    if bound.chatter_bound is not None and chatter_rms(design.loop()) > bound.chatter_bound:
         return None
     return design.evaluation.disturbance_db - bound.bound_db
 
@@ -253,14 +301,26 @@ def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: Grid
     return [_rows(m, level) for m, level in levels]
 
 
-def _solve(blocks: list, white: np.ndarray, options: dict) -> _Solution:
-    """The SOCP in whitened taps ``q = white @ z``; objective level relative to the rows' scale."""
+def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = (), pointwise: tuple = ()) -> _Solution:
+    """The SOCP in whitened taps ``q = white @ z``; objective level relative to the rows' scale.
+
+    ``norms``: ``(offset, gain)`` rows of exact H2 cones, each divided by its
+    budget (``||offset + gain @ q|| <= 1``); ``pointwise``: more ``(offset,
+    gain)`` blocks like ``blocks``' (real rows ``[re; im]``), each response
+    ``<= 1`` at every row.
+    """
     z, t = cp.Variable(white.shape[1]), cp.Variable()
     cons = []
     for (off, gain), level in zip(blocks, (t, _BACKOFF, _BACKOFF), strict=True):
         m = len(off) // 2
         expr = (gain @ white) @ z + off
         cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= level)
+    for off, gain in norms:
+        cons.append(cp.norm((gain @ white) @ z + off, 2) <= 1.0 - H2_BACKOFF)
+    for off, gain in pointwise:
+        m = len(off) // 2
+        expr = (gain @ white) @ z + off
+        cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= _BACKOFF)
     prob = cp.Problem(cp.Minimize(t), cons)
     try:
         with warnings.catch_warnings():  # the status says it: no "may be inaccurate" warning
@@ -301,12 +361,29 @@ def _refinement(loop: ControllerLoop, spec: Spec, dense: Grid, objective_db: flo
     return out
 
 
+def _violated_peaks(ev: Evaluation) -> dict[str, np.ndarray]:
+    """The certified worst frequencies of the limits ``ev`` breaks (noise, |S|), to add to the grid.
+
+    ``evaluate`` locates true maxima between the dense grid's points; a peak
+    there can break a limit the grid points all meet (seen at N = 64: noise
+    -20.000 dB at 15290 rad/s, 4e-4 dB over).
+    """
+    kinds = {kind for kind, _ in ev.violated}
+    out = {}
+    if "noise" in kinds:
+        out["noise"] = np.array([ev.noise_at])
+    if "ms" in kinds:
+        out["sensitivity"] = np.array([ev.ms_at])
+    return out
+
+
 def bound(
     problem: Problem,
     spec: Spec,
     n: int = 32,
     nominal: Any = None,
     solver_options: Mapping[str, Any] | None = None,
+    chatter_bound: float | None = None,
 ) -> Bound:
     """Limit of performance with an FIR Youla parameter of length n.
 
@@ -328,6 +405,11 @@ def bound(
     solver_options : mapping, optional
         Passed to Clarabel through ``cvxpy.Problem.solve`` (e.g.
         ``tol_gap_rel``, ``max_iter``).
+    chatter_bound : float, optional
+        Budget on the RMS torque-reference noise the encoder causes [N*m RMS],
+        in ``CHATTER_RANGE``: ``sqrt(q_enc^2/12)*||u/eps||_2 <= chatter_bound``,
+        an exact second-order cone in the coefficients (``dobopt.youla.youla_h2``).
+        Default: the spec's ``chatter_bound`` if it has one, else no budget.
 
     Returns
     -------
@@ -338,13 +420,34 @@ def bound(
     check_type("problem", problem, Problem, "a dobopt.Problem")
     check_type("spec", spec, Spec, "a dobopt.Spec")
     n = check_int("n", n, 1, MAX_FIR)
+    chatter = _chatter_budget(spec, chatter_bound)
     spec = spec.resolve(problem.implementation)
     clock = time.perf_counter()
     nom = nominal_controller(problem, spec, nominal)
-    return _bound(problem, spec, n, nom, clock, dict(solver_options or {}))
+    return _bound(problem, spec, n, nom, clock, dict(solver_options or {}), chatter)
 
 
-def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: float, options: dict) -> Bound:
+def _chatter_budget(spec: Spec, chatter_bound: float | None) -> float | None:
+    """The chatter budget [N*m RMS]: the argument, else the spec's field (once ``Spec`` has one)."""
+    if chatter_bound is None:
+        chatter_bound = getattr(spec, "chatter_bound", None)
+    if chatter_bound is None:
+        return None
+    return check_range("chatter_bound [N*m RMS]", chatter_bound, *CHATTER_RANGE)
+
+
+def _bound(
+    problem: Problem,
+    spec: Spec,
+    n: int,
+    nom: NominalController,
+    clock: float,
+    options: dict,
+    chatter: float | None = None,
+    extra=None,
+) -> Bound:
+    # ``extra(grid) -> (norms, pointwise)``: more cones for ``_solve`` (benchmarks/bound_chatter.py
+    # examines candidate constraints with it; the result is not certified against them)
     nyq = problem.implementation.nyquist
     floor = bode_floor_db(problem, spec)
     grid, dense = _initial_grid(spec, nyq, n), _dense_grid(spec, nyq)
@@ -352,12 +455,20 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     # them to the current optimum triples Clarabel's iterations on re-solves.
     scale = float(np.max(np.abs(youla_maps(problem, nom, grid.disturbance, 0).disturbance.offset)))
     first = _blocks(problem, spec, nom, grid, n, scale)
-    white = _whitening(np.vstack([g for _, g in first]))  # from the first grid; refinement adds few rows
+    norms = ()
+    if chatter is not None:  # sqrt(q^2/12)*||u/eps||_2 <= budget, rows divided by the budget in Nm/rad
+        h2 = youla_h2(problem, nom, n, "torque_noise")
+        level = chatter / noise_rms(problem)
+        norms = ((h2.offset / level, h2.gain / level),)
+    more_norms, pointwise = extra(grid) if extra is not None else ((), ())
+    norms = (*norms, *more_norms)
+    white = _whitening(np.vstack([g for _, g in (*first, *norms, *pointwise)]))  # first grid; refinement adds few
     solver_time = 0.0
 
     def solve_on(g):
         nonlocal solver_time
-        sol = _solve(first if g is grid else _blocks(problem, spec, nom, g, n, scale), white, options)
+        rows = first if g is grid else _blocks(problem, spec, nom, g, n, scale)
+        sol = _solve(rows, white, options, norms, extra(g)[1] if extra is not None else ())
         solver_time += sol.solve_time_s
         loop = ControllerLoop(problem, *youla_controller(problem, nom, sol.q)) if sol.q is not None else None
         return g, sol, loop
@@ -367,6 +478,8 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
         if loop is None or sol.status != cp.OPTIMAL:
             return False, None
         extra = _refinement(loop, spec, dense, 20 * math.log10(sol.objective * scale))
+        if not extra:  # the dense grid agrees: a true peak between its points may still break a limit
+            extra = _violated_peaks(evaluate(loop, spec))
         return not extra, extra
 
     (grid, sol, loop), _, rounds = refine_until_certified(solve_on, certify, grid, MAX_ROUNDS)
@@ -376,6 +489,7 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     def result(status, message, evaluation=None, grid_db=None):
         num, den = (loop.num, loop.den) if loop is not None and evaluation is not None else ((), ())
         order = len(num) - 1 if num else None
+        measured = chatter_rms(loop) if num else None
         return Bound(
             status,
             n,
@@ -397,6 +511,9 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
             nom,
             problem,
             spec,
+            "fir",
+            chatter,
+            measured,
         )
 
     if sol.q is None:
@@ -419,6 +536,10 @@ def _bound(problem: Problem, spec: Spec, n: int, nom: NominalController, clock: 
     if not ev.meets_spec:
         msg = f"certification rejected the optimum after {rounds} refinements ({'; '.join(ev.violations)})"
         return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
+    if chatter is not None and chatter_rms(loop) > chatter:
+        got = chatter_rms(loop) * 1e3
+        msg = f"the recovered controller's chatter {got:.6g} mNm exceeds the budget {chatter * 1e3:.6g} mNm"
+        return result(Status.SOLVER_FAILURE, msg, ev, objective_db)
     if ev.disturbance_db > objective_db + AGREE_DB + TOLERANCE_DB:
         msg = f"certified {ev.disturbance_db:.4f} dB, grid optimum {objective_db:.4f} dB (grid refinement capped)"
         return result(Status.OPTIMAL, msg, ev, objective_db)
@@ -431,6 +552,7 @@ def bound_sweep(
     ns: Iterable[int] = (8, 16, 32, 64),
     nominal: Any = None,
     solver_options: Mapping[str, Any] | None = None,
+    chatter_bound: float | None = None,
 ) -> tuple[Bound, ...]:
     """``bound`` for each FIR length in ``ns``, around one nominal.
 
@@ -440,7 +562,82 @@ def bound_sweep(
     ns = list(ns)
     for n in ns:
         check_int("ns: n", n, 1, MAX_FIR)
+    chatter = _chatter_budget(spec, chatter_bound)
     spec = spec.resolve(problem.implementation)
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})
-    return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options) for n in ns)
+    return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options, chatter) for n in ns)
+
+
+# -- convergence in N ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """Whether a sweep's bound has settled as N grows.
+
+    ``converged`` when the bounds at the two longest FIR lengths (both
+    ``optimal``) agree within ``tol_db``; ``change_db`` is the later minus
+    the earlier (negative: still falling); ``order`` the controller order of
+    the last one. ``text`` says what the figures mean either way.
+    """
+
+    converged: bool
+    tol_db: float
+    n_from: int | None
+    n_to: int | None
+    change_db: float | None
+    order: int | None
+    text: str
+
+    def to_dict(self) -> dict:
+        return {
+            "converged": self.converged,
+            "tol_db": self.tol_db,
+            "n_from": self.n_from,
+            "n_to": self.n_to,
+            "change_db": self.change_db,
+            "order": self.order,
+            "text": self.text,
+        }
+
+
+def convergence(bounds: Iterable[Bound], tol_db: float = CONVERGED_DB) -> Convergence:
+    """Has the bound converged in N? From a sweep (``bound_sweep``).
+
+    Parameters
+    ----------
+    bounds : iterable of Bound
+        One spec and nominal, any order of N.
+    tol_db : float
+        Largest change [dB] between the two longest FIR lengths that counts
+        as converged, in (0, 100].
+
+    Returns
+    -------
+    Convergence
+        Not converged with fewer than two ``optimal`` bounds: one N cannot
+        show convergence.
+    """
+    tol_db = check_range("tol_db", tol_db, 0.0, 100.0, lo_open=True)
+    done = sorted((b for b in bounds if b.status == Status.OPTIMAL and b.bound_db is not None), key=lambda b: b.n)
+    floor = f"; no LTI controller beats {done[0].floor_db:.1f} dB (Bode integral)" if done else ""
+    if len(done) < 2:
+        one = f" (N={done[0].n}: {done[0].bound_db:.2f} dB, controller order {done[0].order})" if done else ""
+        text = f"convergence in N not shown: fewer than two certified bounds{one}{floor}"
+        last = done[0] if done else None
+        return Convergence(False, tol_db, None, last and last.n, None, last and last.order, text)
+    a, b = done[-2], done[-1]
+    change = b.bound_db - a.bound_db
+    if abs(change) <= tol_db:
+        text = (
+            f"the bound has converged: {b.bound_db:.2f} dB at N={b.n}, {change:+.3f} dB from N={a.n} "
+            f"(tolerance {tol_db:g} dB): the limit over all LTI controllers, within the FIR basis"
+        )
+    else:
+        text = (
+            f"the bound has NOT converged: {change:+.2f} dB from N={a.n} to N={b.n} (tolerance {tol_db:g} dB); "
+            f"each row is what a controller of that order reaches (order {b.order} at N={b.n}), not a limit over "
+            f"all LTI controllers{floor}"
+        )
+    return Convergence(abs(change) <= tol_db, tol_db, a.n, b.n, change, b.order, text)
