@@ -25,7 +25,7 @@ def main(quick: bool = False) -> None:
     problem, spec = Problem(), Spec(noise_bound_db=-20.0)
     robust = RobustSet()
     print(
-        f"robust set: J/Jn in {robust.j_ratio}, Kt/Ktn in {robust.kt_ratio}, {robust.samples} per axis: "
+        f"robust set: {robust.describe(problem)}: "
         f"{len(robust.members(problem))} plants besides the nominal; {repeats} repeats, medians"
     )
     rows = [("family", "set", "median s", "status", "worst dist dB", "g_v", "g_dis", "J/Jn interval", "interval s")]

@@ -219,15 +219,13 @@ def _summary(report) -> str:
         r = report.robust
         lines.append(
             f"robust: every figure is the worst over the nominal plant and {len(r.members(report.problem))}"
-            f" more (J/Jn in [{r.j_ratio[0]:g}, {r.j_ratio[1]:g}], Kt/Ktn in [{r.kt_ratio[0]:g},"
-            f" {r.kt_ratio[1]:g}], {r.samples} per axis)"
-            if not r.plants
-            else f"robust: every figure is the worst over the nominal plant and {len(r.plants)} more"
+            f" more ({r.describe(report.problem)})"
         )
     if report.robust_j_ratio_interval is not None and best is not None:
         lo, hi = report.robust_j_ratio_interval
         lines.append(
             f"robustness of {best.name}: stable with |S| <= {report.spec.ms:g} for J/Jn in [{lo:.4g}, {hi:.4g}]"
+            + (" (J = j_motor + j_load, j_load varied)" if report.problem.plant.model == "two-inertia" else "")
         )
     return "\n".join(lines)
 

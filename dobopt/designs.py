@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .checks import check_type
-from .model import Plant, Problem
+from .model import Plant, Problem, TwoInertiaPlant
 from .observers import FAMILIES, Family, baselines, contained_families, get_family, nesting_order
 from .result import Design
 from .robust import RobustSet, j_ratio_interval
@@ -225,7 +225,8 @@ def design(
     robust : RobustSet, optional
         Design every family for all its plants (worst case).
     robustness : bool, optional
-        Compute the best design's J/Jn robustness interval (inertia plants);
+        Compute the best design's J/Jn robustness interval (inertia and
+        two-inertia plants, ``dobopt.robust.j_ratio_interval``);
         default: when ``robust`` is given.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
@@ -261,6 +262,6 @@ def design(
     report = DesignReport(problem, spec, tuple(designs), validation, robust)
     if robustness is None:
         robustness = robust is not None
-    if robustness and report.best is not None and isinstance(problem.plant, Plant):
+    if robustness and report.best is not None and isinstance(problem.plant, (Plant, TwoInertiaPlant)):
         interval = j_ratio_interval(report.best.loop(), spec)
     return dataclasses.replace(report, robust_j_ratio_interval=interval)
