@@ -16,7 +16,9 @@ behind every figure and table ``report.json`` and the PNG figures into
   that FIR length), and the designs of the report as points;
 - ``simulation.png``: the validation run, side by side: position error around
   the load pulse (master-slave difference around contact in bilateral
-  control) and the torque reference.
+  control) and the torque reference's moving mean; the first row scaled to
+  the designs that meet the spec, the others apart
+  (``dobopt.figures.simulation_groups``).
 
 Output is reproducible: the same input gives byte-identical files (no times,
 no dates, no PNG software tag, matplotlib's default style). Writing is atomic:
@@ -41,7 +43,15 @@ import numpy as np
 
 from .checks import MAX_FIR, check_int, check_type
 from .designs import DesignReport, design
-from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
+from .figures import (
+    OUTLIER_FACTOR,
+    draw_bode,
+    draw_sensitivity,
+    draw_simulation,
+    draw_tradeoff,
+    figure_style,
+    save_png,
+)
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .spec import Spec
@@ -76,12 +86,14 @@ class BodeData:
     """Closed-loop magnitudes of every design [rad/s, dB]; one row per design.
 
     ``noise_db`` is the map the spec bounds (|theta/eps|, or |u/eps| for the
-    torque channel).
+    torque channel); ``meets_spec`` and ``stable`` are the certified verdicts.
     """
 
     omega: np.ndarray
     names: tuple[str, ...]
     kinds: tuple[str, ...]
+    meets_spec: tuple[bool, ...]
+    stable: tuple[bool, ...]
     disturbance_db: np.ndarray
     noise_db: np.ndarray
     sensitivity_db: np.ndarray
@@ -100,7 +112,7 @@ class SimulationData:
     theta_slave (bilateral); ``torque`` the torque reference (the master's in
     bilateral control), ``torque_mean`` its centred moving mean over
     ``mean_window_s`` (quantisation makes the reference chatter). Rows after a
-    divergence are NaN.
+    divergence are NaN; ``diverged_at_s`` says when [s] (None: it did not).
     """
 
     scenario: str
@@ -108,6 +120,9 @@ class SimulationData:
     quantised: bool
     time: np.ndarray
     names: tuple[str, ...]
+    kinds: tuple[str, ...]
+    meets_spec: tuple[bool, ...]
+    diverged_at_s: tuple[float | None, ...]
     error: np.ndarray
     torque: np.ndarray
     torque_mean: np.ndarray
@@ -190,6 +205,7 @@ def _design_points(report: DesignReport) -> list[dict]:
             "noise_db": d.evaluation.noise_db,
             "disturbance_db": d.evaluation.disturbance_db,
             "meets_spec": d.meets_spec,
+            "stable": d.evaluation.stable,
         }
         for d in report.designs
         if d.evaluation is not None and d.params
@@ -214,6 +230,8 @@ def _bode(report: DesignReport) -> BodeData:
         omega=omega,
         names=tuple(d.name for d in shown),
         kinds=tuple(d.kind for d in shown),
+        meets_spec=tuple(d.meets_spec for d in shown),
+        stable=tuple(d.evaluation is not None and d.evaluation.stable for d in shown),
         disturbance_db=np.array([m.db("disturbance") for m in maps]).reshape(len(shown), -1),
         noise_db=np.array([m.db(noise_map) for m in maps]).reshape(len(shown), -1),
         sensitivity_db=np.array([m.db("sensitivity") for m in maps]).reshape(len(shown), -1),
@@ -235,6 +253,11 @@ def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
 
 def _window(ts: float, start: float, end: float, duration: float) -> slice:
     return slice(max(int(round(start / ts)), 0), min(int(round(end / ts)), int(round(duration / ts))))
+
+
+def _diverged_at(result) -> float | None:
+    """When a run diverged [s], or None if it did not."""
+    return (result.diverged_at_s or 0.0) if result.diverged else None
 
 
 def _simulate(report: DesignReport, kind, quantise: bool) -> tuple[DesignReport, SimulationData]:
@@ -272,6 +295,9 @@ def _simulate(report: DesignReport, kind, quantise: bool) -> tuple[DesignReport,
         quantised=quantise,
         time=series[0].time[window],
         names=tuple(d.name for d in shown),
+        kinds=tuple(d.kind for d in shown),
+        meets_spec=tuple(d.meets_spec for d in shown),
+        diverged_at_s=tuple(_diverged_at(r) for _, _, r in runs),
         error=np.array([e[window] for e in error]).reshape(len(runs), -1),
         torque=np.array([u[window] for u in torque]).reshape(len(runs), -1),
         torque_mean=np.array([_moving_mean(u, n_mean)[window] for u in torque]).reshape(len(runs), -1),
@@ -471,7 +497,7 @@ def _sections(data: ReportData) -> list[tuple[str, str, list, str | None]]:
             "Frequency responses",
             "Bode magnitude of the disturbance sensitivity |theta/tau_l| and of the noise sensitivity for the optima "
             f"(solid) and the baselines (dashed); shaded: the disturbance band and the noise band, black: the noise "
-            f"bound {b.noise_bound_db:g} dB.",
+            f"bound {b.noise_bound_db:g} dB. A design that misses the spec or is unstable says so in the legend.",
             [],
             "bode.png",
         ),
@@ -486,7 +512,11 @@ def _sections(data: ReportData) -> list[tuple[str, str, list, str | None]]:
         ),
         (
             "Simulation",
-            f"{s.description}; {'quantised encoder' if s.quantised else 'ideal sensing'}.",
+            f"{s.description}; {'quantised encoder' if s.quantised else 'ideal sensing'}. Top row: the designs that "
+            "meet the spec, to scale; further rows, each on its own scale: the designs that miss it, and those whose "
+            f"peak error is over {OUTLIER_FACTOR:g}x the median of the first row's or that diverge (a design that "
+            "diverged before the window is named in the title). Torque: the moving mean; the legend gives each "
+            "design's RMS chatter about it.",
             [],
             "simulation.png",
         ),
@@ -565,7 +595,7 @@ def render_report(data: ReportData, directory: str | os.PathLike) -> list[str]:
         draw_bode(data.bode, d / "bode.png")
         draw_sensitivity(data.bode, d / "sensitivity.png")
         draw_tradeoff(data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db, d / "tradeoff.png")
-        draw_simulation(data.simulation, dict(zip(data.bode.names, data.bode.kinds, strict=True)), d / "simulation.png")
+        draw_simulation(data.simulation, d / "simulation.png")
     (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
