@@ -86,6 +86,8 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
     scenarios.check(parts["implementation"].ts, given)  # durations against the sampling period, before any work
     robust = parse_robust(data["robust"], source) if "robust" in data else None
     problem, mc = Problem(**parts), None
+    if robust is not None:
+        robust.members(problem)  # the ranges against this plant's model now, so errors name the file
     if "montecarlo" in data:
         mc = parse_montecarlo(data["montecarlo"], source)
         check_settings(mc, problem, scenarios.get(mc.scenario))
