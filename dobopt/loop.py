@@ -347,6 +347,11 @@ class _ClosedLoop:
 
     def closed_loop(self) -> control.StateSpace:
         """Closed loop ``[tau_l, eps] -> [theta, u]``, state space (python-control interconnection)."""
+        k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
+        return self._interconnect(k, [])
+
+    def _interconnect(self, k: control.StateSpace, references: list[str]) -> control.StateSpace:
+        """Plant, delay and encoder around the controller ``k`` (inputs ``theta_m`` and ``references``)."""
         dt = self.dt
         plant = self.problem.plant_state_space(self.discrete)
         plant = control.ss(
@@ -356,13 +361,13 @@ class _ClosedLoop:
         hold = control.tf([1.0], [1.0] + [0.0] * d, dt) if d else control.tf([1.0], [1.0], dt)
         hold = control.ss(hold, inputs=["u"], outputs=["u_applied"], name="delay")
         sensor = control.summing_junction(["theta", "eps"], "theta_m", dt=dt, name="encoder")
-        k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
+        inputs = [*references, "tau_l", "eps"]
         return control.interconnect(
             [plant, hold, sensor, k],
-            inplist=["tau_l", "eps"],
+            inplist=inputs,
             outlist=["theta", "u"],
             dt=dt,
-            inputs=["tau_l", "eps"],
+            inputs=inputs,
             outputs=["theta", "u"],
             name="closed_loop",
         )
@@ -604,6 +609,55 @@ class Loop(_ClosedLoop):
     def blocks(self) -> DiscreteBlocks:
         """The observer's discretised blocks (the simulator runs these)."""
         return discrete_blocks(self.problem, self.family, self.params, self.discrete)
+
+    def controller(self, reference: str | None = None) -> control.TransferFunction | control.StateSpace:
+        """K as a python-control system, or the controller with its reference inputs.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``K`` (``u = -K*theta_m``), a transfer function. ``"exact"``,
+            ``"backward"`` or ``"position"``: the controller as it runs, a
+            state space ``[theta_m, theta_cmd, ...] -> u`` with the reference's
+            derivatives given or formed so (``dobopt.tracking``).
+        """
+        if reference is None:
+            return super().controller()
+        from .tracking import reference_controller  # it builds on the simulator's realisation
+
+        return reference_controller(self, reference)
+
+    def closed_loop(self, reference: str | None = None) -> control.StateSpace:
+        """Closed loop ``[theta_cmd, ..., tau_l, eps] -> [theta, u]``, discrete state space.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``[tau_l, eps] -> [theta, u]`` (no reference). ``"exact"``:
+            inputs ``[theta_cmd, theta_cmd_dot, theta_cmd_ddot, tau_l, eps]``
+            [rad, rad/s, rad/s^2, Nm, rad], the derivatives given as the
+            simulator and the exported step take them; ``"backward"``: inputs
+            ``[theta_cmd, tau_l, eps]``, the derivatives by backward
+            differences of ``theta_cmd``; ``"position"``: the same inputs, the
+            derivatives zero (a set point). See ``dobopt.tracking``.
+
+        Examples
+        --------
+        >>> import control
+        >>> import dobopt
+        >>> loop = dobopt.Loop(dobopt.Problem(), "first-order", {"g_v": 500.0, "g_dis": 1200.0})
+        >>> cl = loop.closed_loop(reference="position")
+        >>> cl.input_labels, cl.output_labels
+        (['theta_cmd', 'tau_l', 'eps'], ['theta', 'u'])
+        >>> step = control.step_response(cl, loop.dt * 500, input=0, output=0)  # theta_cmd -> theta
+        >>> print(f"theta at 100 ms: {step.outputs[-1]:.3f} rad, overshoot: {step.outputs.max() > 1.0}")
+        theta at 100 ms: 0.899 rad, overshoot: False
+        """
+        if reference is None:
+            return super().closed_loop()
+        from .tracking import reference_inputs
+
+        return self._interconnect(self.controller(reference), reference_inputs(reference))
 
 
 @dataclass(frozen=True)

@@ -51,13 +51,30 @@ class Design:
             raise ValueError(f"design {self.name!r} has no parameters ({self.status})")
         return Loop(self.problem, self.family, self.params, discrete)
 
-    def controller(self) -> control.TransferFunction:
-        """Discrete controller K(z) as a python-control system (``u = -K*theta_m``)."""
-        return self.loop().controller()
+    def controller(self, reference: str | None = None) -> control.TransferFunction | control.StateSpace:
+        """Discrete controller as a python-control system.
 
-    def closed_loop(self) -> control.StateSpace:
-        """Discrete closed loop ``[tau_l, eps] -> [theta, u]`` as a python-control system."""
-        return self.loop().closed_loop()
+        Parameters
+        ----------
+        reference : str, optional
+            None: K(z), ``u = -K*theta_m``. ``"exact"``, ``"backward"`` or
+            ``"position"``: the controller as it runs, ``[theta_m, theta_cmd,
+            ...] -> u`` (see ``Loop.controller`` and ``dobopt.tracking``).
+        """
+        return self.loop().controller(reference)
+
+    def closed_loop(self, reference: str | None = None) -> control.StateSpace:
+        """Discrete closed loop ``[theta_cmd, ..., tau_l, eps] -> [theta, u]`` as a python-control system.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``[tau_l, eps] -> [theta, u]``; ``"exact"``: the reference
+            and its two derivatives are inputs; ``"backward"`` or
+            ``"position"``: ``theta_cmd`` only, its derivatives formed by
+            backward differences or zero (see ``Loop.closed_loop``).
+        """
+        return self.loop().closed_loop(reference)
 
     def to_dict(self) -> dict:
         ev = self.evaluation
