@@ -4,7 +4,15 @@ Design the cut-offs of a disturbance observer (1st-order, conventional,
 2nd-order, velocity-based) for the discrete-time loop that runs, minimising
 low-frequency disturbance sensitivity under a high-frequency noise bound and a
 stability margin, and compare with the paper's baselines.
+
+The verbs: ``design``, ``simulate``, ``tradeoff``, ``bound``, ``write_report``
+and ``export``. ``simulate``, ``tradeoff``, ``bound`` and ``export`` are also
+modules, callable as their function (``dobopt._verbs``): ``dobopt.simulate(...)``
+is ``dobopt.simulate.simulate(...)`` and ``dobopt.export(...)`` is
+``dobopt.export.export_design(...)``.
 """
+
+import importlib
 
 from .certify import Evaluation as Evaluation
 from .certify import evaluate as evaluate
@@ -60,5 +68,35 @@ __all__ = [
     "montecarlo",
     "optimise",
     "spec_from_settings",
+    "simulate",
+    "tradeoff",
+    "bound",
+    "write_report",
+    "export",
+    "tracking",
 ]
+
+# Loaded on first use (PEP 562): name -> (module, attribute; None for the module itself).
+_LAZY = {
+    "simulate": ("simulate", None),
+    "tradeoff": ("tradeoff", None),
+    "bound": ("bound", None),
+    "export": ("export", None),
+    "tracking": ("tracking", None),
+    "write_report": ("report", "write_report"),
+}
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    value = importlib.import_module(f".{module}", __name__)
+    return value if attr is None else getattr(value, attr)
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
+
 __version__ = "0.1.0"

@@ -44,6 +44,7 @@ import control
 import cvxpy as cp
 import numpy as np
 
+from ._verbs import callable_module
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
 from .checks import MAX_FIR, check_int, check_type
 from .loop import ControllerLoop
@@ -332,6 +333,13 @@ def bound(
     Bound
         Never raises for an infeasible spec or a solver failure: see
         ``Bound.status``.
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> b = dobopt.bound(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20.0), n=4)
+    >>> print(b.status, f"{b.bound_db:.1f} dB", b.meets_spec)
+    optimal -9.3 dB True
     """
     check_type("problem", problem, Problem, "a dobopt.Problem")
     check_type("spec", spec, Spec, "a dobopt.Spec")
@@ -442,3 +450,6 @@ def bound_sweep(
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})
     return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options) for n in ns)
+
+
+callable_module(__name__, bound)  # dobopt.bound(...) is bound(...)

@@ -124,6 +124,7 @@ class DesignReport:
     def get(self, name: str) -> Design | None:
         return next((d for d in self.designs if d.name == name), None)
 
+    @property
     def best_conventional(self) -> Design | None:
         """The feasible conventional design (g_dis <= g_v) with the lowest disturbance figure."""
         ok = [d for d in self.designs if d.meets_spec and d.family == "conventional"]
@@ -131,7 +132,7 @@ class DesignReport:
 
     def advantage_db(self) -> float | None:
         """By how much the first-order optimum's low-band figure is below the best conventional one [dB]."""
-        fo, conv = self.get("first-order"), self.best_conventional()
+        fo, conv = self.get("first-order"), self.best_conventional
         if fo is None or conv is None or not fo.meets_spec:
             return None
         return conv.evaluation.disturbance_db - fo.evaluation.disturbance_db
@@ -150,7 +151,7 @@ class DesignReport:
         text = f"first-order optimum: g_dis/g_v = {ratio:.2f}"
         if ratio <= 1:
             return text + " (g_dis <= g_v): it is a conventional design, so the two optima coincide"
-        conv, adv = self.best_conventional(), self.advantage_db()
+        conv, adv = self.best_conventional, self.advantage_db()
         if adv is None:
             return text + " (g_dis > g_v); no conventional design meets the spec"
         return text + f" (g_dis > g_v); {adv:.2f} dB better than the best conventional design ({conv.name})"
@@ -211,7 +212,7 @@ def design(
     problem : Problem, optional
         Default: the paper's position-control problem.
     spec : Spec, optional
-        Default: ``Spec()`` (-20 dB noise bound, DESIGN.md defaults).
+        Default: ``Spec()`` (-20 dB noise bound, the defaults of ``docs/conventions.md``).
     families : iterable of str, optional
         Families to optimise; default all.
     include_baselines : bool
@@ -229,6 +230,26 @@ def design(
         default: when ``robust`` is given.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
+
+    Returns
+    -------
+    DesignReport
+        Every design (``designs``), ``best`` and ``best_conventional``
+        (properties), ``to_dict()`` (what ``--json`` writes).
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> report = dobopt.design(spec=dobopt.Spec(noise_bound_db=-20.0), families=["conventional"],
+    ...                        include_baselines=False)
+    >>> best = report.best
+    >>> print(best.name, best.status, {k: round(v, 1) for k, v in best.params.items()})
+    conventional optimal {'g_v': 889.8, 'g_dis': 889.8}
+    >>> ev = best.evaluation  # certified: the worst cases found exactly, not read off a grid
+    >>> print(f"dist {ev.disturbance_db:.2f} dB, noise {ev.noise_db:.2f} dB, Ms {ev.ms_db:.2f} dB")
+    dist -5.93 dB, noise -20.00 dB, Ms 5.03 dB
+    >>> report.best_conventional is best
+    True
     """
     problem = Problem() if problem is None else check_type("problem", problem, Problem, "a dobopt.Problem")
     spec = None if spec is None else check_type("spec", spec, Spec, "a dobopt.Spec")

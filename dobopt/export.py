@@ -33,6 +33,7 @@ import re
 import textwrap
 from dataclasses import dataclass
 
+from ._verbs import callable_module
 from .loop import Loop
 
 __all__ = ["Filter", "Export", "export_design", "FORMAT", "VERSION", "PRECISIONS"]
@@ -460,15 +461,26 @@ def export_design(loop: Loop) -> Export:
 
     Parameters
     ----------
-    loop : Loop
-        A discrete design (``Loop(problem, family, params)``); its problem's
-        implementation gives Ts, method, delay, encoder, torque limit and the
-        observer's u input.
+    loop : Loop or Design
+        A discrete design (``Loop(problem, family, params)``, or a
+        ``dobopt.Design``); its problem's implementation gives Ts, method,
+        delay, encoder, torque limit and the observer's u input.
 
     Returns
     -------
     Export
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> ex = dobopt.export(dobopt.Loop(dobopt.Problem(), "first-order", {"g_v": 767.2, "g_dis": 1034.0}))
+    >>> ex.velocity.inputs, ex.dob.inputs, ex.dob.order
+    (('theta_m',), ('u', 'theta_m', 'w_hat'), 1)
+    >>> "dobopt_step" in ex.c_header("float")
+    True
     """
+    if not isinstance(loop, Loop) and hasattr(loop, "loop"):  # a Design (a Bound's loop is refused below)
+        loop = loop.loop()
     if not isinstance(loop, Loop):
         raise ValueError(f"loop must be a dobopt.Loop (an observer design), not {type(loop).__name__}")
     if not loop.discrete:
@@ -496,3 +508,6 @@ def export_design(loop: Loop) -> Export:
         dob=dob,
         closed_loop_stable=loop.is_stable(),
     )
+
+
+callable_module(__name__, export_design)  # dobopt.export(...) is export_design(...)

@@ -7,8 +7,10 @@ kg m^2, torque in Nm, angles in rad, frequencies in rad/s, ``ts`` in s.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass, field, fields
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
 from functools import cached_property
 
 import control
@@ -141,6 +143,76 @@ class Problem:
             raise ValueError(
                 f"plant: a discrete plant needs dt = implementation.ts = {self.implementation.ts:g} s; got {dt:g} s"
             )
+
+    def replace(self, changes: Mapping[str, object] | None = None, /, **values) -> Problem:
+        """A copy with some values changed; nested fields are reached by name.
+
+        Parameters
+        ----------
+        changes : mapping, optional
+            The same as ``values``, for names with a dot.
+        **values
+            New values by name: a part (``plant``, ``nominal``, ``controller``,
+            ``implementation``), one of its fields by its own name
+            (``counts_per_rev``, ``delay``, ``kp``, ``jn``, ``j``, ...) or as
+            ``"part.field"``. Parts are replaced first, then fields; every
+            changed part validates itself again. SI units, as the fields.
+
+        Returns
+        -------
+        Problem
+
+        Raises
+        ------
+        ValueError
+            For a name no part has (naming the allowed ones), or a value out
+            of its field's range.
+
+        Examples
+        --------
+        >>> p = Problem().replace(counts_per_rev=2**20, delay=1)
+        >>> p.implementation.counts_per_rev, p.implementation.delay, p.implementation.ts
+        (1048576, 1, 0.0002)
+        >>> Problem().replace({"plant.j": 3e-5}).plant.j
+        3e-05
+        >>> Problem().replace(encoder_counts=2**20)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: problem.replace: unknown field 'encoder_counts'; allowed: b, controller, counts_per_rev, ...
+        """
+        if changes is not None and not isinstance(changes, Mapping):
+            raise TypeError(
+                f"problem.replace: changes must be a mapping of names to values, not {type(changes).__name__}"
+            )
+        values = {**(changes or {}), **values}
+        parts = [f.name for f in fields(self)]
+        owner = {}  # field name -> part, for the parts as they will be
+        new = {name: values[name] for name in parts if name in values}
+        for part in parts:
+            obj = new.get(part, getattr(self, part))
+            if is_dataclass(obj):
+                for f in fields(obj):
+                    owner.setdefault(f.name, []).append(part)
+        edits: dict[str, dict] = {}
+        for name, value in values.items():
+            if name in new:
+                continue
+            part, dot, field_name = name.partition(".")
+            if not dot:
+                part, field_name = (owner.get(name) or [None])[0], name
+                if part is not None and len(owner[name]) > 1:
+                    raise ValueError(
+                        f"problem.replace: {name!r} is a field of {' and '.join(owner[name])}: "
+                        f"write it as 'part.{name}'"
+                    )
+            if part not in parts or field_name not in owner or part not in owner[field_name]:
+                allowed = sorted({*parts, *owner, *(f"{p}.{f}" for f, ps in owner.items() for p in ps)})
+                allowed = [a for a in allowed if "." not in a] + ["or part.field"]
+                raise ValueError(f"problem.replace: unknown field {name!r}; allowed: {', '.join(allowed)}")
+            edits.setdefault(part, {})[field_name] = value
+        for part, kw in edits.items():
+            new[part] = dataclasses.replace(new.get(part, getattr(self, part)), **kw)
+        return dataclasses.replace(self, **new)
 
     @property
     def discrete_plant(self) -> bool:

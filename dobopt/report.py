@@ -664,6 +664,18 @@ def write_report(
     PNG figures (``FIGURES``). Options are those of ``build_report``
     (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
     ``progress``, ``limit_n``). Returns the report's data.
+
+    Examples
+    --------
+    Not run by the doctests (about 20 s, most of it drawing the figures;
+    ``tests/test_report.py`` writes reports):
+
+    >>> from pathlib import Path  # doctest: +SKIP
+    >>> import dobopt  # doctest: +SKIP
+    >>> data = dobopt.write_report("report/", spec=dobopt.Spec(noise_bound_db=-20.0),
+    ...                            bounds_db="-30dB:-10dB:5dB")  # doctest: +SKIP
+    >>> sorted(p.name for p in Path("report").iterdir() if not p.name.startswith("."))  # doctest: +SKIP
+    ['bode.png', 'report.html', 'report.json', 'report.md', 'sensitivity.png', 'simulation.png', 'tradeoff.png']
     """
     _check_out_dir(out_dir, "--out")  # refuse before the work, not after
     data = build_report(problem_file, spec, **options)

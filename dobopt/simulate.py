@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from ._verbs import callable_module
 from .checks import check_int, check_range, check_type
 from .loop import Loop, feedback_numerator
 from .poly import pmul, pscale
@@ -418,6 +419,20 @@ def simulate(
         One per scenario, in order.
     series : dict
         ``{index: Series}`` for the requested indices.
+
+    Examples
+    --------
+    A 0.05 Nm load step at 0.1 s on the paper's axis, ideal sensing:
+
+    >>> import dobopt
+    >>> from dobopt.simulate import Disturbance, Scenario
+    >>> loop = dobopt.Loop(dobopt.Problem(), "first-order", {"g_v": 767.2, "g_dis": 1034.0})
+    >>> run = Scenario(loop, 2500, disturbance=Disturbance(step=(0.05, 500)), quantise=False)
+    >>> (result,), series = dobopt.simulate([run], series=[0])
+    >>> print(f"peak error {result.peak_error_rad * 1e3:.2f} mrad, diverged: {result.diverged}")
+    peak error 16.08 mrad, diverged: False
+    >>> series[0].theta.shape
+    (2500,)
     """
     scenarios = list(check_type("scenarios", scenarios, Sequence, "a sequence of dobopt.simulate.Scenario"))
     for i, sc in enumerate(scenarios):
@@ -484,3 +499,6 @@ def simulate(
     t = np.arange(steps) * ts if wanted else None  # memory grows with the steps only for a series
     out = {i: Series(t, *buf[row]) for row, i in enumerate(wanted)}
     return results, out
+
+
+callable_module(__name__, simulate)  # dobopt.simulate(...) is simulate(...)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._verbs import callable_module
 from .checks import MAX_FIR, check_int
 from .loop import Loop
 from .model import Problem
@@ -400,6 +401,14 @@ def tradeoff(
     Tradeoff
         One ``Curve`` per family, in the order given, bounds ascending;
         ``limit`` set if ``limit_n`` is given.
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> t = dobopt.tradeoff(bounds_db="-30dB,-20dB", families=["conventional"])
+    >>> curve = t.curve("conventional")
+    >>> [f"{b:g} dB: {d:.2f} dB" for b, d in zip(curve.bounds_db, curve.disturbance_db)]
+    ['-30 dB: -0.95 dB', '-20 dB: -5.93 dB']
     """
     problem = problem or Problem()
     spec = (spec or Spec()).resolve(problem.implementation)
@@ -464,3 +473,6 @@ def tradeoff(
     by_name = {c.family: c for c in curves}
     limit = None if limit_n is None else _limit(problem, spec, bounds, by_name.get("conventional"), int(limit_n))
     return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock, limit)
+
+
+callable_module(__name__, tradeoff)  # dobopt.tradeoff(...) is tradeoff(...)
