@@ -81,7 +81,7 @@ def _abs2(coeffs, omega, ts):
 def loop_polys(problem, g_v, g_dis):
     """K(z) = nk/dk and the characteristic polynomial, descending powers of z.
 
-    K(s) = Jn*[(Kp + Kv*V)*(s + g_dis)/s + g_dis*V], V = g_v*s/(s + g_v) (DESIGN.md 2),
+    K(s) = Jn*[(Kp + Kv*V)*(s + g_dis)/s + g_dis*V], V = g_v*s/(s + g_v) (docs/model.md 2),
     with Tustin's s = c*(z-1)/(z+1), c = 2/Ts:  V = nv/dv, (s + g)/s = ng/(c*(z-1)).
     Plant (ZOH, B = 0): P(z) = b*(z+1)/(z-1)^2, b = Kt/Ktn*Ts^2/(2J).
     """

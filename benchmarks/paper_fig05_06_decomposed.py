@@ -1,6 +1,6 @@
 """Paper Figs. 5-6: the decomposed observer, inner cut-off G_disi and outer cut-off G_diso.
 
-The decomposed observer of the paper's Fig. 4 (DESIGN.md section 2),
+The decomposed observer of the paper's Fig. 4 (docs/model.md section 2),
 
     tau_hat = G_disi/(s+G_disi)*u - G_diso/(s+G_diso)*Jn*s^2*theta_m,
 

@@ -4,7 +4,7 @@ The observer of the paper's Fig. 2 (dobopt family ``first-order``) on the paper'
 problem, continuous time (``Loop(..., discrete=False)``: the paper's ideal loop).
 G_dis is varied at G_v = 1000 and G_v at G_dis = 500; designs with the same
 product G_v*G_dis are compared at high frequency, where |theta/eps| tends to
-(Kp + Kv*G_v + G_v*G_dis)/w^2 (DESIGN.md section 2).
+(Kp + Kv*G_v + G_v*G_dis)/w^2 (docs/model.md section 2).
 
 Run:  /work/venv/bin/python benchmarks/paper_fig07_cutoffs.py [--quick] [--out DIR]
 """

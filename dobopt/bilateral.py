@@ -3,7 +3,7 @@
 Two identical motors, each with the design's observer (DOB) and a first-order
 reaction-torque observer (RTOB) estimating the external torque
 ``tau_ext`` (positive pushes +theta). The controller of the paper's ref. [8]
-(``DESIGN.md`` section 5):
+(``docs/model.md`` section 6):
 
     a_com = +kf*(tau_ext_hat_m + tau_ext_hat_s)/jn          force control, common mode
     a_dif = -kp*(theta_m - theta_s) - kv*(w_hat_m - w_hat_s)  position control, differential mode

@@ -1,7 +1,7 @@
 """Observer families: named parameters, bounds, and their blocks.
 
 Each family builds the continuous prototypes of its blocks from its parameters
-(paper eqs. 2-6, ``DESIGN.md`` section 2). The blocks are polynomials in s whose
+(paper eqs. 2-6, ``docs/model.md`` section 2). The blocks are polynomials in s whose
 coefficients are plain arithmetic in the parameters, so they work on floats and
 on casadi expressions; ``dobopt.loop`` discretises them and closes the loop.
 

@@ -2,7 +2,7 @@
 
 ``parse_db("-20dB")``, ``parse_frequency("50Hz")`` (rad/s returned),
 ``parse_ms("2.0")`` or ``parse_ms("6dB")``. Defaults follow the paper's
-position-control problem (``DESIGN.md`` section 4).
+position-control problem (``docs/conventions.md``, Defaults).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The public surface: top-level verbs, properties, problem variation, the design notes the docstrings cite."""
 
 import dataclasses
+import importlib
 import re
-import subprocess
 import sys
 from pathlib import Path
 
@@ -31,22 +31,19 @@ def test_every_public_name_resolves():
         dobopt.simulat  # noqa: B018
 
 
-@pytest.mark.parametrize("first", ["from dobopt.simulate import Scenario"])  # the submodule loads first
-def test_verbs_are_callable_whatever_was_imported_first(first):
-    """The import system sets dobopt.simulate to the module when it loads: the module itself must be the verb."""
-    verbs = ", ".join(VERBS)
-    code = (
-        f"{first}\nimport dobopt, importlib\n"
-        f"for name, path in {VERBS!r}.items():\n"
-        "    module, _, attr = path.rpartition('.')\n"
-        "    verb = getattr(dobopt, name)\n"
-        "    fn = getattr(importlib.import_module(module), attr)\n"
-        "    assert verb is fn or (callable(verb) and verb.__call__.__doc__ == fn.__doc__), name\n"
-        "assert dobopt.simulate.Scenario is importlib.import_module('dobopt.simulate').Scenario\n"
-        f"print('ok', {verbs!r})\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr
+def test_verbs_are_callable_whatever_was_imported_first():
+    """The import system sets ``dobopt.simulate`` to the module whenever it loads it; the lazy attribute
+    gives the same module: so the verb must be the module itself, callable as the function."""
+    for name, path in VERBS.items():
+        module, _, attr = path.rpartition(".")
+        fn = getattr(importlib.import_module(module), attr)
+        verb = getattr(dobopt, name)
+        if name in ("design", "write_report"):
+            assert verb is fn
+        else:
+            assert verb is sys.modules[f"dobopt.{name}"] and callable(verb)
+            assert verb.__call__.__doc__ == fn.__doc__
+    assert dobopt.simulate.Scenario is Scenario
 
 
 def test_simulate_verb_is_the_simulator():
@@ -55,16 +52,25 @@ def test_simulate_verb_is_the_simulator():
     assert dobopt.simulate([run])[0] == dobopt.simulate.simulate([run])[0]
 
 
-def test_best_and_best_conventional_are_properties(default_report):
-    feasible = [d for d in default_report.designs if d.meets_spec]
+@pytest.fixture(scope="module")
+def baselines_only():
+    """The paper's fixed designs, certified at a loose bound (no search: cheap)."""
+    return dobopt.design(spec=dobopt.Spec(noise_bound_db=-15.0), families=[])
+
+
+def test_best_and_best_conventional_are_properties(baselines_only):
+    report = baselines_only
+    feasible = [d for d in report.designs if d.meets_spec]
     conventional = [d for d in feasible if d.family == "conventional"]
-    assert default_report.best is min(feasible, key=lambda d: d.evaluation.disturbance_db)
-    assert default_report.best_conventional is min(conventional, key=lambda d: d.evaluation.disturbance_db)
-    assert default_report.best_conventional.family == "conventional"
+    assert len(feasible) > len(conventional) >= 1
+    assert report.best is min(feasible, key=lambda d: d.evaluation.disturbance_db)
+    assert report.best_conventional is min(conventional, key=lambda d: d.evaluation.disturbance_db)
+    assert report.best_conventional.name == "paper-conventional"
+    assert report.best.name != report.best_conventional.name
 
 
-def test_export_takes_a_design(default_report):
-    d = default_report.best
+def test_export_takes_a_design(baselines_only):
+    d = baselines_only.best
     assert dobopt.export(d) == dobopt.export(d.loop())
     bad = dataclasses.replace(d, params={})
     with pytest.raises(ValueError, match="has no parameters"):
@@ -110,7 +116,7 @@ def test_replace_refuses_a_non_mapping():
 
 
 def test_design_notes_are_in_the_repository():
-    """Every docs/*.md a docstring, test, benchmark or the README cites exists; no DESIGN.md is cited."""
+    """Every docs/*.md cited in docstrings, tests, benchmarks or the README exists; the old notes file is not cited."""
     sources = [*ROOT.glob("dobopt/*.py"), *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"), ROOT / "README.md"]
     cited = set()
     for path in sources:

@@ -1,6 +1,6 @@
 """Closed-loop maps of ``dobopt.loop.Loop`` against an independent construction.
 
-The reference follows the block diagram of DESIGN.md section 2 with python-control
+The reference follows the block diagram of docs/model.md section 2 with python-control
 only (no ``dobopt.poly``, ``controller_polys`` or ``plant_polys``): every block is
 a python-control system, discretised on its own with ``control.c2d``; ``tau_hat``
 is eliminated algebraically, ``u = -K*theta_m`` with ``K = (Jn*(kp + kv*V) + B)/(1 - A)``
@@ -248,7 +248,7 @@ def test_discrete_margins(problem_name, design):
     assert_allclose(_dobopt_margins(loop), certified, rtol=MARGIN_RTOL)
 
 
-# The paper's algebra (DESIGN.md section 2): continuous time, Jn = J, B = 0.
+# The paper's algebra (docs/model.md section 2): continuous time, Jn = J, B = 0.
 PAPER_CUTOFFS = [(1000.0, 600.0), (500.0, 1200.0), (300.0, 400.0), (2000.0, 5000.0)]
 
 
@@ -269,7 +269,7 @@ def test_high_frequency_noise_asymptote(g_v, g_dis):
     """|T| ~ (G_v*G_dis + Kv*G_v + Kp)/w^2 at high frequency.
 
     ``K(inf) = Jn*(Kp + Kv*G_v + G_dis*G_v)``, the s^2 coefficient of the
-    characteristic polynomial. DESIGN.md's ``G_v*G_dis/w^2`` is its leading
+    characteristic polynomial. The paper's ``G_v*G_dis/w^2`` is its leading
     term for G_dis >> Kv: 13.6 % low for (1000, 600), 6.9 % for (500, 1200).
     """
     omega = np.array([1e6])
