@@ -584,6 +584,22 @@ class Loop(_ClosedLoop):
         The family's parameters [rad/s, rad^2/s^2, Nm s/rad].
     discrete : bool
         The discrete loop that runs (default), or the paper's continuous one.
+
+    Examples
+    --------
+    The paper's proposed setting: at low frequency ``|theta/tau_l|`` tends to
+    ``w/(Jn*Kp*g_dis)`` in the continuous loop; the discrete loop's margins:
+
+    >>> import numpy as np
+    >>> import dobopt
+    >>> params = {"g_v": 500.0, "g_dis": 1200.0}
+    >>> ideal = dobopt.Loop(dobopt.Problem(), "first-order", params, discrete=False)
+    >>> w = 0.1
+    >>> print(f"{abs(ideal.response([w]).disturbance[0]):.5e} vs {w / (2.72e-5 * 1600.0 * 1200.0):.5e} rad/Nm")
+    1.91481e-03 vs 1.91483e-03 rad/Nm
+    >>> m = dobopt.Loop(dobopt.Problem(), "first-order", params).margins()
+    >>> print(f"GM {m.gain_margin_db:.2f} dB, PM {m.phase_margin_deg:.2f} deg")
+    GM 16.33 dB, PM 24.05 deg
     """
 
     problem: Problem

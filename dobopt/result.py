@@ -26,6 +26,18 @@ class Design:
     ``evaluation`` holds the certified figures (None when there is no design
     to evaluate); ``achievable_noise_db`` is set for an infeasible family: the
     tightest noise bound it reaches under the margin and stability limits.
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> report = dobopt.design(spec=dobopt.Spec(noise_bound_db=-15.0), families=[])  # the paper's fixed designs
+    >>> d = report.get("paper-conventional")
+    >>> str(d.status), d.meets_spec, d.params
+    ('fixed', True, {'g_v': 1000.0, 'g_dis': 600.0})
+    >>> d.closed_loop(reference="exact").input_labels
+    ['theta_cmd', 'theta_cmd_dot', 'theta_cmd_ddot', 'tau_l', 'eps']
+    >>> round(d.to_dict()["disturbance_db"], 2)
+    -2.5
     """
 
     name: str
