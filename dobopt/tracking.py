@@ -17,8 +17,11 @@ How the derivatives relate to ``theta_cmd`` is a choice, named by
   [rad, rad/s, rad/s^2]; give the trajectory's own derivatives, sampled;
 - ``"backward"``: formed from the samples of ``theta_cmd`` by backward
   differences, ``(1 - z^-1)/ts`` and ``(1 - z^-1)^2/ts^2`` (two extra poles at
-  ``z = 0``); a step becomes an impulse of velocity and a doublet of
-  acceleration (``jn/ts^2`` Nm per rad);
+  ``z = 0``), for smooth trajectories: a step becomes an impulse of velocity
+  and a doublet of acceleration, a torque of the order of ``jn/ts^2`` per rad
+  (774 Nm in the first sample of a unit step on the default problem with
+  ``g_v = 500``, ``g_dis = 1200`` rad/s, and an
+  overshoot to 2.26 rad);
 - ``"position"``: zero (a set point: only ``theta_cmd`` is fed forward).
 
 A step of ``theta_cmd`` with ``"position"`` (or with ``"exact"`` and zero
