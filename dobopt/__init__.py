@@ -4,6 +4,12 @@ Design the cut-offs of a disturbance observer (1st-order, conventional,
 2nd-order, velocity-based) for the discrete-time loop that runs, minimising
 low-frequency disturbance sensitivity under a high-frequency noise bound and a
 stability margin, and compare with the paper's baselines.
+
+The verbs: ``design``, ``simulate``, ``tradeoff``, ``bound``, ``write_report``
+and ``export``. ``simulate``, ``tradeoff``, ``bound`` and ``export`` are also
+modules, callable as their function (``dobopt._verbs``): ``dobopt.simulate(...)``
+is ``dobopt.simulate.simulate(...)`` and ``dobopt.export(...)`` is
+``dobopt.export.export_design(...)``.
 """
 
 from __future__ import annotations
@@ -41,37 +47,49 @@ if TYPE_CHECKING:
     from .solve import Status as Status
     from .spec import Spec as Spec
     from .spec import spec_from_settings as spec_from_settings
+    from . import bound as bound
+    from . import export as export
+    from . import simulate as simulate
+    from . import tracking as tracking
+    from . import tradeoff as tradeoff
+    from .report import write_report as write_report
 
 # Public name -> submodule defining it. ``import dobopt`` loads none of them: a
 # name's submodule (and what it needs: python-control, casadi, numba, ...) is
 # imported on first access (PEP 562), so a command pays only for what it uses.
 _LAZY = {
-    "Evaluation": "certify",
-    "evaluate": "certify",
-    "DesignReport": "designs",
-    "design": "designs",
-    "optimise": "designs",
-    "Loop": "loop",
-    "Maps": "loop",
-    "Implementation": "model",
-    "Nominal": "model",
-    "Outer": "model",
-    "Plant": "model",
-    "Problem": "model",
-    "montecarlo": "montecarlo",
-    "FAMILIES": "observers",
-    "Family": "observers",
-    "baselines": "observers",
-    "get_family": "observers",
-    "LtiPlant": "plants",
-    "TwoInertiaPlant": "plants",
-    "load_problem": "problems",
-    "Design": "result",
-    "Search": "solve",
-    "SolverSettings": "solve",
-    "Status": "solve",
-    "Spec": "spec",
-    "spec_from_settings": "spec",
+    "Evaluation": ("certify", "Evaluation"),
+    "evaluate": ("certify", "evaluate"),
+    "DesignReport": ("designs", "DesignReport"),
+    "design": ("designs", "design"),
+    "optimise": ("designs", "optimise"),
+    "Loop": ("loop", "Loop"),
+    "Maps": ("loop", "Maps"),
+    "Implementation": ("model", "Implementation"),
+    "Nominal": ("model", "Nominal"),
+    "Outer": ("model", "Outer"),
+    "Plant": ("model", "Plant"),
+    "Problem": ("model", "Problem"),
+    "montecarlo": ("montecarlo", "montecarlo"),
+    "FAMILIES": ("observers", "FAMILIES"),
+    "Family": ("observers", "Family"),
+    "baselines": ("observers", "baselines"),
+    "get_family": ("observers", "get_family"),
+    "LtiPlant": ("plants", "LtiPlant"),
+    "TwoInertiaPlant": ("plants", "TwoInertiaPlant"),
+    "load_problem": ("problems", "load_problem"),
+    "Design": ("result", "Design"),
+    "Search": ("solve", "Search"),
+    "SolverSettings": ("solve", "SolverSettings"),
+    "Status": ("solve", "Status"),
+    "Spec": ("spec", "Spec"),
+    "spec_from_settings": ("spec", "spec_from_settings"),
+    "write_report": ("report", "write_report"),
+    "bound": ("bound", None),
+    "export": ("export", None),
+    "simulate": ("simulate", None),
+    "tracking": ("tracking", None),
+    "tradeoff": ("tradeoff", None),
 }
 
 __all__ = [
@@ -101,16 +119,24 @@ __all__ = [
     "montecarlo",
     "optimise",
     "spec_from_settings",
+    "simulate",
+    "tradeoff",
+    "bound",
+    "write_report",
+    "export",
+    "tracking",
 ]
 __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
     """The public name ``name``, importing its submodule on first access."""
-    module = _LAZY.get(name)
-    if module is None:
+    if name not in _LAZY:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    module, attr = _LAZY[name]
+    value = importlib.import_module(f".{module}", __name__)
+    if attr is not None:
+        value = getattr(value, attr)
     globals()[name] = value  # later accesses are plain attribute look-ups
     return value
 
@@ -125,7 +151,7 @@ class _Package(types.ModuleType):
     def __setattr__(self, name: str, value) -> None:
         # The import system binds a loaded submodule to its name in the package: ``dobopt.montecarlo``
         # names the function, as when it was imported eagerly (``__getattr__`` supplies it).
-        if name in _LAZY and isinstance(value, types.ModuleType):
+        if name in _LAZY and _LAZY[name][1] is not None and isinstance(value, types.ModuleType):
             return
         super().__setattr__(name, value)
 

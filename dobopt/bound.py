@@ -68,6 +68,7 @@ from typing import TYPE_CHECKING, Any
 import cvxpy as cp
 import numpy as np
 
+from ._verbs import callable_module
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
 from .checks import MAX_FIR, check_int, check_range, check_type
 from .loop import ControllerLoop
@@ -416,6 +417,13 @@ def bound(
     Bound
         Never raises for an infeasible spec or a solver failure: see
         ``Bound.status``.
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> b = dobopt.bound(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20.0), n=4)
+    >>> print(b.status, f"{b.bound_db:.1f} dB", b.meets_spec)
+    optimal -9.3 dB True
     """
     check_type("problem", problem, Problem, "a dobopt.Problem")
     check_type("spec", spec, Spec, "a dobopt.Spec")
@@ -641,3 +649,6 @@ def convergence(bounds: Iterable[Bound], tol_db: float = CONVERGED_DB) -> Conver
             f"all LTI controllers{floor}"
         )
     return Convergence(abs(change) <= tol_db, tol_db, a.n, b.n, change, b.order, text)
+
+
+callable_module(__name__, bound)  # dobopt.bound(...) is bound(...)

@@ -353,6 +353,13 @@ class _ClosedLoop:
         """Closed loop ``[tau_l, eps] -> [theta, u]``, state space (python-control interconnection)."""
         import control
 
+        k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
+        return self._interconnect(k, [])
+
+    def _interconnect(self, k: control.StateSpace, references: list[str]) -> control.StateSpace:
+        """Plant, delay and encoder around the controller ``k`` (inputs ``theta_m`` and ``references``)."""
+        import control
+
         dt = self.dt
         plant = self.problem.plant_realisation(self.discrete)
         plant = control.ss(
@@ -362,13 +369,13 @@ class _ClosedLoop:
         hold = control.tf([1.0], [1.0] + [0.0] * d, dt) if d else control.tf([1.0], [1.0], dt)
         hold = control.ss(hold, inputs=["u"], outputs=["u_applied"], name="delay")
         sensor = control.summing_junction(["theta", "eps"], "theta_m", dt=dt, name="encoder")
-        k = control.ss(-self.controller(), inputs=["theta_m"], outputs=["u"], name="controller")
+        inputs = [*references, "tau_l", "eps"]
         return control.interconnect(
             [plant, hold, sensor, k],
-            inplist=["tau_l", "eps"],
+            inplist=inputs,
             outlist=["theta", "u"],
             dt=dt,
-            inputs=["tau_l", "eps"],
+            inputs=inputs,
             outputs=["theta", "u"],
             name="closed_loop",
         )
@@ -585,6 +592,22 @@ class Loop(_ClosedLoop):
         The family's parameters [rad/s, rad^2/s^2, Nm s/rad].
     discrete : bool
         The discrete loop that runs (default), or the paper's continuous one.
+
+    Examples
+    --------
+    The paper's proposed setting: at low frequency ``|theta/tau_l|`` tends to
+    ``w/(Jn*Kp*g_dis)`` in the continuous loop; the discrete loop's margins:
+
+    >>> import numpy as np
+    >>> import dobopt
+    >>> params = {"g_v": 500.0, "g_dis": 1200.0}
+    >>> ideal = dobopt.Loop(dobopt.Problem(), "first-order", params, discrete=False)
+    >>> w = 0.1
+    >>> print(f"{abs(ideal.response([w]).disturbance[0]):.5e} vs {w / (2.72e-5 * 1600.0 * 1200.0):.5e} rad/Nm")
+    1.91481e-03 vs 1.91483e-03 rad/Nm
+    >>> m = dobopt.Loop(dobopt.Problem(), "first-order", params).margins()
+    >>> print(f"GM {m.gain_margin_db:.2f} dB, PM {m.phase_margin_deg:.2f} deg")
+    GM 16.33 dB, PM 24.05 deg
     """
 
     problem: Problem
@@ -610,6 +633,55 @@ class Loop(_ClosedLoop):
     def blocks(self) -> DiscreteBlocks:
         """The observer's discretised blocks (the simulator runs these)."""
         return discrete_blocks(self.problem, self.family, self.params, self.discrete)
+
+    def controller(self, reference: str | None = None) -> control.TransferFunction | control.StateSpace:
+        """K as a python-control system, or the controller with its reference inputs.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``K`` (``u = -K*theta_m``), a transfer function. ``"exact"``,
+            ``"backward"`` or ``"position"``: the controller as it runs, a
+            state space ``[theta_m, theta_cmd, ...] -> u`` with the reference's
+            derivatives given or formed so (``dobopt.tracking``).
+        """
+        if reference is None:
+            return super().controller()
+        from .tracking import reference_controller  # it builds on the simulator's realisation
+
+        return reference_controller(self, reference)
+
+    def closed_loop(self, reference: str | None = None) -> control.StateSpace:
+        """Closed loop ``[theta_cmd, ..., tau_l, eps] -> [theta, u]``, discrete state space.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``[tau_l, eps] -> [theta, u]`` (no reference). ``"exact"``:
+            inputs ``[theta_cmd, theta_cmd_dot, theta_cmd_ddot, tau_l, eps]``
+            [rad, rad/s, rad/s^2, Nm, rad], the derivatives given as the
+            simulator and the exported step take them; ``"backward"``: inputs
+            ``[theta_cmd, tau_l, eps]``, the derivatives by backward
+            differences of ``theta_cmd``; ``"position"``: the same inputs, the
+            derivatives zero (a set point). See ``dobopt.tracking``.
+
+        Examples
+        --------
+        >>> import control
+        >>> import dobopt
+        >>> loop = dobopt.Loop(dobopt.Problem(), "first-order", {"g_v": 500.0, "g_dis": 1200.0})
+        >>> cl = loop.closed_loop(reference="position")
+        >>> cl.input_labels, cl.output_labels
+        (['theta_cmd', 'tau_l', 'eps'], ['theta', 'u'])
+        >>> step = control.step_response(cl, loop.dt * 500, input=0, output=0)  # theta_cmd -> theta
+        >>> print(f"theta at 100 ms: {step.outputs[-1]:.3f} rad, overshoot: {step.outputs.max() > 1.0}")
+        theta at 100 ms: 0.899 rad, overshoot: False
+        """
+        if reference is None:
+            return super().closed_loop()
+        from .tracking import reference_inputs
+
+        return self._interconnect(self.controller(reference), reference_inputs(reference))
 
 
 @dataclass(frozen=True)

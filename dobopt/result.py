@@ -27,6 +27,18 @@ class Design:
     ``evaluation`` holds the certified figures (None when there is no design
     to evaluate); ``achievable_noise_db`` is set for an infeasible family: the
     tightest noise bound it reaches under the margin and stability limits.
+
+    Examples
+    --------
+    >>> import dobopt
+    >>> report = dobopt.design(spec=dobopt.Spec(noise_bound_db=-15.0), families=[])  # the paper's fixed designs
+    >>> d = report.get("paper-conventional")
+    >>> str(d.status), d.meets_spec, d.params
+    ('fixed', True, {'g_v': 1000.0, 'g_dis': 600.0})
+    >>> d.closed_loop(reference="exact").input_labels
+    ['theta_cmd', 'theta_cmd_dot', 'theta_cmd_ddot', 'tau_l', 'eps']
+    >>> round(d.to_dict()["disturbance_db"], 2)
+    -2.5
     """
 
     name: str
@@ -52,13 +64,30 @@ class Design:
             raise ValueError(f"design {self.name!r} has no parameters ({self.status})")
         return Loop(self.problem, self.family, self.params, discrete)
 
-    def controller(self) -> control.TransferFunction:
-        """Discrete controller K(z) as a python-control system (``u = -K*theta_m``)."""
-        return self.loop().controller()
+    def controller(self, reference: str | None = None) -> control.TransferFunction | control.StateSpace:
+        """Discrete controller as a python-control system.
 
-    def closed_loop(self) -> control.StateSpace:
-        """Discrete closed loop ``[tau_l, eps] -> [theta, u]`` as a python-control system."""
-        return self.loop().closed_loop()
+        Parameters
+        ----------
+        reference : str, optional
+            None: K(z), ``u = -K*theta_m``. ``"exact"``, ``"backward"`` or
+            ``"position"``: the controller as it runs, ``[theta_m, theta_cmd,
+            ...] -> u`` (see ``Loop.controller`` and ``dobopt.tracking``).
+        """
+        return self.loop().controller(reference)
+
+    def closed_loop(self, reference: str | None = None) -> control.StateSpace:
+        """Discrete closed loop ``[theta_cmd, ..., tau_l, eps] -> [theta, u]`` as a python-control system.
+
+        Parameters
+        ----------
+        reference : str, optional
+            None: ``[tau_l, eps] -> [theta, u]``; ``"exact"``: the reference
+            and its two derivatives are inputs; ``"backward"`` or
+            ``"position"``: ``theta_cmd`` only, its derivatives formed by
+            backward differences or zero (see ``Loop.closed_loop``).
+        """
+        return self.loop().closed_loop(reference)
 
     def to_dict(self) -> dict:
         ev = self.evaluation

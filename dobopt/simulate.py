@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from ._verbs import callable_module
 from .checks import check_int, check_range, check_type
 from .loop import Loop, feedback_numerator
 from .poly import pmul, pscale
@@ -457,6 +458,20 @@ def simulate(
         One per scenario, in order.
     series : dict
         ``{index: Series}`` for the requested indices.
+
+    Examples
+    --------
+    A 0.05 Nm load step at 0.1 s on the paper's axis, ideal sensing:
+
+    >>> import dobopt
+    >>> from dobopt.simulate import Disturbance, Scenario
+    >>> loop = dobopt.Loop(dobopt.Problem(), "first-order", {"g_v": 767.2, "g_dis": 1034.0})
+    >>> run = Scenario(loop, 2500, disturbance=Disturbance(step=(0.05, 500)), quantise=False)
+    >>> (result,), series = dobopt.simulate([run], series=[0])
+    >>> print(f"peak error {result.peak_error_rad * 1e3:.2f} mrad, diverged: {result.diverged}")
+    peak error 16.08 mrad, diverged: False
+    >>> series[0].theta.shape
+    (2500,)
     """
     scenarios = list(check_type("scenarios", scenarios, Sequence, "a sequence of dobopt.simulate.Scenario"))
     for i, sc in enumerate(scenarios):
@@ -565,3 +580,6 @@ def _with_twins(
             encoder_jitter_rad=float(np.sqrt(np.mean((dtheta - offset) ** 2))),
         )
     return results[: len(scenarios)], {i: runs[i] for i in series}
+
+
+callable_module(__name__, simulate)  # dobopt.simulate(...) is simulate(...)

@@ -5,7 +5,8 @@
 ``parse_torque("0.2A", ktn=0.5)`` (N m returned), ``parse_angle("20urad")`` or
 ``parse_angle("0.5count", counts_per_rev=2**17)`` (rad returned): one parser
 per unit, shared by ``Spec``, the problem file and the command line. Defaults
-follow the paper's position-control problem.
+follow the paper's position-control problem
+(``docs/conventions.md``, Defaults).
 """
 
 from __future__ import annotations
