@@ -2,7 +2,8 @@
 
 Errors in what the user gave (values, files, options) print one line naming
 the field and exit with status 2; output files are written atomically, so a
-failed run leaves none behind.
+failed run leaves none behind. The designing commands exit 0 when a design
+meets the spec and 1 when none does (``EXIT_STATUS``).
 """
 
 from __future__ import annotations
@@ -15,9 +16,17 @@ import sys
 from types import SimpleNamespace
 
 from .checks import MAX_FIR, check_int
-from .output import check_target, comparison_rows, fmt, json_safe, write_atomic
+from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, write_atomic
+from .progress import Progress
 
-__all__ = ["main"]
+__all__ = ["main", "EXIT_STATUS", "MEETS", "NONE_MEETS", "BAD_INPUT"]
+
+MEETS, NONE_MEETS, BAD_INPUT = 0, 1, 2
+EXIT_STATUS = """exit status:
+  0  a design meets the spec (design, report, tradeoff, bound); simulate, export, montecarlo: done
+  1  no design meets the spec (design, report, tradeoff, bound); the table and files are still written
+  2  bad input: an option, a value, a problem file or a design file (one line on stderr, nothing written)
+  130  interrupted"""
 
 
 class UsageError(Exception):
@@ -43,10 +52,30 @@ def _add_spec(p, noise_bound: bool = True) -> None:
     p.add_argument("--ms", help="sensitivity peak limit: 2.0 (default) or 6dB")
 
 
+def _add_baselines(p) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--baselines", action="store_true", help="the paper's fixed settings on any problem")
+    group.add_argument("--no-baselines", action="store_true", help="not even on the paper's problems (the default)")
+
+
+def _add_quiet(p) -> None:
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr (shown only on a terminal)")
+
+
+def _baselines(args) -> bool | None:
+    """True, False, or None: the default, on the paper's problems only."""
+    return True if args.baselines else False if args.no_baselines else None
+
+
 def _parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = _Parser(prog="dobopt", description="Design disturbance-observer cut-offs under a noise bound.")
+    parser = _Parser(
+        prog="dobopt",
+        description="Design disturbance-observer cut-offs under a noise bound.",
+        epilog=EXIT_STATUS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"dobopt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     families = {"action": "append", "help": "only this family (repeatable)"}
@@ -59,21 +88,25 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--phase-margin", type=float, help="lower limit on the phase margin [deg]")
     d.add_argument("--pole-radius", type=float, help="every closed-loop pole |z| <= this (< 1)")
     d.add_argument("--family", **families)
-    d.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
+    _add_baselines(d)
     d.add_argument("--no-simulation", action="store_true", help="skip the validation in the problem's scenario")
+    d.add_argument("--wide", action="store_true", help="every column (default: a table that fits 100 characters)")
     d.add_argument("--robustness", action="store_true", help="the best design's J/Jn interval (always with [robust])")
     d.add_argument("--bound", metavar="N", **limit)
     d.add_argument("--json", help="also write the full result to this file")
+    _add_quiet(d)
 
     r = sub.add_parser("report", help="write an HTML and Markdown report with figures")
     _add_problem(r)
     _add_spec(r)
     r.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="trade-off sweep LO:HI:STEP (default -40dB:0dB:2dB)")
     r.add_argument("--family", **families)
-    r.add_argument("--no-baselines", action="store_true", help="skip the paper's fixed settings")
+    _add_baselines(r)
+    r.add_argument("--wide", action="store_true", help="every column in the printed table")
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
     r.add_argument("--limit-n", **limit)
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
+    _add_quiet(r)
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
     _add_problem(t)
@@ -82,21 +115,26 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--family", **families)
     t.add_argument("--limit-n", **limit)
     t.add_argument("--json", help="also write the curves to this file")
+    _add_quiet(t)
 
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
     _add_problem(bo)
     _add_spec(bo)
     bo.add_argument("--n", default="8,16,32,64", help="FIR lengths of the Youla parameter, e.g. 8,16,32,64")
     bo.add_argument("--json", help="also write the result to this file")
+    _add_quiet(bo)
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
     _add_problem(m)
     m.add_argument("--design", action="append", help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000")
+    m.add_argument("--from", dest="from_json", metavar="JSON", help="designs of a dobopt design --json file (--pick)")
+    m.add_argument("--pick", action="append", help="NAME or best (default): the design of --from (repeatable)")
     m.add_argument("--replay", metavar="DIR:INDEX", help="re-run sample INDEX of the montecarlo store DIR")
     m.add_argument("--scenario", default="position", help="position (default), sine, step or bilateral")
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
     m.add_argument("--json", help="write the runs to this file")
     m.add_argument("--save-series", help="write the time series to this .npz file")
+    _add_quiet(m)
 
     mc = sub.add_parser("montecarlo", help="simulate a design over the spread of machines of [montecarlo] (dask)")
     _add_problem(mc)
@@ -112,23 +150,18 @@ def _parser() -> argparse.ArgumentParser:
     mc.add_argument("--limit", action="append", default=[], help="METRIC=VALUE, e.g. peak_error=20mrad")
     mc.add_argument("--scenario", help="instead of [montecarlo] scenario: position, sine, step or bilateral")
     mc.add_argument("--json", help="also write the summary to this file")
+    _add_quiet(mc)
 
     x = sub.add_parser("export", help="write a design's discrete filters for firmware (JSON or a C header)")
     _add_problem(x)
-    x.add_argument("--design", required=True, help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.2,g_dis=1034")
+    x.add_argument("--design", help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.2,g_dis=1034 (or --from)")
+    x.add_argument("--from", dest="from_json", metavar="JSON", help="a dobopt design --json file; --pick NAME")
+    x.add_argument("--pick", help="NAME or best (default): the design of --from")
     x.add_argument("--format", choices=("json", "c"), default="json")
     x.add_argument("--precision", choices=("double", "float"), default="double")
     x.add_argument("--name", default="dobopt", help="prefix of the C identifiers")
     x.add_argument("--output", "-o", help="file to write (default: stdout)")
     return parser
-
-
-def _align(rows: list[tuple[str, ...]]) -> str:
-    """Rows as left-aligned columns with a rule under the header."""
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
 
 
 def _bound_line(b) -> str:
@@ -141,63 +174,33 @@ def _bound_line(b) -> str:
     )
 
 
-def _table(report, limit=None) -> str:
-    rows = comparison_rows(report)
+def _table(report, limit=None, wide: bool = False) -> str:
+    """The comparison table (``dobopt.output.COLUMNS``), with the gap to and the row of a bound if given."""
+    rows = comparison_rows(report, wide=wide)
+    head = 1 if wide else 2
     if limit is not None:
         from .bound import gap_to_bound_db
 
         gaps = [fmt(gap_to_bound_db(d, limit)) for d in report.designs]
-        rows = [(*rows[0], "gap dB"), *((*r, g) for r, g in zip(rows[1:], gaps, strict=True))]
+        extra = [("gap dB",)] if wide else [("gap",), ("dB",)]
+        rows = [
+            *(r + e for r, e in zip(rows[:head], extra, strict=True)),
+            *(r + (g,) for r, g in zip(rows[head:], gaps, strict=True)),
+        ]
     if limit is not None and limit.status == "optimal":
-        rows.append(
-            (
-                f"bound (N={limit.n})",
-                "all LTI",
-                "limit",
-                limit.status,
-                f"order {limit.order}",
-                fmt(limit.bound_db),
-                fmt(limit.evaluation.noise_db),
-                fmt(limit.evaluation.ms_db),
-                "-",
-                "-",
-                "yes",
-                "yes",
-                f"{limit.solve_time_s:.3f}",
-                "-",
-                "-",
-                "-",
-                "0.00",
-            )
-        )
-    return _align(rows)
+        cells = ["-"] * len(rows[0])
+        cells[0] = f"bound (N={limit.n}, all LTI, order {limit.order})"
+        ev = limit.evaluation
+        for title, value in (("dist", limit.bound_db), ("noise", ev.noise_db), ("Ms", ev.ms_db), ("gap", 0.0)):
+            i = next(i for i, h in enumerate(rows[0]) if h == title or h.startswith(title + " "))
+            cells[i] = fmt(value)
+        rows.append(tuple(cells))
+    return align(rows, head)
 
 
-def _header(pf, spec) -> str:
-    p = pf.problem
-    im = p.implementation
-    chan = "|theta/eps|" if spec.noise_channel == "position" else "|u/eps| (dB re 1 Nm/rad)"
-    lines = [
-        f"problem: {pf.source}",
-        f"  plant: {p.plant.describe()}; nominal Jn={p.nominal.jn:g}, "
-        f"Ktn={p.nominal.ktn:g}; PD Kp={p.controller.kp:g} 1/s^2, Kv={p.controller.kv:g} 1/s",
-        f"  Ts={im.ts * 1e3:g} ms ({im.method}), delay {im.delay} samples, DOB sees {im.dob_input} u, "
-        f"encoder {im.counts_per_rev} counts/rev; Nyquist {im.nyquist:.1f} rad/s",
-        "spec:",
-        f"  minimise max |theta/tau_l| over {spec.disturbance_band[0]:g}..{spec.disturbance_band[1]:g} rad/s",
-        f"  subject to max {chan} <= {spec.noise_bound_db:g} dB over "
-        f"{spec.noise_band[0]:g}..{spec.noise_band[1]:.1f} rad/s",
-        f"             max |S| <= {spec.ms:g} ({spec.ms_db:.2f} dB), closed loop stable"
-        + (f", gain margin >= {spec.gain_margin_db:g} dB" if spec.gain_margin_db is not None else "")
-        + (f", phase margin >= {spec.phase_margin_deg:g} deg" if spec.phase_margin_deg is not None else "")
-        + (f", pole radius <= {spec.pole_radius:g}" if spec.pole_radius is not None else ""),
-    ]
-    if spec.effective_ms() < spec.ms * (1 - 1e-12):
-        lines.append(f"  (margin limits enforced through |S| <= {spec.effective_ms():.4g}, then checked)")
-    return "\n".join(lines)
+def _summary(report, baselines_asked: bool | None = None) -> str:
+    from .designs import is_paper_problem
 
-
-def _summary(report) -> str:
     lines = []
     for d in report.designs:
         if d.message:
@@ -210,9 +213,31 @@ def _summary(report) -> str:
     )
     if verdict := report.first_order_verdict():
         lines.append(verdict)
+    ref = report.reference
+    if ref is not None and ref.evaluation is not None:
+        sim = ref.simulation
+        peak = "" if sim is None or sim.diverged else f", simulated peak error {1e3 * sim.peak_error_rad:.1f} mrad"
+        lines.append(
+            f"reference: {ref.name}, the PD loop alone (no observer; its g_v optimised under the same spec): "
+            f"{ref.evaluation.disturbance_db:.2f} dB{peak}"
+        )
+        useless = [d.name for d in report.designs if d.meets_spec and report.no_better_than_reference(d)]
+        lines.append(
+            f"no better than the PD loop alone (!): {', '.join(useless)}"
+            if useless
+            else "every design that meets the spec rejects the load better than the PD loop alone"
+        )
+    fixed = [d.name for d in report.designs if d.kind == "baseline" and d.params]
+    if fixed:
+        lines.append(f"fixed: the paper's settings, in order {', '.join(fixed)} (--wide names every row)")
+    if not any(d.kind == "baseline" for d in report.designs) and baselines_asked is None:
+        if not is_paper_problem(report.problem):
+            lines.append("the paper's fixed baselines are settings of the paper's arm: not shown here (--baselines)")
     lines.append(
         "figures: certified (exact worst cases); dist = max |theta/tau_l| [dB re rad/Nm], noise = max noise map [dB]"
+        "; unstable: no figures"
     )
+    lines.append("the design column pastes into --design of simulate and export; or --json FILE, then --from FILE")
     if report.validation is not None:
         lines.append(f"sim: {report.validation.describe()}")
     if report.robust is not None:
@@ -237,8 +262,15 @@ def _write_json(path: str, data: dict) -> None:
     write_atomic(path, lambda fh: fh.write(text))
 
 
+def _load(pf):
+    """The validation scenario's load [Nm] for the header's warnings (None: no load)."""
+    return getattr(pf.scenarios.validation, "load", None)
+
+
 def _design(args) -> int:
-    from .designs import design
+    from .designs import design, rounded
+    from .header import header
+    from .observers import FAMILIES, PD_ONLY
     from .problems import load_problem
 
     pf = load_problem(args.problem)
@@ -249,26 +281,33 @@ def _design(args) -> int:
         validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
     if args.bound is not None:
         check_int("--bound", args.bound, 1, MAX_FIR)
-    report = design(
-        pf.problem,
-        spec,
-        families=args.family,
-        include_baselines=not args.no_baselines,
-        validation=validation,
-        robust=pf.robust,
-        robustness=True if args.robustness else None,
-    )
-    limit = None
-    if args.bound is not None:
-        from .bound import bound
+    families = list(args.family or FAMILIES)
+    print(header(pf, spec, [*families, PD_ONLY.name], _load(pf)))
+    print(flush=True)
+    with Progress("design", args.quiet) as bar:
+        report = design(
+            pf.problem,
+            spec,
+            families=args.family,
+            include_baselines=_baselines(args),
+            validation=validation,
+            robust=pf.robust,
+            robustness=True if args.robustness else None,
+            reference=True,
+            progress=bar.stage,
+        )
+        bar.show("re-certifying the designs at the printed precision")
+        report = rounded(report)
+        limit = None
+        if args.bound is not None:
+            from .bound import bound
 
-        conv = report.get("conventional")
-        limit = bound(pf.problem, report.spec, n=args.bound, nominal=conv if conv and conv.meets_spec else None)
-    print(_header(pf, report.spec))
+            bar.show(f"bound over all LTI controllers, FIR N={args.bound}")
+            conv = report.get("conventional")
+            limit = bound(pf.problem, report.spec, n=args.bound, nominal=conv if conv and conv.meets_spec else None)
+    print(_table(report, limit, args.wide))
     print()
-    print(_table(report, limit))
-    print()
-    print(_summary(report))
+    print(_summary(report, _baselines(args)))
     if limit is not None:
         print(_bound_line(limit))
     if args.json:
@@ -282,7 +321,7 @@ def _design(args) -> int:
             for d, out in zip(report.designs, data["designs"], strict=True):
                 out["gap_to_bound_db"] = gap_to_bound_db(d, limit)
         _write_json(args.json, data)
-    return 0
+    return MEETS if report.best is not None else NONE_MEETS
 
 
 def _spec(pf, args, need_bound: bool = True):
@@ -327,13 +366,28 @@ def _parse_design(text: str, problem):
     return Loop(problem, fam, params)
 
 
-def _progress(done: int, total: int) -> None:
-    width = 30
-    filled = width * done // total
-    sys.stderr.write(f"\rsimulating [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+def _loops(args, pf) -> list:
+    """The loops of ``--design`` (repeatable) and ``--from FILE [--pick NAME]`` (``pick`` one or a list)."""
+    from .designs import design_from_file
+    from .loop import Loop
+    from .problems import problem_to_dict
+
+    designs = args.design if isinstance(args.design, list) else [args.design] if args.design else []
+    picks = args.pick if isinstance(args.pick, list) else [args.pick]
+    if args.pick and not args.from_json:
+        raise ValueError("--pick: give --from FILE, the design file to pick from")
+    if not designs and not args.from_json:
+        raise ValueError(f"{args.command}: give --design FAMILY:NAME=VALUE,... or --from design.json [--pick NAME]")
+    loops = [_parse_design(d, pf.problem) for d in designs]
+    if args.from_json:
+        for pick in picks:
+            d = design_from_file(args.from_json, pick)
+            if d.problem is not None and d.problem != json_safe(problem_to_dict(pf.problem)):
+                origin = d.problem_source or "another problem"
+                print(f"dobopt: warning: --from {args.from_json}: {d.name} was designed for {origin}, not {pf.source}",
+                      file=sys.stderr)  # fmt: skip
+            loops.append(Loop(pf.problem, d.family, d.params))
+    return loops
 
 
 def _column(key: str, value) -> tuple[str, str]:
@@ -352,8 +406,8 @@ def _simulate(args) -> int:
 
     from .problems import load_problem
 
-    if bool(args.design) == bool(args.replay):
-        raise ValueError("simulate: give --design (repeatable) or --replay DIR:INDEX")
+    if bool(args.design or args.from_json) == bool(args.replay):
+        raise ValueError("simulate: give --design (repeatable) or --from FILE, or --replay DIR:INDEX")
     check_target(args.json, "--json")
     check_target(args.save_series, "--save-series")
     if args.replay:
@@ -367,13 +421,15 @@ def _simulate(args) -> int:
     else:
         pf = load_problem(args.problem)
         kind = pf.scenarios.get(args.scenario)
-        loops = [_parse_design(d, pf.problem) for d in args.design]
-        runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
+        loops = _loops(args, pf)
+        with Progress("simulate", args.quiet) as bar:
+            bar.show(f"{len(loops)} design(s) in the {kind.name} scenario")
+            runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
 
     rows, out = [], []
     for i, labels, r in runs:
         loop = loops[i]
-        name = f"{loop.family.name}:" + ",".join(f"{k}={v:g}" for k, v in loop.params.items())
+        name = design_text(loop.family.name, loop.params)
         cells = [_column(k, v) for k, v in {**labels, **r.to_dict()}.items()]
         if not rows:
             rows.append(("design", *(h for h, _ in cells)))
@@ -382,7 +438,7 @@ def _simulate(args) -> int:
     impl = pf.problem.implementation
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
-    print(_align(rows))
+    print(align(rows))
     print(f"sim: {kind.describe(not args.no_quantise)}")
     if args.save_series:
         first = series[0]
@@ -397,8 +453,7 @@ def _simulate(args) -> int:
 
 
 def _montecarlo(args) -> int:
-    from .loop import Loop
-    from .montecarlo import design_from_json, montecarlo
+    from .montecarlo import montecarlo
     from .montecarlo_settings import parse_limit
     from .montecarlo_store import draw_distributions, summary_text
     from .problems import load_problem
@@ -406,11 +461,7 @@ def _montecarlo(args) -> int:
     pf = load_problem(args.problem)
     if bool(args.design) == bool(args.from_json):
         raise ValueError("montecarlo: give --design FAMILY:NAME=VALUE,... or --from design.json")
-    loop = (
-        _parse_design(args.design, pf.problem)
-        if args.design
-        else Loop(pf.problem, *design_from_json(args.from_json, args.pick))
-    )
+    (loop,) = _loops(args, pf)
     if pf.montecarlo is None:
         raise ValueError(f"{pf.source}: no [montecarlo] table to draw the machines from (README: dobopt montecarlo)")
     settings = dataclasses.replace(pf.montecarlo, scenario=args.scenario or pf.montecarlo.scenario)
@@ -418,12 +469,15 @@ def _montecarlo(args) -> int:
     check_target(args.json, "--json")
     if args.resume and not args.out:
         raise ValueError("--resume needs --out DIR (the store to continue)")
-    progress = _mc_progress if sys.stderr.isatty() else None
+    bar = Progress("montecarlo", args.quiet)
+    tick = bar.counter("samples")
     try:
-        result = montecarlo(
-            loop, settings, args.samples, seed=args.seed, kind=pf.scenarios.get(settings.scenario), out=args.out,
-            resume=args.resume, scheduler=args.scheduler, workers=args.workers, limits=limits, progress=progress,
-        )  # fmt: skip
+        with bar:
+            result = montecarlo(
+                loop, settings, args.samples, seed=args.seed, kind=pf.scenarios.get(settings.scenario), out=args.out,
+                resume=args.resume, scheduler=args.scheduler, workers=args.workers, limits=limits,
+                progress=(lambda done, total, elapsed: tick(done, total)) if bar.enabled else None,
+            )  # fmt: skip
     except KeyboardInterrupt:
         if args.out:
             print(f"dobopt: the finished chunks are in {args.out}: add --resume to continue", file=sys.stderr)
@@ -438,22 +492,16 @@ def _montecarlo(args) -> int:
     return 0
 
 
-def _mc_progress(done: int, total: int, elapsed: float) -> None:
-    rate = done / elapsed if elapsed > 0 else 0.0
-    eta = (total - done) / rate if rate > 0 else float("nan")
-    sys.stderr.write(f"\rmontecarlo: {done}/{total} samples, {rate:.0f}/s, ETA {eta:.0f} s   ")
-    if done == total:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
-
-
 def _export(args) -> int:
     from .export import export_design
     from .problems import load_problem
 
     pf = load_problem(args.problem)
+    if args.design and args.from_json:
+        raise ValueError("export: give --design or --from, not both (one design per file)")
     check_target(args.output, "--output")
-    ex = export_design(_parse_design(args.design, pf.problem))
+    (loop,) = _loops(args, pf)
+    ex = export_design(loop)
     if args.format == "json":
         text = json.dumps(ex.to_dict(), indent=2, allow_nan=False) + "\n"
     else:
@@ -468,6 +516,7 @@ def _export(args) -> int:
 def _bound_cmd(args) -> int:
     from .bound import bound_sweep, gap_to_bound_db
     from .designs import design
+    from .header import header
     from .problems import load_problem
 
     pf = load_problem(args.problem)
@@ -480,11 +529,13 @@ def _bound_cmd(args) -> int:
     for n in ns:
         check_int("--n", n, 1, MAX_FIR)
     names = ("first-order", "conventional", "second-order")
-    families = list(design(pf.problem, spec, names, include_baselines=False).designs)
-    conv = families[1] if families[1].meets_spec else None
-    bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
-    print(_header(pf, spec))
-    print()
+    print(header(pf, spec, names, _load(pf)))
+    print(flush=True)
+    with Progress("bound", args.quiet) as bar:
+        families = list(design(pf.problem, spec, names, include_baselines=False, progress=bar.stage).designs)
+        conv = families[1] if families[1].meets_spec else None
+        bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
+        bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
     rows = [
         ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "time s", *(f"gap {d.name} dB" for d in families))
     ]
@@ -501,7 +552,7 @@ def _bound_cmd(args) -> int:
                 *(fmt(gap_to_bound_db(d, b)) for d in families),
             )
         )
-    print(_align(rows))
+    print(align(rows))
     print()
     for d in families:
         print(f"{d.name}: {d.status}, {fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
@@ -526,10 +577,12 @@ def _bound_cmd(args) -> int:
                 ],
             },
         )
-    return 0
+    return MEETS if any(d.meets_spec for d in families) else NONE_MEETS
 
 
 def _report(args) -> int:
+    from .header import header
+    from .observers import FAMILIES, PD_ONLY
     from .problems import load_problem
     from .report import write_report
 
@@ -537,22 +590,27 @@ def _report(args) -> int:
     spec = _spec(pf, args)
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
-    progress = _progress if sys.stdout.isatty() else None
-    data = write_report(
-        args.out,
-        pf,
-        spec,
-        bounds_db=args.noise_bounds,
-        families=args.family,
-        include_baselines=not args.no_baselines,
-        quantise=not args.no_quantise,
-        progress=progress,
-        limit_n=args.limit_n,
-    )
-    print(_table(data.designs))
+    print(header(pf, spec, [*(args.family or FAMILIES), PD_ONLY.name], _load(pf)))
+    print(flush=True)
+    with Progress("report", args.quiet) as bar:
+        tick = bar.counter("trade-off: noise bound (then the figures)")
+        data = write_report(
+            args.out,
+            pf,
+            spec,
+            bounds_db=args.noise_bounds,
+            families=args.family,
+            include_baselines=_baselines(args),
+            quantise=not args.no_quantise,
+            progress=tick,
+            limit_n=args.limit_n,
+            design_progress=lambda what, done, total: bar.stage(f"design: {what}", done, total),
+        )
+    print(_table(data.designs, wide=args.wide))
     print()
+    print(_summary(data.designs, _baselines(args)))
     print(f"report: {os.path.join(args.out, 'report.html')} (and report.md, report.json, figures)")
-    return 0
+    return MEETS if data.designs.best is not None else NONE_MEETS
 
 
 def _tradeoff_cmd(args) -> int:
@@ -568,8 +626,9 @@ def _tradeoff_cmd(args) -> int:
     check_target(args.json, "--json")
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
-    progress = _progress if sys.stdout.isatty() else None
-    t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=progress, limit_n=args.limit_n)
+    with Progress("tradeoff", args.quiet) as bar:
+        tick = bar.counter("noise bound (per family)")
+        t = tradeoff(pf.problem, spec, bounds, families=args.family, progress=tick, limit_n=args.limit_n)
     rows = [("noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
         rows.append(
@@ -580,7 +639,7 @@ def _tradeoff_cmd(args) -> int:
         for i, v in enumerate(t.limit.bound_db):
             rows[i + 1] = (*rows[i + 1], fmt(v))
     print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per noise bound")
-    print(_align(rows))
+    print(align(rows))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
         adv = t.advantage_db()
         ok = adv[np.isfinite(adv)]
@@ -588,7 +647,7 @@ def _tradeoff_cmd(args) -> int:
             print(f"first-order beats conventional by {ok.min():.2f} to {ok.max():.2f} dB where both are feasible")
     if args.json:
         _write_json(args.json, {"problem_source": pf.source, **t.to_dict()})
-    return 0
+    return MEETS if any(np.isfinite(c.disturbance_db).any() for c in t.curves) else NONE_MEETS
 
 
 # Options whose values may start with "-" ("-20dB"): argparse would take
@@ -625,7 +684,7 @@ def main(argv: list[str] | None = None) -> int:
         return commands[args.command](args)
     except (UsageError, ValueError) as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     except KeyboardInterrupt:
         print("dobopt: interrupted", file=sys.stderr)
         return 130

@@ -2,21 +2,29 @@
 
 ``design(problem, spec)`` optimises each family (``dobopt.optimize``), certifies
 each optimum (``dobopt.certify``), refines the constraint grid where the dense
-grid shows a violation and re-solves, evaluates the fixed baselines, and returns
-a ``DesignReport``. Nothing here prints or writes files.
+grid shows a violation and re-solves, evaluates the fixed baselines (by default
+on the paper's problems only) and, on request, the reference loop without
+observer, and returns a ``DesignReport``. ``rounded`` re-certifies a report's
+designs at short parameter values (what the command line prints and writes);
+``design_from_file`` reads one back from a design JSON file. Nothing here
+prints or writes files.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import os
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, NamedTuple
 
-from .checks import check_type
-from .model import Plant, Problem
-from .observers import FAMILIES, Family, baselines, contained_families, get_family, nesting_order
+from .checks import check_int, check_type
+from .model import Implementation, Nominal, Outer, Plant, Problem
+from .observers import FAMILIES, PD_ONLY, Family, baselines, contained_families, get_family, nesting_order
 from .result import Design
 from .robust import RobustSet, j_ratio_interval
 from .solve import Search, Solution, SolverSettings, Status, evaluate_worst, share_nested
@@ -28,7 +36,17 @@ __all__ = [
     "optimise",
     "design",
     "validate",
+    "rounded",
+    "is_paper_problem",
+    "design_from_file",
+    "FileDesign",
+    "REFERENCE_KIND",
+    "PARAM_DIGITS",
 ]
+
+REFERENCE_KIND = "reference"  # Design.kind of the loop without observer
+PARAM_DIGITS = 4  # significant digits of the parameters rounded() tries first
+ROUNDING_DB = 1e-3  # rounded(): the largest change of the certified disturbance figure [dB]
 
 
 def optimise(
@@ -77,7 +95,12 @@ def _from_solution(sol: Solution, name: str, family: str, kind: str, problem: Pr
 
 
 def _nested(
-    problem: Problem, spec: Spec, names: list[str], robust: RobustSet | None, settings: SolverSettings | None
+    problem: Problem,
+    spec: Spec,
+    names: list[str],
+    robust: RobustSet | None,
+    settings: SolverSettings | None,
+    stage: Callable[[str], None] = lambda what: None,
 ) -> list[Design]:
     """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
 
@@ -88,6 +111,7 @@ def _nested(
     found: dict[str, Solution] = {}
     searches: dict[str, Search] = {}
     for name in nesting_order(names):
+        stage(f"family {name}")
         inner = [m for m in contained_families(get_family(name), names) if m in found]
         known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
         searches[name] = search = Search(problem, name, spec, None, plants, settings)
@@ -117,9 +141,32 @@ class DesignReport:
 
     @property
     def best(self) -> Design | None:
-        """The feasible design with the lowest certified disturbance figure."""
-        ok = [d for d in self.designs if d.meets_spec]
+        """The feasible observer design with the lowest certified disturbance figure (not the reference)."""
+        ok = [d for d in self.designs if d.meets_spec and d.kind != REFERENCE_KIND]
         return min(ok, key=lambda d: d.evaluation.disturbance_db) if ok else None
+
+    @property
+    def reference(self) -> Design | None:
+        """The loop without observer (``design(..., reference=True)``), or None."""
+        return next((d for d in self.designs if d.kind == REFERENCE_KIND), None)
+
+    def no_better_than_reference(self, d: Design) -> bool:
+        """``d`` rejects the load no better than the PD loop alone.
+
+        True when the reference is stable and ``d``'s certified disturbance
+        figure is not below the reference's by more than ``ROUNDING_DB``, or
+        both were simulated and ``d``'s peak error is not below the
+        reference's (a diverged run is never better).
+        """
+        ref = self.reference
+        if ref is None or d is ref or d.evaluation is None or ref.evaluation is None or not ref.evaluation.stable:
+            return False
+        if d.evaluation.disturbance_db >= ref.evaluation.disturbance_db - ROUNDING_DB:
+            return True
+        a, b = d.simulation, ref.simulation
+        if a is None or b is None or b.diverged:
+            return False
+        return a.diverged or a.peak_error_rad >= b.peak_error_rad
 
     def get(self, name: str) -> Design | None:
         return next((d for d in self.designs if d.name == name), None)
@@ -162,7 +209,9 @@ class DesignReport:
         return {
             "spec": self.spec.to_dict(),
             "problem": problem_to_dict(self.problem),
-            "designs": [d.to_dict() for d in self.designs],
+            "designs": [
+                {**d.to_dict(), "no_better_than_reference": self.no_better_than_reference(d)} for d in self.designs
+            ],
             "best": best.name if best else None,
             "first_order_advantage_db": self.advantage_db(),
             "robust": self.robust.to_dict() if self.robust is not None else None,
@@ -193,16 +242,34 @@ def validate(designs: Iterable[Design], scenario, quantise: bool = True) -> tupl
     return tuple(out)
 
 
+def is_paper_problem(problem: Problem) -> bool:
+    """The paper's position-control problem, whatever the encoder and torque limit.
+
+    The paper's fixed settings (``dobopt.observers.baselines``) were tuned for
+    this plant, nominal model, PD and implementation; on any other problem
+    they are settings of a different machine.
+    """
+    im, paper = problem.implementation, Implementation()
+    return (
+        problem.plant == Plant()
+        and problem.nominal == Nominal()
+        and problem.controller == Outer()
+        and all(getattr(im, f) == getattr(paper, f) for f in ("ts", "method", "delay", "dob_input"))
+    )
+
+
 def design(
     problem: Problem | None = None,
     spec: Spec | None = None,
     families: Iterable[str] | None = None,
-    include_baselines: bool = True,
+    include_baselines: bool | None = None,
     validation=None,
     plant=None,
     robust: RobustSet | None = None,
     robustness: bool | None = None,
     settings: SolverSettings | None = None,
+    reference: bool = False,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -214,8 +281,9 @@ def design(
         Default: ``Spec()`` (-20 dB noise bound, DESIGN.md defaults).
     families : iterable of str, optional
         Families to optimise; default all.
-    include_baselines : bool
-        Also evaluate the paper's fixed settings.
+    include_baselines : bool, optional
+        Also evaluate the paper's fixed settings; default (None): on the
+        paper's problems only (``is_paper_problem``).
     validation : scenario, optional
         Simulate every design in it (``dobopt.scenarios.PositionScenario()``
         for the paper's position control); None: no simulation.
@@ -229,6 +297,15 @@ def design(
         default: when ``robust`` is given.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
+    reference : bool
+        Also design the loop without observer (family ``pd-only``: the PD
+        alone, its velocity filter ``g_v`` optimised under the same spec),
+        kind ``"reference"``: ``DesignReport.no_better_than_reference`` flags
+        the designs that do not beat it. It is never ``best``.
+    progress : callable, optional
+        ``progress(what, done, total)`` before each stage: ``("family NAME",
+        i, n)`` for the i-th of n searches, then ``("baselines", ...)``,
+        ``("reference", ...)``, ``("simulation", ...)``.
     """
     problem = Problem() if problem is None else check_type("problem", problem, Problem, "a dobopt.Problem")
     spec = None if spec is None else check_type("spec", spec, Spec, "a dobopt.Spec")
@@ -241,8 +318,18 @@ def design(
     for p in spec.bounds:
         if not any(p in FAMILIES[n].params for n in names):
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
-    designs = _nested(problem, spec, names, robust, settings)
+    if include_baselines is None:
+        include_baselines = is_paper_problem(problem)
+    stages = [*(f"family {n}" for n in nesting_order(names)), *(("baselines",) if include_baselines else ())]
+    stages += [*(("reference",) if reference else ()), *(("simulation",) if validation is not None else ())]
+
+    def stage(what: str) -> None:
+        if progress is not None:
+            progress(what, stages.index(what), len(stages))
+
+    designs = _nested(problem, spec, names, robust, settings, stage)
     if include_baselines:
+        stage("baselines")
         first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
         for b in baselines():
             if b.free:
@@ -255,7 +342,12 @@ def design(
             else:
                 plants = robust.members(problem) if robust is not None else ()
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
+    if reference:
+        stage("reference")
+        designs.append(optimise(problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust,
+                                settings=settings))  # fmt: skip
     if validation is not None:
+        stage("simulation")
         designs = validate(designs, validation)
     interval = None
     report = DesignReport(problem, spec, tuple(designs), validation, robust)
@@ -264,3 +356,99 @@ def design(
     if robustness and report.best is not None and isinstance(problem.plant, Plant):
         interval = j_ratio_interval(report.best.loop(), spec)
     return dataclasses.replace(report, robust_j_ratio_interval=interval)
+
+
+def _short(params: Mapping[str, float], digits: int) -> dict[str, float]:
+    return {k: float(f"{v:.{digits}g}") for k, v in params.items()}
+
+
+def rounded(report: DesignReport, digits: int = PARAM_DIGITS) -> DesignReport:
+    """The report with each design's parameters at the fewest significant digits that keep its figures.
+
+    For each design with parameters, ``digits``, ``digits + 1``, ... 17
+    significant digits are tried; the first whose re-certified evaluation
+    (``dobopt.solve.evaluate_worst``, over the robust set if any) keeps
+    whether it meets the spec and moves the disturbance figure by at most
+    ``ROUNDING_DB`` replaces the design, with its figures. So the printed
+    parameters, the JSON and a ``--design`` pasted from either are one
+    design. A report that was simulated is simulated again at the new
+    parameters (only the designs that changed).
+    """
+    digits = check_int("digits", digits, 1, 17)
+    plants = report.robust.members(report.problem) if report.robust is not None else ()
+    problems = (report.problem, *(dataclasses.replace(report.problem, plant=p) for p in plants))
+    out, changed = list(report.designs), []
+    for i, d in enumerate(report.designs):
+        if not d.params or d.evaluation is None:
+            continue
+        for n in range(digits, 18):
+            short = _short(d.params, n)
+            if short == d.params:
+                break
+            ev = evaluate_worst(problems, get_family(d.family), short, report.spec)
+            same = ev.meets_spec == d.meets_spec and ev.stable == d.evaluation.stable
+            if same and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= ROUNDING_DB:
+                out[i] = dataclasses.replace(d, params=short, evaluation=ev, simulation=None)
+                changed.append(i)
+                break
+    if report.validation is not None and changed:
+        again = validate([out[i] for i in changed], report.validation)
+        for i, d in zip(changed, again, strict=True):
+            out[i] = d
+    return dataclasses.replace(report, designs=tuple(out))
+
+
+class FileDesign(NamedTuple):
+    """One design read from a design JSON file, with the problem it was designed for."""
+
+    name: str
+    family: str
+    params: dict[str, float]
+    problem_source: str | None  # the file's "problem_source"
+    problem: dict | None  # the file's "problem" (``dobopt.problems.problem_to_dict``)
+
+
+def design_from_file(path: str | os.PathLike, pick: str | None = None) -> FileDesign:
+    """One design of a design JSON file (``dobopt design --json``).
+
+    ``pick`` is a design's name or ``"best"`` (the default: the file's best
+    design). ValueError naming ``--from`` for a file that is missing or not a
+    design file, naming ``--pick`` with the choices for an unknown name.
+    """
+    where = f"--from {str(path)!r}"
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file (write one with dobopt design --json FILE)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{where}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{where}: not JSON ({exc})") from None
+    entries = data.get("designs") if isinstance(data, dict) else None
+    ok = isinstance(entries, list) and all(
+        isinstance(d, dict) and isinstance(d.get("name"), str) and isinstance(d.get("family"), str)
+        and (d.get("params") is None or isinstance(d["params"], dict))
+        for d in entries
+    )  # fmt: skip
+    if not ok or not entries:
+        raise ValueError(f"{where}: not a dobopt design file (no list of designs with name, family and params)")
+    designs = {d["name"]: d for d in entries}
+    usable = [n for n, d in designs.items() if d.get("params")]
+    choices = f"choices: {', '.join(['best', *usable])}"
+    name = data.get("best") if pick in (None, "best") else pick
+    if name is None:
+        raise ValueError(f"--pick best: no design of {str(path)!r} meets the spec; {choices}")
+    if name not in designs:
+        raise ValueError(f"--pick {pick!r}: no such design in {str(path)!r}; {choices}")
+    entry = designs[name]
+    if not entry.get("params"):
+        raise ValueError(f"--pick {name!r}: the design has no parameters ({entry.get('status')}); {choices}")
+    params = entry["params"]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in params.values()):
+        raise ValueError(f"{where}: design {name!r} has a parameter that is not a finite number")
+    get_family(entry["family"])
+    problem = data.get("problem") if isinstance(data.get("problem"), dict) else None
+    source = data.get("problem_source") if isinstance(data.get("problem_source"), str) else None
+    return FileDesign(name, entry["family"], {k: float(v) for k, v in params.items()}, source, problem)

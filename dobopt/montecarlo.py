@@ -32,7 +32,6 @@ import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -216,17 +215,10 @@ class MonteCarloPlan:
 
 def design_from_json(path: str | os.PathLike, pick: str | None = None) -> tuple[str, dict]:
     """``(family, params)`` of a design in a ``dobopt design --json`` file: ``pick`` by name, default the best."""
-    import json
+    from .designs import design_from_file
 
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        designs = {d["name"]: d for d in data["designs"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"--from {str(path)!r}: not a dobopt design --json file ({exc})") from None
-    name = pick or data.get("best")
-    if name not in designs or not designs[name].get("params"):
-        raise ValueError(f"--pick {name!r}: allowed: {', '.join(n for n, d in designs.items() if d.get('params'))}")
-    return designs[name]["family"], dict(designs[name]["params"])
+    d = design_from_file(path, pick)
+    return d.family, d.params
 
 
 def _row(results) -> tuple[float, float, float, float, bool, float]:

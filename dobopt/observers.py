@@ -26,6 +26,7 @@ __all__ = [
     "Blocks",
     "Family",
     "FAMILIES",
+    "PD_ONLY",
     "get_family",
     "baselines",
     "Baseline",
@@ -61,6 +62,11 @@ def _second_order(p: Mapping[str, Any], jn: float) -> Blocks:
     # tau_hat = k1/(s^2+k2 s+k1) * (u - jn*s^2*theta_m)  (paper eq. 5)
     k1, k2 = p["k1"], p["k2"]
     return Blocks(*_velocity(p["g_v"]), q_den=[k1, k2, 1], a_num=[k1], btheta_num=[0, 0, jn * k1], bw_num=[0])
+
+
+def _pd_only(p: Mapping[str, Any], jn: float) -> Blocks:
+    # no observer: tau_hat = 0, u = jn*a_ref (the outer PD loop alone)
+    return Blocks(*_velocity(p["g_v"]), q_den=[1], a_num=[0], btheta_num=[0], bw_num=[0])
 
 
 def _velocity_based(p: Mapping[str, Any], jn: float) -> Blocks:
@@ -165,13 +171,19 @@ FAMILIES: dict[str, Family] = {
 }
 
 
+# The loop without observer: the reference every observer design must beat
+# (``dobopt.designs.design``); not an observer family, so not in FAMILIES.
+PD_ONLY = Family("pd-only", ("g_v",), _pd_only, (), "the PD loop alone, no observer (reference)")
+
+
 def get_family(name: str) -> Family:
-    """Family by name; ValueError listing the known ones otherwise."""
-    check_type("family", name, str, f"a family name ({', '.join(FAMILIES)})")
+    """Family by name (or ``pd-only``, the loop without observer); ValueError listing the known ones otherwise."""
+    known = {**FAMILIES, PD_ONLY.name: PD_ONLY}
+    check_type("family", name, str, f"a family name ({', '.join(known)})")
     try:
-        return FAMILIES[name]
+        return known[name]
     except KeyError:
-        raise ValueError(f"family {name!r} is unknown: one of {', '.join(FAMILIES)}") from None
+        raise ValueError(f"family {name!r} is unknown: one of {', '.join(known)}") from None
 
 
 def contained_families(family: Family, among: Iterable[str]) -> tuple[str, ...]:

@@ -10,7 +10,10 @@ import math
 import os
 import stat
 import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +25,11 @@ __all__ = [
     "write_atomic",
     "fmt",
     "params_text",
+    "number_text",
+    "design_text",
+    "align",
+    "Column",
+    "COLUMNS",
     "comparison_rows",
 ]
 
@@ -131,60 +139,132 @@ def params_text(params: dict) -> str:
     return " ".join(f"{k}={v:.4g}" for k, v in params.items()) or "-"
 
 
-def _sim_cells(sim) -> tuple[str, str, str]:
-    if sim is None:
-        return "-", "-", "-"
-    if sim.diverged:
-        return f"diverged at {sim.diverged_at_s:.4f} s", "-", "-"
-    return tuple(
-        fmt(None if v is None else 1e3 * v, 3) for v in (sim.peak_error_rad, sim.rms_error_rad, sim.chatter_nm)
-    )
+def number_text(x: float) -> str:
+    """The shortest text that reads back as the same float (``767.31``, ``824800``, ``1e-05``)."""
+    text = repr(float(x))
+    return text[:-2] if text.endswith(".0") else text
 
 
-def comparison_rows(report, timing: bool = True) -> list[tuple[str, ...]]:
-    """The comparison table of a DesignReport, header first; the best design marked ``*``.
+def design_text(family: str, params: dict) -> str:
+    """A design in the ``--design`` syntax, every value exact: ``first-order:g_v=767.31,g_dis=1034.2``."""
+    return f"{family}:" + ",".join(f"{k}={number_text(v)}" for k, v in params.items())
 
-    ``timing=False`` leaves the solve times out (for reproducible reports).
+
+def align(rows: Sequence[Sequence[str]], header_lines: int = 1) -> str:
+    """Rows as left-aligned columns with a rule under the first ``header_lines`` rows."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(header_lines, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column of the comparison table.
+
+    ``title`` and ``unit`` head it (``unit`` on a second header line in the
+    default table, after the title in the wide one); ``cell(report, design)`` gives its text. ``default``: in
+    the table that fits 100 characters; ``wide``: in ``--wide`` (and the
+    report's). ``timing`` marks a column left out of reproducible tables.
     """
-    bilateral = getattr(report.validation, "name", None) == "bilateral"
-    header = (
-        "design",
-        "family",
-        "kind",
-        "status",
-        "parameters",
-        "dist dB",
-        "noise dB",
-        "Ms dB",
-        "GM dB",
-        "PM deg",
-        "stable",
-        "meets spec",
-        *(("time s",) if timing else ()),
-        "sim peak diff mrad" if bilateral else "sim peak err mrad",
-        "sim rms mrad",
-        "chatter mNm",
-    )
-    best = report.best
-    rows = [header]
-    for d in report.designs:
+
+    title: str | Callable[[Any], str]
+    unit: str
+    cell: Callable[[Any, Any], str]
+    default: bool = False
+    wide: bool = True
+    timing: bool = False
+
+    def heading(self, report) -> str:
+        return self.title(report) if callable(self.title) else self.title
+
+
+def _figures(d):
+    """The certified figures of a design, None when there are none or the loop is unstable."""
+    ev = d.evaluation
+    return ev if ev is not None and ev.stable else None
+
+
+def _figure(name: str, digits: int = 2):
+    def cell(report, d) -> str:
         ev = d.evaluation
-        rows.append(
-            (
-                d.name + (" *" if best is not None and d.name == best.name else ""),
-                d.family,
-                d.kind,
-                d.status,
-                params_text(d.params),
-                fmt(ev and ev.disturbance_db),
-                fmt(ev and ev.noise_db),
-                fmt(ev and ev.ms_db),
-                fmt(ev and ev.gain_margin_db, 1),
-                fmt(ev and ev.phase_margin_deg, 1),
-                fmt(ev.stable) if ev else "-",
-                fmt(d.meets_spec),
-                *((f"{d.solve_time_s:.3f}",) if timing else ()),
-                *_sim_cells(d.simulation),
-            )
-        )
+        if name == "disturbance_db" and ev is not None and not ev.stable:
+            return "unstable"
+        return fmt(getattr(_figures(d), name, None), digits)
+
+    return cell
+
+
+def _sim_peak(report, d, wide: bool) -> str:
+    sim = d.simulation
+    if sim is None:
+        return "-"
+    if sim.diverged:
+        return f"diverged at {sim.diverged_at_s:.4f} s" if wide else "diverged"
+    return fmt(1e3 * sim.peak_error_rad, 3 if wide else 1)
+
+
+def _sim(name: str):
+    def cell(report, d) -> str:
+        sim = d.simulation
+        return "-" if sim is None or sim.diverged else fmt(1e3 * getattr(sim, name), 3)
+
+    return cell
+
+
+def _meets(report, d) -> str:
+    """yes / no, ``*`` on the best design, ``!`` on a design no better than the PD loop alone."""
+    best, flag = getattr(report, "best", None), getattr(report, "no_better_than_reference", None)
+    mark = " *" if best is not None and d.name == best.name else ""
+    if flag is not None and d.meets_spec and flag(d):
+        mark += " !"
+    return fmt(d.meets_spec) + mark
+
+
+def _design_cell(report, d) -> str:
+    return design_text(d.family, d.params) if d.params else d.name
+
+
+def _sim_title(report) -> str:
+    return "sim peak diff" if getattr(report.validation, "name", None) == "bilateral" else "sim peak err"
+
+
+COLUMNS: tuple[Column, ...] = (
+    Column("design", "(--design)", _design_cell, default=True, wide=False),
+    Column("design", "", lambda r, d: d.name),
+    Column("family", "", lambda r, d: d.family),
+    Column("kind", "", lambda r, d: d.kind),
+    Column("status", "", lambda r, d: d.status, default=True),
+    Column("parameters", "(--design)", lambda r, d: design_text(d.family, d.params) if d.params else "-"),
+    Column("dist", "dB", _figure("disturbance_db"), default=True),
+    Column("noise", "dB", _figure("noise_db"), default=True),
+    Column("Ms", "dB", _figure("ms_db"), default=True),
+    Column("GM", "dB", _figure("gain_margin_db", 1)),
+    Column("PM", "deg", _figure("phase_margin_deg", 1), default=True),
+    Column("stable", "", lambda r, d: fmt(d.evaluation.stable) if d.evaluation else "-"),
+    Column("time", "s", lambda r, d: f"{d.solve_time_s:.3f}", timing=True),
+    Column(_sim_title, "mrad", lambda r, d: _sim_peak(r, d, True)),
+    Column("sim peak", "mrad", lambda r, d: _sim_peak(r, d, False), default=True, wide=False),
+    Column("sim rms", "mrad", _sim("rms_error_rad")),
+    Column("chatter", "mNm", _sim("chatter_nm")),
+    Column("meets", "spec", _meets, default=True),
+)
+
+
+def comparison_rows(report, timing: bool = True, wide: bool = True) -> list[tuple[str, ...]]:
+    """The comparison table of a DesignReport (``COLUMNS``), header first.
+
+    ``wide=True``: every column, one header row ("dist dB"); ``wide=False``:
+    the default columns, two header rows (title, unit), so it fits 100
+    characters. ``timing=False`` leaves the solve times out (for
+    reproducible reports). The best design is marked ``*``, a design no
+    better than the PD loop alone ``!``, in the ``meets spec`` column.
+    """
+    cols = [c for c in COLUMNS if (c.wide if wide else c.default) and (timing or not c.timing)]
+    heads = [c.heading(report) for c in cols]
+    if wide:
+        rows = [tuple(f"{h} {c.unit}" if c.unit else h for h, c in zip(heads, cols, strict=True))]
+    else:
+        rows = [tuple(heads), tuple(c.unit for c in cols)]
+    rows += [tuple(c.cell(report, d) for c in cols) for d in report.designs]
     return rows

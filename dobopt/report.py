@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import MAX_FIR, check_int, check_type
-from .designs import DesignReport, design
+from .designs import DesignReport, design, rounded
 from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
@@ -287,10 +287,11 @@ def build_report(
     *,
     bounds_db: str | Iterable[float] = DEFAULT_BOUNDS,
     families: Iterable[str] | None = None,
-    include_baselines: bool = True,
+    include_baselines: bool | None = None,
     quantise: bool = True,
     progress: Callable[[int, int], None] | None = None,
     limit_n: int | None = None,
+    design_progress: Callable[[str, int, int], None] | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -305,8 +306,8 @@ def build_report(
         Noise bounds of the trade-off curve [dB], e.g. ``"-40dB:0dB:2dB"``.
     families : iterable of str, optional
         Families to optimise and sweep; default all.
-    include_baselines : bool
-        Also show the paper's fixed settings.
+    include_baselines : bool, optional
+        Also show the paper's fixed settings; default: on the paper's problems only.
     quantise : bool
         Quantise the encoder in the validation run.
     progress : callable, optional
@@ -315,6 +316,8 @@ def build_report(
         Also compute and draw the limit over all LTI controllers at each
         noise bound, with an FIR Youla parameter of this length
         (``dobopt.tradeoff.tradeoff``'s ``limit_n``). Default: none.
+    design_progress : callable, optional
+        ``progress(what, done, total)`` of the design stage (``dobopt.designs.design``).
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -327,7 +330,11 @@ def build_report(
         kind = pf.scenarios.position
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
-    report = design(pf.problem, spec, families=families, include_baselines=include_baselines)
+    report = design(
+        pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
+        progress=design_progress,
+    )  # fmt: skip
+    report = rounded(report)  # the parameters at the precision printed, re-certified
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)

@@ -29,8 +29,9 @@ def test_design_prints_table_and_writes_json(tmp_path, capsys):
     assert data["spec"]["noise_bound_db"] == -20.0
     assert data["spec"]["noise_band_rad_s"][1] == pytest.approx(3.14159265e4 / 2)
     assert data["best"] == "first-order"
-    assert [d["name"] for d in data["designs"]] == ["first-order", "conventional"]
+    assert [d["name"] for d in data["designs"]] == ["first-order", "conventional", "pd-only"]
     assert all(d["meets_spec"] and d["stable"] for d in data["designs"])
+    assert data["designs"][-1]["kind"] == "reference" and data["designs"][-1]["family"] == "pd-only"
     assert not list(tmp_path.glob(".*.tmp"))
 
 
@@ -114,7 +115,8 @@ def test_design_json_has_simulation_figures(tmp_path):
     assert (
         main(["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--json", str(out)]) == 0
     )
-    (d,) = json.loads(out.read_text())["designs"]
+    d, ref = json.loads(out.read_text())["designs"]
+    assert ref["name"] == "pd-only" and ref["sim_peak_error_rad"] > d["sim_peak_error_rad"]
     assert d["sim_diverged"] is False
     assert 0 < d["sim_rms_error_rad"] <= d["sim_peak_error_rad"] < 0.1
     assert d["sim_chatter_nm"] > 0
