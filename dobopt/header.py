@@ -48,12 +48,17 @@ MODEL_RATIO = 10.0  # nominal/actual inertia or torque constant beyond this fact
 
 
 def _values(obj) -> str:
+    return ", ".join(_items(obj))
+
+
+def _items(obj) -> list[str]:
+    """``name = value unit`` of every field of a settings dataclass."""
     parts = []
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         unit = FIELD_UNITS.get(f.name, "")
         parts.append(f"{f.name} = {v:g}{' ' + unit if unit else ''}" if isinstance(v, float) else f"{f.name} = {v}")
-    return ", ".join(parts)
+    return parts
 
 
 def _wrap(first: str, items: list[str], width: int = 100) -> list[str]:
@@ -155,10 +160,13 @@ def header(pf, spec: Spec, families: Iterable[str] = (), load: float | None = No
     im = p.implementation
     plant = p.plant
     chan = "|theta/eps|" if spec.noise_channel == "position" else "|u/eps| (dB re 1 Nm/rad)"
-    described = plant.describe() if plant.model == "lti" else f"{plant.model}: {_values(plant)}"
     lines = [
         f"problem: {pf.source}",
-        f"  plant: {described}",
+        *(
+            [f"  plant: {plant.describe()}"]
+            if plant.model == "lti"
+            else _wrap(f"  plant: {plant.model}: ", _items(plant))
+        ),
         f"  nominal: {_values(p.nominal)}",
         f"  controller (PD): {_values(p.controller)}; bandwidth {pd_bandwidth(p):.4g} rad/s",
         f"  implementation: ts = {im.ts * 1e3:g} ms (Nyquist {im.nyquist:.1f} rad/s), method = {im.method}, "

@@ -238,3 +238,19 @@ def test_exit_status_is_documented():
 
     text = _parser().format_help()
     assert "exit status:" in text and "0  a design meets the spec" in text and "2  bad input" in text
+
+
+def test_tradeoff_and_report_exit_1_when_no_design_meets_the_spec(tmp_path, capsys):
+    f = tmp_path / "lag.toml"
+    f.write_text("[plant]\ncurrent_lag = 0.2\n")  # no design is stable with |S| <= 2 (see the design test)
+    out = tmp_path / "t.json"
+    args = ["tradeoff", str(f), "--noise-bounds", "-20dB", "--family", "first-order", "--json", str(out)]
+    assert main(args) == NONE_MEETS
+    assert json.loads(out.read_text())["families"]["first-order"]["disturbance_db"] == [None]
+    # a report needs designs to draw: the paper's fixed ones, none within -60 dB (the PD alone is, but is no design)
+    rep = tmp_path / "rep"
+    args = ["report", "--noise-bound", "-60dB", "--noise-bounds", "-60dB", "--family", "first-order"]
+    assert main([*args, "--out", str(rep)]) == NONE_MEETS
+    assert (rep / "report.html").exists()
+    text = capsys.readouterr().out
+    assert "no design meets the spec" in text and "fixed" in text
