@@ -103,6 +103,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--family", **families)
     _add_baselines(r)
     r.add_argument("--wide", action="store_true", help="every column in the printed table")
+    r.add_argument("--design", action="append", help="report these designs (FAMILY:NAME=VALUE,...) instead of optima")
+    r.add_argument("--from", dest="from_json", metavar="JSON", help="report designs of a dobopt design --json file")
+    r.add_argument("--pick", action="append", help="NAME or best (default): the design of --from (repeatable)")
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
     r.add_argument("--limit-n", **limit)
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
@@ -367,7 +370,12 @@ def _parse_design(text: str, problem):
 
 
 def _loops(args, pf) -> list:
-    """The loops of ``--design`` (repeatable) and ``--from FILE [--pick NAME]`` (``pick`` one or a list)."""
+    """The loops of ``--design`` and ``--from`` (``_given``)."""
+    return [loop for _, loop in _given(args, pf)]
+
+
+def _given(args, pf) -> list:
+    """``(name, Loop)`` of ``--design`` (repeatable) and ``--from FILE [--pick NAME]`` (one pick or a list)."""
     from .designs import design_from_file
     from .loop import Loop
     from .problems import problem_to_dict
@@ -378,7 +386,7 @@ def _loops(args, pf) -> list:
         raise ValueError("--pick: give --from FILE, the design file to pick from")
     if not designs and not args.from_json:
         raise ValueError(f"{args.command}: give --design FAMILY:NAME=VALUE,... or --from design.json [--pick NAME]")
-    loops = [_parse_design(d, pf.problem) for d in designs]
+    loops = [(d.strip(), _parse_design(d, pf.problem)) for d in designs]
     if args.from_json:
         for pick in picks:
             d = design_from_file(args.from_json, pick)
@@ -386,7 +394,7 @@ def _loops(args, pf) -> list:
                 origin = d.problem_source or "another problem"
                 print(f"dobopt: warning: --from {args.from_json}: {d.name} was designed for {origin}, not {pf.source}",
                       file=sys.stderr)  # fmt: skip
-            loops.append(Loop(pf.problem, d.family, d.params))
+            loops.append((d.name, Loop(pf.problem, d.family, d.params)))
     return loops
 
 
@@ -590,9 +598,17 @@ def _report(args) -> int:
     spec = _spec(pf, args)
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
+    given = None
+    if args.design or args.from_json or args.pick:
+        given = [(name, loop.family.name, dict(loop.params)) for name, loop in _given(args, pf)]
     print(header(pf, spec, [*(args.family or FAMILIES), PD_ONLY.name], _load(pf)))
     print(flush=True)
     with Progress("report", args.quiet) as bar:
+        designs = None
+        if given is not None:
+            from .designs import compare
+
+            designs = compare(pf.problem, spec, given, pf.robust, progress=bar.stage)
         tick = bar.counter("trade-off: noise bound (then the figures)")
         data = write_report(
             args.out,
@@ -605,6 +621,7 @@ def _report(args) -> int:
             progress=tick,
             limit_n=args.limit_n,
             design_progress=lambda what, done, total: bar.stage(f"design: {what}", done, total),
+            designs=designs,
         )
     print(_table(data.designs, wide=args.wide))
     print()

@@ -37,6 +37,7 @@ __all__ = [
     "design",
     "validate",
     "rounded",
+    "compare",
     "is_paper_problem",
     "design_from_file",
     "FileDesign",
@@ -356,6 +357,52 @@ def design(
     if robustness and report.best is not None and isinstance(problem.plant, Plant):
         interval = j_ratio_interval(report.best.loop(), spec)
     return dataclasses.replace(report, robust_j_ratio_interval=interval)
+
+
+def compare(
+    problem: Problem,
+    spec: Spec,
+    given: Iterable[tuple[str, str, Mapping[str, float]]],
+    robust: RobustSet | None = None,
+    reference: bool = True,
+    settings: SolverSettings | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> DesignReport:
+    """Certified figures of given designs under a spec, as ``design`` reports them (nothing optimised).
+
+    Parameters
+    ----------
+    problem : Problem
+    spec : Spec
+    given : iterable of (name, family, params)
+        The designs, kind ``"given"``, status ``fixed``; names must differ.
+    robust : RobustSet, optional
+        Every figure the worst over its plants.
+    reference : bool
+        Also design the PD loop alone (``design``'s ``reference``).
+    settings, progress
+        As for ``design`` (stages ``"given designs"``, ``"reference"``).
+    """
+    check_type("problem", problem, Problem, "a dobopt.Problem")
+    spec = check_type("spec", spec, Spec, "a dobopt.Spec").resolve(problem.implementation)
+    given = list(given)
+    names = [g[0] for g in given]
+    if len(set(names)) != len(names):
+        raise ValueError(f"designs: every name must differ; got {', '.join(names)}")
+    stages = ["given designs", *(("reference",) if reference else ())]
+    if progress is not None:
+        progress(stages[0], 0, len(stages))
+    plants = robust.members(problem) if robust is not None else ()
+    designs = [
+        dataclasses.replace(_fixed(problem, name, family, dict(params), spec, plants), kind="given")
+        for name, family, params in given
+    ]
+    if reference:
+        if progress is not None:
+            progress("reference", 1, len(stages))
+        ref = optimise(problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust, settings=settings)
+        designs.append(rounded(DesignReport(problem, spec, (ref,), None, robust)).designs[0])  # only the reference
+    return DesignReport(problem, spec, tuple(designs), None, robust)
 
 
 def _short(params: Mapping[str, float], digits: int) -> dict[str, float]:

@@ -292,6 +292,7 @@ def build_report(
     progress: Callable[[int, int], None] | None = None,
     limit_n: int | None = None,
     design_progress: Callable[[str, int, int], None] | None = None,
+    designs: DesignReport | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -318,6 +319,8 @@ def build_report(
         (``dobopt.tradeoff.tradeoff``'s ``limit_n``). Default: none.
     design_progress : callable, optional
         ``progress(what, done, total)`` of the design stage (``dobopt.designs.design``).
+    designs : DesignReport, optional
+        The designs to report (``dobopt.designs.compare``) instead of each family's optimum.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -330,11 +333,14 @@ def build_report(
         kind = pf.scenarios.position
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
-    report = design(
-        pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-        progress=design_progress,
-    )  # fmt: skip
-    report = rounded(report)  # the parameters at the precision printed, re-certified
+    if designs is not None:
+        report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")
+    else:
+        report = design(
+            pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
+            progress=design_progress,
+        )  # fmt: skip
+        report = rounded(report)  # the parameters at the precision printed, re-certified
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)

@@ -254,3 +254,18 @@ def test_tradeoff_and_report_exit_1_when_no_design_meets_the_spec(tmp_path, caps
     assert (rep / "report.html").exists()
     text = capsys.readouterr().out
     assert "no design meets the spec" in text and "fixed" in text
+
+
+def test_report_takes_given_designs(designed, tmp_path, capsys):
+    _, _, _, path = designed
+    fo = json.loads(path.read_text())["designs"][0]
+    rep = tmp_path / "rep"
+    args = ["report", "--noise-bound", "-20dB", "--noise-bounds", "-20dB", "--family", "first-order", "--quiet"]
+    assert main([*args, "--from", str(path), "--out", str(rep)]) == MEETS
+    data = json.loads((rep / "report.json").read_text())
+    given = next(d for d in data["designs"] if d["name"] == "first-order")
+    assert given["kind"] == "given" and given["params"] == fo["params"]
+    assert abs(given["disturbance_db"] - fo["disturbance_db"]) <= SAME_DB  # certified again, the same figure
+    assert given["sim_peak_error_rad"] == fo["sim_peak_error_rad"]
+    assert [d["kind"] for d in data["designs"]] == ["given", "reference"]
+    assert capsys.readouterr().err == ""
