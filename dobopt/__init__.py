@@ -21,6 +21,11 @@ import types
 TYPE_CHECKING = False  # typing.TYPE_CHECKING without importing typing (17 ms); type checkers read it as True
 
 if TYPE_CHECKING:
+    from . import bound as bound
+    from . import export as export
+    from . import simulate as simulate
+    from . import tracking as tracking
+    from . import tradeoff as tradeoff
     from .certify import Evaluation as Evaluation
     from .certify import evaluate as evaluate
     from .designs import DesignReport as DesignReport
@@ -41,18 +46,13 @@ if TYPE_CHECKING:
     from .plants import LtiPlant as LtiPlant
     from .plants import TwoInertiaPlant as TwoInertiaPlant
     from .problems import load_problem as load_problem
+    from .report import write_report as write_report
     from .result import Design as Design
     from .solve import Search as Search
     from .solve import SolverSettings as SolverSettings
     from .solve import Status as Status
     from .spec import Spec as Spec
     from .spec import spec_from_settings as spec_from_settings
-    from . import bound as bound
-    from . import export as export
-    from . import simulate as simulate
-    from . import tracking as tracking
-    from . import tradeoff as tradeoff
-    from .report import write_report as write_report
 
 # Public name -> submodule defining it. ``import dobopt`` loads none of them: a
 # name's submodule (and what it needs: python-control, casadi, numba, ...) is

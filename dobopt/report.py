@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import MAX_FIR, check_int, check_type
-from .designs import DesignReport, design
+from .designs import DesignReport, design, rounded
 from .figures import (
     OUTLIER_FACTOR,
     draw_bode,
@@ -313,10 +313,12 @@ def build_report(
     *,
     bounds_db: str | Iterable[float] = DEFAULT_BOUNDS,
     families: Iterable[str] | None = None,
-    include_baselines: bool = True,
+    include_baselines: bool | None = None,
     quantise: bool = True,
     progress: Callable[[int, int], None] | None = None,
     limit_n: int | None = None,
+    design_progress: Callable[[str, int, int], None] | None = None,
+    designs: DesignReport | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -331,8 +333,8 @@ def build_report(
         Noise bounds of the trade-off curve [dB], e.g. ``"-40dB:0dB:2dB"``.
     families : iterable of str, optional
         Families to optimise and sweep; default all.
-    include_baselines : bool
-        Also show the paper's fixed settings.
+    include_baselines : bool, optional
+        Also show the paper's fixed settings; default: on the paper's problems only.
     quantise : bool
         Quantise the encoder in the validation run.
     progress : callable, optional
@@ -341,6 +343,10 @@ def build_report(
         Also compute and draw the limit over all LTI controllers at each
         noise bound, with an FIR Youla parameter of this length
         (``dobopt.tradeoff.tradeoff``'s ``limit_n``). Default: none.
+    design_progress : callable, optional
+        ``progress(what, done, total)`` of the design stage (``dobopt.designs.design``).
+    designs : DesignReport, optional
+        The designs to report (``dobopt.designs.compare``) instead of each family's optimum.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -353,7 +359,14 @@ def build_report(
         kind = pf.scenarios.position
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
-    report = design(pf.problem, spec, families=families, include_baselines=include_baselines)
+    if designs is not None:
+        report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")
+    else:
+        report = design(
+            pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
+            progress=design_progress,
+        )  # fmt: skip
+        report = rounded(report)  # the parameters at the precision printed, re-certified
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
