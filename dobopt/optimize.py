@@ -383,7 +383,7 @@ class Nlp:
         return result
 
 
-_BUILT = ("_blocks", "_objective_fn", "_nlp", "_solvers", "_lbx", "_ubx")
+_BUILT = ("_blocks", "_objective_fn", "_nlp", "_solvers", "_lbx", "_ubx", "_budget_scale")
 
 
 @memoise(maxsize=32)
@@ -392,7 +392,8 @@ def _built(problem, family, spec, bounds, fixed, objective, plants, settings, ca
 
     Building the casadi expressions (~0.1 s) and IPOPT's derivatives
     (``nlpsol``, ~0.4 s) is most of a cold solve; they depend on the problem,
-    the family, the spec but for its noise bound, the box, the fixed
+    the family, the spec but for its dB noise bound (its budgets scale the
+    constraints, so they are part of the structure), the box, the fixed
     parameters, the objective, the robust set, the settings and the grid's slot
     counts, not on the grid's frequencies or the bound (parameters and
     constraint bounds). A trade-off sweep, ``design`` and ``report`` reuse them.

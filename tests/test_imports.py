@@ -49,7 +49,9 @@ def test_public_names_resolve_lazily_and_completely():
     assert set(dobopt.__all__) <= set(dir(dobopt))
     for name in dobopt.__all__:
         value = getattr(dobopt, name)
-        assert getattr(sys.modules[f"dobopt.{dobopt._LAZY[name]}"], name) is value
+        module, attr = dobopt._LAZY[name]
+        defining = sys.modules[f"dobopt.{module}"]
+        assert (defining if attr is None else getattr(defining, attr)) is value
     with pytest.raises(AttributeError, match="no_such_name"):
         dobopt.no_such_name  # noqa: B018
 
@@ -72,7 +74,7 @@ print(json.dumps({{"code": code, "text": out.getvalue(), "loaded": loaded, "simu
 """
     out = _loaded(code)
     assert out["code"] == 0
-    assert "first-order" in out["text"] and "sim peak err" in out["text"]
+    assert "first-order" in out["text"] and "sim peak" in out["text"]
     assert out["simulated"]  # the check covered the simulation too
     assert out["loaded"] == []
     assert out["same"]  # ``dobopt.montecarlo`` is the function, as when __init__ imported it eagerly
