@@ -271,7 +271,7 @@ def _load(pf):
 
 
 def _design(args) -> int:
-    from .designs import design, rounded
+    from .designs import PARAM_DIGITS, design
     from .header import header
     from .observers import FAMILIES, PD_ONLY
     from .problems import load_problem
@@ -298,9 +298,8 @@ def _design(args) -> int:
             robustness=True if args.robustness else None,
             reference=True,
             progress=bar.stage,
+            digits=PARAM_DIGITS,
         )
-        bar.show("re-certifying the designs at the printed precision")
-        report = rounded(report)
         limit = None
         if args.bound is not None:
             from .bound import bound

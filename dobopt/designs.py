@@ -271,6 +271,7 @@ def design(
     settings: SolverSettings | None = None,
     reference: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
+    digits: int | None = None,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -306,7 +307,10 @@ def design(
     progress : callable, optional
         ``progress(what, done, total)`` before each stage: ``("family NAME",
         i, n)`` for the i-th of n searches, then ``("baselines", ...)``,
-        ``("reference", ...)``, ``("simulation", ...)``.
+        ``("reference", ...)``, ``("rounding", ...)``, ``("simulation", ...)``.
+    digits : int, optional
+        Report each design at this many significant digits where that keeps
+        its figures (``rounded``), before the simulation; default: as found.
     """
     problem = Problem() if problem is None else check_type("problem", problem, Problem, "a dobopt.Problem")
     spec = None if spec is None else check_type("spec", spec, Spec, "a dobopt.Spec")
@@ -322,7 +326,8 @@ def design(
     if include_baselines is None:
         include_baselines = is_paper_problem(problem)
     stages = [*(f"family {n}" for n in nesting_order(names)), *(("baselines",) if include_baselines else ())]
-    stages += [*(("reference",) if reference else ()), *(("simulation",) if validation is not None else ())]
+    stages += [*(("reference",) if reference else ()), *(("rounding",) if digits is not None else ())]
+    stages += ["simulation"] if validation is not None else []
 
     def stage(what: str) -> None:
         if progress is not None:
@@ -347,6 +352,9 @@ def design(
         stage("reference")
         designs.append(optimise(problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust,
                                 settings=settings))  # fmt: skip
+    if digits is not None:
+        stage("rounding")
+        designs = list(rounded(DesignReport(problem, spec, tuple(designs), None, robust), digits).designs)
     if validation is not None:
         stage("simulation")
         designs = validate(designs, validation)

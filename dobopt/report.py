@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import MAX_FIR, check_int, check_type
-from .designs import DesignReport, design, rounded
+from .designs import PARAM_DIGITS, DesignReport, design
 from .figures import draw_bode, draw_sensitivity, draw_simulation, draw_tradeoff, figure_style, save_png
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
@@ -338,9 +338,8 @@ def build_report(
     else:
         report = design(
             pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-            progress=design_progress,
+            progress=design_progress, digits=PARAM_DIGITS,
         )  # fmt: skip
-        report = rounded(report)  # the parameters at the precision printed, re-certified
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
