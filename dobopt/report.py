@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import MAX_FIR, check_int, check_type
-from .designs import DesignReport, design, rounded
+from .designs import PARAM_DIGITS, DesignReport, design
 from .figures import (
     OUTLIER_FACTOR,
     draw_bode,
@@ -364,9 +364,8 @@ def build_report(
     else:
         report = design(
             pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-            progress=design_progress,
+            progress=design_progress, digits=PARAM_DIGITS,
         )  # fmt: skip
-        report = rounded(report)  # the parameters at the precision printed, re-certified
     report, sim = _simulate(report, kind, quantise)
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
