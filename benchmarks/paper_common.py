@@ -102,6 +102,7 @@ def fmt_db(x: float) -> str:
 def style():
     """matplotlib's default style, whatever the user's matplotlibrc says."""
     import matplotlib
+    import matplotlib.style  # a submodule: ``import matplotlib`` alone does not load it
 
     with matplotlib.style.context("default"):
         yield

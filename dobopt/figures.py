@@ -50,6 +50,7 @@ DPI = 100
 def figure_style() -> Iterator[None]:
     """matplotlib's default style and a fixed SVG hash salt, for reproducible figures."""
     import matplotlib
+    import matplotlib.style  # a submodule: ``import matplotlib`` alone does not load it
 
     with matplotlib.style.context("default"), matplotlib.rc_context({"svg.hashsalt": "dobopt"}):
         yield
