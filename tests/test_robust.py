@@ -171,7 +171,7 @@ def test_two_inertia_robust_set_varies_the_plants_own_parameters(two_inertia_run
 def test_two_inertia_worst_case_is_the_certification_at_each_member(two_inertia_run):
     code, text, data, pf = two_inertia_run
     assert code == 0
-    (row,) = data["designs"]
+    (row,) = [d for d in data["designs"] if d["kind"] != "reference"]  # and the PD loop alone
     assert row["meets_spec"]
     spec = pf.spec(noise_bound="-20dB").resolve(pf.problem.implementation)
     evs, problems = _certified_members(pf.problem, pf.robust, "first-order", row["params"], spec)
