@@ -105,3 +105,28 @@ def test_the_sweep_is_monotone_and_agrees_with_design(index):
     both = fo.feasible & conv.feasible
     assert np.all(fo.disturbance_db[both] <= conv.disturbance_db[both] + SAME_DB)
     assert np.all(fo.feasible[conv.feasible])
+
+
+def test_second_order_on_a_delayed_belt_axis_is_not_beaten_by_a_known_design():
+    """A resonant axis with one sample of delay where 4 slices of g_v missed the 2nd-order optimum.
+
+    With 4 slices the search returned ``optimal`` at -10.71 dB; its own
+    trade-off sweep, started from the -22 dB optimum, certified
+    g_v=15708, k1=90182, k2=184.8 at -13.17 dB under the same spec. An
+    optimum must not be beaten by a design the certification accepts.
+    """
+    from dobopt import Problem, Spec, TwoInertiaPlant
+    from dobopt.model import Implementation, Nominal, Outer
+
+    problem = Problem(
+        plant=TwoInertiaPlant(4.0e-5, 1.2e-4, 20.0, 2e-4, 0.0, 0.0, 0.8),
+        nominal=Nominal(1.6e-4, 0.8),
+        controller=Outer(900.0, 60.0),
+        implementation=Implementation(ts=1e-4, method="tustin", delay=1, counts_per_rev=131072),
+    )
+    spec = Spec(noise_bound_db=-20.0, disturbance_band=(1.0, 50.0), noise_band=(5000.0, None), ms=2.0)
+    known = evaluate(Loop(problem, "second-order", {"g_v": 15707.96, "k1": 90182.14, "k2": 184.824}), spec)
+    assert known.meets_spec
+    best = design(problem, spec, ["second-order"], include_baselines=False, reference=False).best
+    assert best.status == Status.OPTIMAL
+    assert best.evaluation.disturbance_db <= known.disturbance_db + AGREE_DB
