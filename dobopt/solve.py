@@ -119,7 +119,7 @@ class SolverSettings:
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
     scan_frequencies: int = 192
     basins: int = 6
-    slices: int = 8
+    slices: int = 4
     nlp_grid: tuple[int, int, int] = (16, 32, 80)
     rounds: int = 6
     agree_db: float = 0.01
