@@ -42,6 +42,15 @@ def _add_problem(p) -> None:
     p.add_argument("problem", nargs="?", help="problem file (TOML); default: the paper's position control")
 
 
+def _add_designs(p, many: bool) -> None:
+    """``--design``, ``--from`` and ``--pick``: where the designs a command runs come from (``many``: repeatable)."""
+    more = " (repeatable)" if many else ""
+    action = "append" if many else None
+    p.add_argument("--design", action=action, help=f"FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.3,g_dis=1034{more}")
+    p.add_argument("--from", dest="from_json", metavar="JSON", help="a dobopt design --json file (then --pick)")
+    p.add_argument("--pick", action=action, help=f"NAME or best (default): the design of --from{more}")
+
+
 def _add_spec(p, noise_bound: bool = True) -> None:
     """The spec options every designing command takes (dobopt.spec.spec_from_settings)."""
     if noise_bound:
@@ -105,9 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--family", **families)
     _add_baselines(r)
     r.add_argument("--wide", action="store_true", help="every column in the printed table")
-    r.add_argument("--design", action="append", help="report these designs (FAMILY:NAME=VALUE,...) instead of optima")
-    r.add_argument("--from", dest="from_json", metavar="JSON", help="report designs of a dobopt design --json file")
-    r.add_argument("--pick", action="append", help="NAME or best (default): the design of --from (repeatable)")
+    _add_designs(r, many=True)
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
     r.add_argument("--limit-n", **limit)
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
@@ -132,9 +139,7 @@ def _parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
     _add_problem(m)
-    m.add_argument("--design", action="append", help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=500,g_dis=1000")
-    m.add_argument("--from", dest="from_json", metavar="JSON", help="designs of a dobopt design --json file (--pick)")
-    m.add_argument("--pick", action="append", help="NAME or best (default): the design of --from (repeatable)")
+    _add_designs(m, many=True)
     m.add_argument("--replay", metavar="DIR:INDEX", help="re-run sample INDEX of the montecarlo store DIR")
     m.add_argument("--scenario", default="position", help="position (default), sine, step or bilateral")
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
@@ -144,9 +149,7 @@ def _parser() -> argparse.ArgumentParser:
 
     mc = sub.add_parser("montecarlo", help="simulate a design over the spread of machines of [montecarlo] (dask)")
     _add_problem(mc)
-    mc.add_argument("--design", help="FAMILY:NAME=VALUE,... (or --from)")
-    mc.add_argument("--from", dest="from_json", metavar="JSON", help="a dobopt design --json file; --pick NAME")
-    mc.add_argument("--pick", help="the design of --from to run (default: its best)")
+    _add_designs(mc, many=False)
     mc.add_argument("--samples", type=int, required=True, help="number of machines")
     mc.add_argument("--seed", type=int, default=0, help="the run's seed (default 0)")
     mc.add_argument("--scheduler", help="address of a running dask scheduler, e.g. tcp://HOST:8786")
@@ -160,9 +163,7 @@ def _parser() -> argparse.ArgumentParser:
 
     x = sub.add_parser("export", help="write a design's discrete filters for firmware (JSON or a C header)")
     _add_problem(x)
-    x.add_argument("--design", help="FAMILY:NAME=VALUE,... e.g. first-order:g_v=767.2,g_dis=1034 (or --from)")
-    x.add_argument("--from", dest="from_json", metavar="JSON", help="a dobopt design --json file; --pick NAME")
-    x.add_argument("--pick", help="NAME or best (default): the design of --from")
+    _add_designs(x, many=False)
     x.add_argument("--format", choices=("json", "c"), default="json")
     x.add_argument("--precision", choices=("double", "float"), default="double")
     x.add_argument("--name", default="dobopt", help="prefix of the C identifiers")
