@@ -293,12 +293,17 @@ def _whitening(gain: np.ndarray) -> np.ndarray:
 
 
 def _blocks(problem: Problem, spec: Spec, nominal: NominalController, grid: Grid, n: int, scale: float) -> list:
-    """Real cone rows ``(offset, gain)`` per band, each divided by its level (O(1) data)."""
+    """Real cone rows ``(offset, gain)`` per band, each divided by its level (O(1) data).
+
+    The disturbance rows, then ``|S|``, then (with a dB noise bound) the noise band's.
+    """
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
     dist = youla_maps(problem, nominal, grid.disturbance, n).disturbance
-    noise = getattr(youla_maps(problem, nominal, grid.noise, n), noise_map)
     sens = youla_maps(problem, nominal, grid.sensitivity, n).sensitivity
-    levels = ((dist, scale), (noise, 10 ** (spec.noise_bound_db / 20)), (sens, spec.effective_ms()))
+    levels = [(dist, scale), (sens, spec.effective_ms())]
+    if spec.noise_bound_db is not None:
+        noise = getattr(youla_maps(problem, nominal, grid.noise, n), noise_map)
+        levels.append((noise, 10 ** (spec.noise_bound_db / 20)))
     return [_rows(m, level) for m, level in levels]
 
 
@@ -312,7 +317,7 @@ def _solve(blocks: list, white: np.ndarray, options: dict, norms: tuple = (), po
     """
     z, t = cp.Variable(white.shape[1]), cp.Variable()
     cons = []
-    for (off, gain), level in zip(blocks, (t, _BACKOFF, _BACKOFF), strict=True):
+    for (off, gain), level in zip(blocks, (t, *[_BACKOFF] * (len(blocks) - 1)), strict=True):
         m = len(off) // 2
         expr = (gain @ white) @ z + off
         cons.append(cp.norm(cp.vstack([expr[:m], expr[m:]]), 2, axis=0) <= level)
@@ -348,11 +353,12 @@ def _refinement(loop: ControllerLoop, spec: Spec, dense: Grid, objective_db: flo
     """Dense-grid frequencies where the controller exceeds its gridded levels."""
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
     ms_db = 20 * math.log10(spec.effective_ms())
-    checks = (
+    checks = [
         ("disturbance", "disturbance", objective_db + AGREE_DB / 2),
-        ("noise", noise_map, spec.noise_bound_db - BACKOFF_DB / 2),
         ("sensitivity", "sensitivity", ms_db - BACKOFF_DB / 2),
-    )
+    ]
+    if spec.noise_bound_db is not None:
+        checks.append(("noise", noise_map, spec.noise_bound_db - BACKOFF_DB / 2))
     out = {}
     for band, name, level in checks:
         w = getattr(dense, band)
@@ -463,11 +469,14 @@ def _bound(
     # them to the current optimum triples Clarabel's iterations on re-solves.
     scale = float(np.max(np.abs(youla_maps(problem, nom, grid.disturbance, 0).disturbance.offset)))
     first = _blocks(problem, spec, nom, grid, n, scale)
-    norms = ()
-    if chatter is not None:  # sqrt(q^2/12)*||u/eps||_2 <= budget, rows divided by the budget in Nm/rad
-        h2 = youla_h2(problem, nom, n, "torque_noise")
-        level = chatter / noise_rms(problem)
-        norms = ((h2.offset / level, h2.gain / level),)
+    norms = []
+    # sqrt(q^2/12)*||u/eps||_2 <= chatter budget, sqrt(q^2/12)*||theta/eps||_2 <= jitter budget: rows divided by
+    # the budget over the encoder's RMS error (Nm/rad, rad/rad)
+    for name, budget in (("torque_noise", chatter), ("noise", spec.jitter_bound)):
+        if budget is not None:
+            h2 = youla_h2(problem, nom, n, name)
+            level = budget / noise_rms(problem)
+            norms.append((h2.offset / level, h2.gain / level))
     more_norms, pointwise = extra(grid) if extra is not None else ((), ())
     norms = (*norms, *more_norms)
     white = _whitening(np.vstack([g for _, g in (*first, *norms, *pointwise)]))  # first grid; refinement adds few

@@ -128,6 +128,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--family", **families)
     t.add_argument("--limit-n", **limit)
     t.add_argument("--json", help="also write the curves to this file")
+    t.add_argument("--png", help="also draw the curves (and the limit curve) into this PNG file")
     _add_quiet(t)
 
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
@@ -175,6 +176,8 @@ def _bound_line(b) -> str:
     if b.status != "optimal":
         return f"bound (all LTI controllers, FIR Youla N={b.n}): {b.status}: {b.message}"
     chatter = f", chatter {b.chatter_rms * 1e3:.2f} mNm" if b.chatter_rms is not None else ""
+    if b.evaluation is not None and 0 <= b.evaluation.jitter_rad < float("inf"):
+        chatter += f", jitter {b.evaluation.jitter_rad * 1e6:.4g} urad"
     return (
         f"bound (FIR Youla N={b.n}, controller order {b.order}): {b.bound_db:.2f} dB certified{chatter}; "
         f"no LTI controller beats {b.floor_db:.1f} dB (Bode integral). One N does not show convergence: gaps are "
@@ -307,7 +310,6 @@ def _design(args) -> int:
         validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
     if args.bound is not None:
         check_int("--bound", args.bound, 1, MAX_FIR)
-        _need_db(spec, "--bound")
     families = list(args.family or FAMILIES)
     print(header(pf, spec, [*families, PD_ONLY.name], _load(pf)))
     print(flush=True)
@@ -453,6 +455,53 @@ def _column(key: str, value) -> tuple[str, str]:
     return key.replace("_", " "), fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
 
 
+def _with_encoder(kind, loops, quantise: bool, series: bool):
+    """``kind.run`` with an ideal-sensing twin of every quantised run, and each run's predicted encoder noise."""
+    from .noise import predict
+    from .scenarios import scenario_batch
+    from .simulate import simulate
+
+    keys, batch = scenario_batch(kind, loops, quantise)
+    results, ser = simulate(batch, range(len(batch)) if series else (), twins=quantise)
+    runs = [(i, labels, r) for (i, labels), r in zip(keys, results, strict=True)]
+    return runs, ser, [predict(sc) if quantise else None for sc in batch]
+
+
+def _encoder_table(encoder) -> str:
+    """What the encoder caused (measured against the twin run with ideal sensing) beside the prediction."""
+
+    def pair(pred, sim, scale):
+        if sim is None:
+            return "-", "-", "-"
+        ratio = "-" if pred is None or not sim else f"{pred / sim:.2f}"
+        return f"{scale * sim:.4g}", "-" if pred is None else f"{scale * pred:.4g}", ratio
+
+    rows = [
+        ("design", "chatter mNm", "pred", "ratio", "jitter urad", "pred", "ratio", "offset urad", "pred", "model"),
+    ]
+    notes = []
+    for name, pred, r in encoder:
+        rows.append(
+            (
+                name,
+                *pair(pred.chatter_nm, r.encoder_chatter_nm, 1e3),
+                *pair(pred.jitter_rad, r.encoder_jitter_rad, 1e6),
+                *pair(pred.jitter_offset_rad, r.encoder_offset_rad, 1e6)[:2],
+                pred.validity,
+            )
+        )
+        if pred.validity != "white" and pred.note not in notes:
+            notes.append(pred.note)
+    return "\n".join(
+        [
+            "encoder: measured = quantised run minus the same run with ideal sensing (chatter RMS of u; jitter the",
+            "RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where it holds)",
+            align(rows),
+            *(f"model: {n}" for n in notes),
+        ]
+    )
+
+
 def _simulate(args) -> int:
     import dataclasses
 
@@ -478,22 +527,36 @@ def _simulate(args) -> int:
         loops = _loops(args, pf)
         with Progress("simulate", args.quiet) as bar:
             bar.show(f"{len(loops)} design(s) in the {kind.name} scenario")
-            runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
+            if hasattr(kind, "scenarios"):  # one-axis scenarios: with ideal-sensing twins, the encoder's figures
+                runs, series, predictions = _with_encoder(kind, loops, not args.no_quantise, bool(args.save_series))
+            else:
+                runs, series = kind.run(loops, quantise=not args.no_quantise, series=bool(args.save_series))
+    predictions = locals().get("predictions") or [None] * len(runs)
 
-    rows, out = [], []
-    for i, labels, r in runs:
+    rows, out, encoder = [], [], []
+    for (i, labels, r), pred in zip(runs, predictions, strict=True):
         loop = loops[i]
         name = design_text(loop.family.name, loop.params)
-        cells = [_column(k, v) for k, v in {**labels, **r.to_dict()}.items()]
+        figures = {k: v for k, v in r.to_dict().items() if not k.startswith("encoder_")}
+        cells = [_column(k, v) for k, v in {**labels, **figures}.items()]
         if not rows:
             rows.append(("design", *(h for h, _ in cells)))
         rows.append((name, *(c for _, c in cells)))
-        out.append({"design": {"family": loop.family.name, "params": dict(loop.params)}, **labels, **r.to_dict()})
+        record = {"design": {"family": loop.family.name, "params": dict(loop.params)}, **labels, **r.to_dict()}
+        if pred is not None:
+            from .noise import noise_columns
+
+            record["encoder"] = {**noise_columns(pred, r), "note": pred.note, **pred.to_dict()}
+            encoder.append((" ".join([name, *(f"{k}={v:g}" for k, v in labels.items())]), pred, r))
+        out.append(record)
     impl = pf.problem.implementation
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
     print(align(rows))
     print(f"sim: {kind.describe(not args.no_quantise)}")
+    if encoder:
+        print()
+        print(_encoder_table(encoder))
     if args.save_series:
         first = series[0]
         arrays = {"time": first.time, "family": np.array([r["design"]["family"] for r in out])}
@@ -574,7 +637,7 @@ def _bound_cmd(args) -> int:
     from .problems import load_problem
 
     pf = load_problem(args.problem)
-    spec = _need_db(_spec(pf, args), "bound")
+    spec = _spec(pf, args)
     check_target(args.json, "--json")
     try:
         ns = tuple(int(v) for v in str(args.n).split(","))
@@ -591,7 +654,7 @@ def _bound_cmd(args) -> int:
         bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
         bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
     rows = [
-        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "time s")
+        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "jitter urad", "time s")
         + tuple(f"gap {d.name} dB" for d in families)
     ]
     for b in bounds:
@@ -604,6 +667,7 @@ def _bound_cmd(args) -> int:
                 fmt(b.evaluation and b.evaluation.noise_db),
                 fmt(b.evaluation and b.evaluation.ms_db),
                 fmt(b.chatter_rms and b.chatter_rms * 1e3),
+                fmt(b.evaluation and b.evaluation.jitter_rad * 1e6),
                 f"{b.solve_time_s:.3f}",
                 *(fmt(gap_to_bound_db(d, b)) for d in families),
             )
@@ -676,6 +740,20 @@ def _report(args) -> int:
     return MEETS if data.designs.best is not None else NONE_MEETS
 
 
+def _limit_summary(lim) -> str:
+    """One line on a trade-off's limit curve: converged in N or not, plainly."""
+    what = "budget" if lim.swept == "chatter_bound" else "bound"
+    if lim.n < 2:
+        return f"limit: FIR N={lim.n}, convergence in N not shown (give --limit-n 2 or more)"
+    if all(c is True for c in lim.converged):
+        return f"limit: converged in N at every {what} (N={lim.n // 2} and N={lim.n} agree): over all LTI controllers"
+    return (
+        f"limit: NOT converged in N at {sum(c is not True for c in lim.converged)} of {len(lim.converged)} {what}s "
+        f"(N={lim.n // 2} against N={lim.n}): there each figure is what a controller of order about {lim.n + 1} "
+        "reaches, not a limit over all LTI controllers (`dobopt bound --n 8,16,32,64` prints the bound against N)"
+    )
+
+
 def _tradeoff_cmd(args) -> int:
     import numpy as np
 
@@ -694,6 +772,7 @@ def _tradeoff_cmd(args) -> int:
         args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")
+    check_target(args.png, "--png")
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     sweep = {"chatter_bounds": bounds} if chatter else {"bounds_db": bounds}
@@ -708,10 +787,13 @@ def _tradeoff_cmd(args) -> int:
                 *(fmt(c.disturbance_db[i]) if c.status[i] != "infeasible" else "infeasible" for c in t.curves),
             )
         )
-    if t.limit is not None:
-        rows[0] = (*rows[0], f"limit N={t.limit.n} dB")
-        for i, v in enumerate(t.limit.bound_db):
-            rows[i + 1] = (*rows[i + 1], fmt(v))
+    lim = t.limit
+    if lim is not None:
+        rows[0] = (*rows[0], f"limit N={lim.n} dB", "order", "converged")
+        for i, v in enumerate(lim.bound_db):
+            ok = {True: "yes", False: "not converged", None: "-"}[lim.converged[i]]
+            cell = fmt(v) if lim.status[i] == "optimal" else lim.status[i]
+            rows[i + 1] = (*rows[i + 1], cell, "-" if lim.order[i] is None else str(lim.order[i]), ok)
     per = "noise bound"
     if chatter:
         held = "no dB bound" if spec.noise_bound_db is None else f"noise bound {spec.noise_bound_db:g} dB held"
@@ -719,6 +801,8 @@ def _tradeoff_cmd(args) -> int:
         per = f"encoder chatter budget (white model, exact H2; {im.counts_per_rev} counts/rev; {held})"
     print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per {per}")
     print(align(rows))
+    if lim is not None:
+        print(_limit_summary(lim))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
         adv = t.advantage_db()
         ok = adv[np.isfinite(adv)]
@@ -726,6 +810,11 @@ def _tradeoff_cmd(args) -> int:
             print(f"first-order beats conventional by {ok.min():.2f} to {ok.max():.2f} dB where both are feasible")
     if args.json:
         _write_json(args.json, {"problem_source": pf.source, **t.to_dict()})
+    if args.png:
+        from .figures import draw_tradeoff
+
+        draw_tradeoff(t, [], spec.noise_bound_db, args.png)
+        print(f"figure: {args.png}")
     return MEETS if any(np.isfinite(c.disturbance_db).any() for c in t.curves) else NONE_MEETS
 
 

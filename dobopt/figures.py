@@ -249,32 +249,48 @@ def _place_labels(fig, ax, xy: Sequence[tuple[float, float]], texts: Sequence[st
     return out
 
 
-def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float):
+def _convergence_note(limit) -> str:
+    """``, not converged`` and the like for a limit curve's legend (``Limit.label``)."""
+    state = limit.label.partition("(")[2].rstrip(")")
+    return f", {state}" if state else ""
+
+
+def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float | None):
     """The trade-off curves and the design points (a ``Figure``).
 
     ``points`` are dicts with ``name``, ``noise_db``, ``disturbance_db`` [dB],
     ``meets_spec`` and ``stable`` (an unstable design's label says so);
-    ``noise_bound_db`` [dB] is the spec's bound.
+    ``noise_bound_db`` [dB] is the spec's bound (None: no dB bound, no line).
+    A chatter sweep (``t.swept == "chatter_bound"``) is drawn against the
+    budget [mNm RMS, log scale]; its points, if any, need ``chatter_nm`` [N m].
     """
     from matplotlib.lines import Line2D
 
+    chatter = t.swept == "chatter_bound"
+    scale = 1e3 if chatter else 1.0
+    x_key = "chatter_nm" if chatter else "noise_db"
     fig = _figure(10, 5.5)
     ax = fig.subplots()
     markers = "osD^v<>"
     for i, c in enumerate(t.curves):
-        ax.plot(c.bounds_db, c.disturbance_db, marker=markers[i % len(markers)], markersize=4, label=c.family)
+        ax.plot(scale * c.bounds_db, c.disturbance_db, marker=markers[i % len(markers)], markersize=4, label=c.family)
     if t.limit is not None:
         ax.plot(
-            t.limit.bounds_db,
+            scale * t.limit.bounds_db,
             t.limit.bound_db,
             color="k",
             linestyle="--",
             marker=".",
-            label=f"limit, all LTI controllers (FIR N={t.limit.n})",
+            label=f"limit, all LTI controllers (FIR N={t.limit.n}{_convergence_note(t.limit)})",
         )
     for p in points:
-        ax.plot(p["noise_db"], p["disturbance_db"], "k*" if p["meets_spec"] else "kx", markersize=7)
-    ax.axvline(noise_bound_db, color="0.5", linestyle=":", label=f"spec bound {noise_bound_db:g} dB")
+        ax.plot(scale * p[x_key], p["disturbance_db"], "k*" if p["meets_spec"] else "kx", markersize=7)
+    if chatter:
+        if t.spec.chatter_bound is not None:
+            ax.axvline(1e3 * t.spec.chatter_bound, color="0.5", linestyle=":", label="spec chatter budget")
+        ax.set_xscale("log")
+    elif noise_bound_db is not None:
+        ax.axvline(noise_bound_db, color="0.5", linestyle=":", label=f"spec bound {noise_bound_db:g} dB")
     handles, labels = ax.get_legend_handles_labels()
     handles += [Line2D([], [], color="k", marker="*", linestyle="", markersize=7)] * any(
         p["meets_spec"] for p in points
@@ -284,14 +300,19 @@ def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float):
         not p["meets_spec"] for p in points
     )
     labels += ["design of this report, misses the spec"] * any(not p["meets_spec"] for p in points)
-    ax.set_xlabel("noise bound: max noise map over the noise band [dB]")
+    if chatter:
+        q = t.problem.implementation.counts_per_rev
+        ax.set_xlabel(f"encoder chatter budget [mNm RMS] ({q} counts/rev, white model, exact H2)")
+        ax.set_title("Trade-off: certified optimum of each family against the chatter budget")
+    else:
+        ax.set_xlabel("noise bound: max noise map over the noise band [dB]")
+        ax.set_title("Trade-off: certified optimum of each family against the noise bound")
     ax.set_ylabel("max |theta/tau_l| over the disturbance band [dB re rad/Nm]")
-    ax.set_title("Trade-off: certified optimum of each family against the noise bound")
     ax.grid(True, alpha=0.3)
     ax.margins(x=0.08, y=0.1)  # room for the labels of points at the edges
     fig.legend(handles, labels, loc="outside right upper", **_LEGEND)
     texts = [p["name"] + ("" if p.get("stable", True) else " (unstable)") for p in points]
-    _place_labels(fig, ax, [(p["noise_db"], p["disturbance_db"]) for p in points], texts)
+    _place_labels(fig, ax, [(scale * p[x_key], p["disturbance_db"]) for p in points], texts)
     return fig
 
 
@@ -396,7 +417,7 @@ def draw_sensitivity(b: BodeData, path: str | os.PathLike) -> None:
     save_png(sensitivity_figure(b), path)
 
 
-def draw_tradeoff(t: Tradeoff, points: Sequence[dict], noise_bound_db: float, path: str | os.PathLike) -> None:
+def draw_tradeoff(t: Tradeoff, points: Sequence[dict], noise_bound_db: float | None, path: str | os.PathLike) -> None:
     """Draw ``tradeoff_figure`` into ``path``."""
     save_png(tradeoff_figure(t, points, noise_bound_db), path)
 

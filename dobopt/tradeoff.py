@@ -136,18 +136,20 @@ class Curve:
 
 @dataclass(frozen=True, eq=False)
 class Limit:
-    """The limit over all LTI controllers per noise bound (``dobopt.bound.bound``, FIR length ``n``).
+    """The limit over all LTI controllers per swept bound (``dobopt.bound.bound``, FIR length ``n``).
 
     ``bound_db`` is the certified worst low-band ``|theta/tau_l|`` [dB] of
     the recovered controller (order about ``n + 1``), NaN where the status is
     not ``optimal``. It is a limit at that controller order: where the spec
     leaves the band between the disturbance and the noise band free it keeps
-    falling as ``n`` grows (see ``dobopt.bound``).
+    falling as ``n`` grows (see ``dobopt.bound``). ``converged`` says, per
+    bound, what ``dobopt.bound.convergence`` makes of the bounds at ``n // 2``
+    and ``n`` (None where it was not computed: ``n = 1``).
 
     Attributes
     ----------
     bounds_db : ndarray
-        Noise bounds [dB], as the curves'.
+        The swept bounds, as the curves' (noise bounds [dB], or chatter budgets [N m RMS]).
     bound_db : ndarray
         Certified limit [dB]; NaN where ``status`` is not ``optimal``.
     status : tuple of str
@@ -157,6 +159,16 @@ class Limit:
     nominal : tuple of str
         The nominal controller around which each bound was solved.
     messages : tuple of str
+    order : tuple of int or None
+        The recovered controller's order per bound.
+    converged : tuple of bool or None
+        Whether the bound at ``n`` agrees with the one at ``n // 2`` within
+        ``dobopt.bound.CONVERGED_DB`` (False: what a controller of that order
+        reaches, not a limit over all LTI controllers).
+    convergence : tuple of str
+        ``dobopt.bound.Convergence.text`` per bound.
+    swept : str
+        A key of ``SWEPT``: what ``bounds_db`` holds.
     """
 
     bounds_db: np.ndarray
@@ -165,14 +177,37 @@ class Limit:
     n: int
     nominal: tuple[str, ...] = ()
     messages: tuple[str, ...] = ()
+    order: tuple[int | None, ...] = ()
+    converged: tuple[bool | None, ...] = ()
+    convergence: tuple[str, ...] = ()
+    swept: str = "noise_bound_db"
+
+    @property
+    def label(self) -> str:
+        """What the curve is, for a legend or a column: ``limit N=8 (not converged)`` and the like."""
+        done = [c for c in self.converged if c is not None]
+        state = (
+            ""
+            if not done
+            else " (converged)"
+            if all(done)
+            else " (not converged)"
+            if not any(done)
+            else " (converged at some bounds)"
+        )
+        return f"limit N={self.n}{state}"
 
     def to_dict(self) -> dict:
+        key = "noise_bounds_db" if self.swept == "noise_bound_db" else "chatter_bounds_nm"
         return json_safe(
             {
                 "n": self.n,
-                "noise_bounds_db": [float(b) for b in self.bounds_db],
+                key: [float(b) for b in self.bounds_db],
                 "bound_db": [float(x) for x in self.bound_db],
                 "status": list(self.status),
+                "order": list(self.order),
+                "converged": list(self.converged),
+                "convergence": list(self.convergence),
                 "nominal": list(self.nominal),
                 "messages": list(self.messages),
             }
@@ -362,34 +397,50 @@ def _ok(p: Solution) -> bool:
     return p.status in (Status.OPTIMAL, Status.FEASIBLE) and p.evaluation is not None
 
 
-def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve | None, n: int) -> Limit:
-    """``dobopt.bound.bound`` at each noise bound, around that bound's conventional optimum.
+def _limit(
+    problem: Problem,
+    spec: Spec,
+    bounds: np.ndarray,
+    conventional: Curve | None,
+    n: int,
+    swept: str = "noise_bound_db",
+) -> Limit:
+    """``dobopt.bound.bound`` at each swept bound, around that bound's conventional optimum.
 
     Up the bounds, a point worse than the tighter bound's is solved again
     around the tighter bound's nominal: there the tighter optimum is feasible,
     so the looser one is no worse (up to Clarabel's accuracy); the better of
-    the two is kept.
+    the two is kept. With ``n >= 2`` each bound is also solved at ``n // 2``
+    around the same nominal, and ``dobopt.bound.convergence`` of the two says
+    whether the point is a limit over all LTI controllers or the best of order
+    about ``n``.
     """
     from . import bound as bound_module  # cvxpy is slow to import
 
-    results = []
+    results, checks = [], []
     for i, b in enumerate(bounds):
-        spec_i = dataclasses.replace(spec, noise_bound_db=float(b))
+        spec_i = dataclasses.replace(spec, **{swept: float(b)})
         nominal = None
         if conventional is not None and conventional.status[i] in (Status.OPTIMAL, Status.FEASIBLE):
             nominal = Loop(problem, get_family("conventional"), conventional.params[i])
         try:
             res = bound_module.bound(problem, spec_i, n=n, nominal=nominal)
         except ValueError as err:  # no stabilising nominal
-            results.append((Status.SOLVER_FAILURE, math.nan, "", str(err), None))
+            results.append((Status.SOLVER_FAILURE, math.nan, "", str(err), None, None))
+            checks.append((None, "no stabilising nominal"))
             continue
-        here = (res.status, _limit_db(res), res.nominal.label, res.message, res.nominal)
         prev = results[-1] if results else None
-        if prev is not None and prev[4] is not None and math.isfinite(prev[1]) and not here[1] <= prev[1]:
+        if prev is not None and prev[4] is not None and math.isfinite(prev[1]) and not _limit_db(res) <= prev[1]:
             again = bound_module.bound(problem, spec_i, n=n, nominal=prev[4])
-            if math.isfinite(_limit_db(again)) and not _limit_db(again) >= here[1]:
-                here = (again.status, _limit_db(again), again.nominal.label, again.message, again.nominal)
-        results.append(here)
+            if math.isfinite(_limit_db(again)) and not _limit_db(again) >= _limit_db(res):
+                res = again
+        results.append((res.status, _limit_db(res), res.nominal.label, res.message, res.nominal, res.order))
+        if n >= 2:
+            half = bound_module.bound(problem, spec_i, n=n // 2, nominal=res.nominal)
+            verdict = bound_module.convergence([half, res])
+            checks.append((verdict.converged if verdict.n_from is not None else None, verdict.text))
+        else:
+            checks.append((None, "one FIR length: convergence in N not shown"))
     return Limit(
         bounds_db=bounds,
         bound_db=_readonly([r[1] for r in results]),
@@ -397,6 +448,10 @@ def _limit(problem: Problem, spec: Spec, bounds: np.ndarray, conventional: Curve
         n=n,
         nominal=tuple(r[2] for r in results),
         messages=tuple(r[3] for r in results),
+        order=tuple(r[5] for r in results),
+        converged=tuple(c[0] for c in checks),
+        convergence=tuple(c[1] for c in checks),
+        swept=swept,
     )
 
 
@@ -433,7 +488,9 @@ def tradeoff(
         (``dobopt.bound.bound`` with an FIR Youla parameter of this length,
         around that bound's certified conventional optimum if the
         ``conventional`` family is swept and has one, else ``bound``'s
-        default nominal): ``Tradeoff.limit``. Default: none.
+        default nominal), and at half that length to say whether it has
+        converged: ``Tradeoff.limit``. With ``chatter_bounds`` the limit is
+        under each chatter budget (an exact H2 cone). Default: none.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``).
     chatter_bounds : str or iterable of float, optional
@@ -460,10 +517,6 @@ def tradeoff(
     spec = (spec or Spec()).resolve(problem.implementation)
     swept = "noise_bound_db" if chatter_bounds is None else "chatter_bound"
     bounds = parse_noise_bounds(bounds_db) if chatter_bounds is None else parse_chatter_bounds(chatter_bounds)
-    if swept == "chatter_bound" and limit_n is not None:
-        # The place for the limit over all LTI controllers under a chatter budget (the Youla SOCP with an
-        # H2 cone, dobopt.bound): until it exists, say so rather than bound something else.
-        raise ValueError("limit_n: the limit over all LTI controllers is not available for a chatter sweep yet")
     names = list(dict.fromkeys(families)) if families is not None else list(FAMILIES)
     if not names:
         raise ValueError("tradeoff: give at least one family")
@@ -522,7 +575,9 @@ def tradeoff(
             )
         )
     by_name = {c.family: c for c in curves}
-    limit = None if limit_n is None else _limit(problem, spec, bounds, by_name.get("conventional"), int(limit_n))
+    limit = None
+    if limit_n is not None:
+        limit = _limit(problem, spec, bounds, by_name.get("conventional"), int(limit_n), swept)
     return Tradeoff(problem, spec, bounds, tuple(curves), time.perf_counter() - clock, limit, swept)
 
 

@@ -344,7 +344,7 @@ def bode_floor_db(problem: Problem, spec: Spec, points: int = 4001) -> float:
     nlo, nhi = spec.noise_band
     n_p, d_p, n_d, d_d = _plant(problem)
     pv = np.polynomial.polynomial.polyval
-    level = 10 ** (spec.noise_bound_db / 20)
+    level = math.inf if spec.noise_bound_db is None else 10 ** (spec.noise_bound_db / 20)
     ln_ms = math.log(spec.ms)
 
     def gain(w):  # the noise bound on |T| at w

@@ -55,20 +55,21 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
     calls = []
 
     def fake(problem, spec, n, nominal):
-        calls.append((spec.noise_bound_db, nominal))
         b = spec.noise_bound_db
+        if n == 2:  # the half-length solve of the convergence check: 1 dB above -30 dB's, the same elsewhere
+            return types.SimpleNamespace(status=Status.OPTIMAL, bound_db=-9.0 if b == -30.0 else -12.0, n=2,
+                                         order=3, floor_db=-99.0)  # fmt: skip
+        calls.append((b, nominal))
+
+        def res(status, db, label, message=""):
+            return types.SimpleNamespace(status=status, bound_db=db, nominal=types.SimpleNamespace(label=label),
+                                         message=message, order=5, n=4, floor_db=-99.0)  # fmt: skip
+
         if b == -20.0:
-            db = -9.0 if nominal is None else -12.0  # worse than -30 dB's -10 dB, unless around its nominal
-            return types.SimpleNamespace(
-                status=Status.OPTIMAL, bound_db=db, nominal=types.SimpleNamespace(label=f"n{db}"), message=""
-            )
+            return res(Status.OPTIMAL, -9.0 if nominal is None else -12.0, f"n{-9.0 if nominal is None else -12.0}")
         if b == -10.0:
-            return types.SimpleNamespace(
-                status="infeasible", bound_db=None, nominal=types.SimpleNamespace(label="x"), message="no"
-            )
-        return types.SimpleNamespace(
-            status=Status.OPTIMAL, bound_db=-10.0, nominal=types.SimpleNamespace(label="n30"), message=""
-        )
+            return res("infeasible", None, "x", "no")
+        return res(Status.OPTIMAL, -10.0, "n30")
 
     monkeypatch.setattr(bound_module, "bound", fake)
     lim = _limit(Problem(), Spec().resolve(Problem().implementation), np.array([-30.0, -20.0, -10.0]), None, 4)
@@ -78,6 +79,27 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
     assert list(lim.bound_db[:2]) == [-10.0, -12.0] and math.isnan(lim.bound_db[2])
     assert lim.status == (Status.OPTIMAL, Status.OPTIMAL, "infeasible") and lim.nominal[1] == "n-12.0"
     assert lim.to_dict()["bound_db"][2] is None
+    # N=2 against N=4: 1 dB apart at -30 dB (not converged), equal at -20 dB, one certified bound at -10 dB
+    assert lim.converged == (False, True, None) and lim.order == (5, 5, 5)
+    assert "NOT converged" in lim.convergence[0] and "not shown" in lim.convergence[2]
+    assert lim.label == "limit N=4 (converged at some bounds)"
+
+
+def test_chatter_sweep_limit_is_no_worse_than_the_families_and_says_it_has_not_converged():
+    """Under each chatter budget: the Youla limit (N=8, order 9) beside the families, its convergence in N stated.
+
+    N=8 beats both families here (at N=4 it does not: a limit at a stated order, see dobopt.bound).
+    """
+    t = tradeoff(Problem(), Spec(noise_bound_db=None), "-20dB", FAMILIES, limit_n=N, chatter_bounds="5mNm,20mNm")
+    lim = t.limit
+    assert lim.swept == "chatter_bound" and lim.status == (Status.OPTIMAL,) * 2, lim.messages
+    best = np.nanmin([c.disturbance_db for c in t.curves], axis=0)
+    assert np.all(lim.bound_db <= best + TOL_DB), (lim.bound_db, best)
+    assert np.diff(lim.bound_db)[0] <= TOL_DB  # a looser budget never a worse limit
+    # on the paper's problem the budget alone does not stop the bound falling with N (dobopt.bound)
+    assert lim.converged == (False, False) and lim.label == f"limit N={N} (not converged)"
+    d = t.to_dict(timing=False)["limit"]
+    assert d["chatter_bounds_nm"] == [5e-3, 20e-3] and d["converged"] == [False, False]
 
 
 def test_limit_n_is_checked():
