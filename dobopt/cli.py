@@ -705,7 +705,7 @@ def _report(args) -> int:
     from .report import write_report
 
     pf = load_problem(args.problem)
-    spec = _need_db(_spec(pf, args), "report")
+    spec = _spec(pf, args)
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     given = None

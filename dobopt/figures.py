@@ -115,7 +115,8 @@ def bode_figure(b: BodeData):
     top.axvspan(lo, hi, color="0.88", zorder=0, label=f"disturbance band {lo:g}..{hi:g} rad/s")
     lo, hi = b.noise_band
     bottom.axvspan(lo, hi, color="0.88", zorder=0, label=f"noise band {lo:g}..{hi:.0f} rad/s")
-    bottom.hlines(b.noise_bound_db, lo, hi, colors="k", linewidth=2, label=f"noise bound {b.noise_bound_db:g} dB")
+    if b.noise_bound_db is not None:  # a chatter/jitter-only spec has no dB band bound to draw
+        bottom.hlines(b.noise_bound_db, lo, hi, colors="k", linewidth=2, label=f"noise bound {b.noise_bound_db:g} dB")
     top.set_ylabel("|theta/tau_l| [dB re rad/Nm]")
     bottom.set_ylabel("|theta/eps| [dB]" if b.noise_channel == "position" else "|u/eps| [dB re Nm/rad]")
     bottom.set_xlabel("frequency [rad/s]")

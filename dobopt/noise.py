@@ -20,8 +20,13 @@ with the discrete-time H2 norms computed exactly: ``h2_squared`` is the
 closed form of Astrom and Jury (the integral of ``|B/A|^2`` around the unit
 circle by the Schur-Cohn recursion on the polynomials' coefficients, rational
 in them, so it runs on floats, on arrays of scan points and on casadi
-expressions of the NLP alike); ``h2_norm_ss`` is the discrete Lyapunov
-equation of a realisation, the independent check certification uses. The
+expressions of the NLP alike); ``map_h2`` is ``dobopt.youla.h2_norm`` (the
+Gramian of a realisation), the second algorithm certification takes the
+larger of. These are the project's two H2 computations, on purpose: one
+symbolic, one numeric. ``dobopt.youla.youla_h2`` is not a third: it writes
+the Gram matrix of the Youla parameter's FIR taps from the same Gramian
+(auto- and cross-correlations of the fixed impulse responses), because
+there the norm is a cone in the taps, not a figure of one map. The
 mean ``-q/2`` passes through ``T(1) = 1`` (the observer's integral action):
 the offset is the same for every design and is reported, not bounded. The
 chatter sees no mean (``K*S`` vanishes at ``z = 1``).
@@ -66,7 +71,7 @@ import numpy as np
 
 __all__ = [
     "h2_squared",
-    "h2_norm_ss",
+    "noise_rms",
     "map_h2",
     "noise_polys",
     "budget_ratios",
@@ -126,35 +131,26 @@ def h2_squared(num, den):
     return total / a_top
 
 
-def h2_norm_ss(a, b, c, d) -> float:
-    """H2 norm of a stable discrete SISO ``(A, B, C, D)`` from the Lyapunov equation ``W = A W A' + B B'``.
-
-    ``sqrt(C W C' + D D')``; ``inf`` if ``A`` has an eigenvalue on or outside
-    the unit circle.
-    """
-    from scipy.linalg import solve_discrete_lyapunov
-
-    a, b, c, d = (np.atleast_2d(np.asarray(m, float)) for m in (a, b, c, d))
-    if a.size and np.max(np.abs(np.linalg.eigvals(a))) >= 1.0:
-        return math.inf
-    w = solve_discrete_lyapunov(a, b @ b.T, method="bilinear") if a.size else np.zeros((0, 0))
-    value = float((c @ w @ c.T + d @ d.T).sum()) if a.size else float((d @ d.T).sum())
-    return math.sqrt(max(value, 0.0))
+def noise_rms(problem) -> float:
+    """RMS of the encoder's quantisation error as white noise, ``q/sqrt(12)`` [rad]."""
+    return problem.implementation.quantum / math.sqrt(12.0)
 
 
 def map_h2(loop, name: str) -> float:
-    """Exact H2 norm of u/eps (``torque_noise``) or theta/eps (``noise``) of a discrete loop, by Lyapunov.
+    """Exact H2 norm of u/eps (``torque_noise``) or theta/eps (``noise``) of a discrete loop, a second way.
 
-    The discrete Lyapunov equation of python-control's state-space
-    interconnection of plant, delay, encoder and controller
-    (``Loop.closed_loop``): a realisation independent of the map polynomials
-    that ``h2_squared`` works on. ``inf`` if the loop is unstable.
+    ``dobopt.youla.h2_norm`` (the Gramian of a realisation of the map's
+    polynomials, with the tail of poles near ``z = 1`` summed exactly):
+    another algorithm than ``h2_squared``'s recursion, accurate where that
+    loses digits. ``inf`` if the loop is unstable.
     """
-    rows = {"noise": slice(0, 1), "torque_noise": slice(1, 2)}
-    if name not in rows:
+    from .youla import h2_norm
+
+    if name not in ("noise", "torque_noise"):
         raise ValueError(f"map {name!r}: one of torque_noise, noise")
-    cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
-    return h2_norm_ss(cl.A, cl.B[:, 1:2], cl.C[rows[name]], cl.D[rows[name], 1:2])
+    if not loop.is_stable():
+        return math.inf
+    return h2_norm(*loop.map_polys(name))
 
 
 def _h2_polys(loop, name: str) -> float:
@@ -231,7 +227,7 @@ def noise_figures(loop, check: bool = False) -> NoiseFigures:
     where a budget is set).
     """
     q = loop.problem.implementation.quantum
-    sigma = q / math.sqrt(12.0)
+    sigma = noise_rms(loop.problem)
     if not loop.is_stable():
         return NoiseFigures(math.inf, math.inf, math.nan, q)
     norms = []
@@ -324,7 +320,7 @@ def predict(scenario) -> NoisePrediction:
     if counts < MIN_COUNTS:
         note = f"{counts:.3g} counts crossed in the window (< {MIN_COUNTS:g}): the loop hunts; not predicted"
         return NoisePrediction(white, None, None, "too few counts", None, None, counts, rate_hz, note)
-    sigma = q / math.sqrt(12.0)
+    sigma = noise_rms(loop.problem)
     rate = 2 * math.pi * speed / q
     figures = []
     for name, h2 in (("torque_noise", white.chatter_nm / sigma), ("noise", white.jitter_rad / sigma)):

@@ -100,7 +100,7 @@ class BodeData:
     noise_channel: str
     disturbance_band: tuple[float, float]
     noise_band: tuple[float, float]
-    noise_bound_db: float
+    noise_bound_db: float | None
     ms_db: float
 
 
@@ -411,7 +411,9 @@ def _spec_rows(spec: Spec) -> list[tuple[str, str]]:
     rows = [
         (
             "noise bound",
-            f"{spec.noise_bound_db:g} dB on " + ("|theta/eps|" if spec.noise_channel == "position" else "|u/eps|"),
+            "none (encoder budgets only)"
+            if spec.noise_bound_db is None
+            else f"{spec.noise_bound_db:g} dB on " + ("|theta/eps|" if spec.noise_channel == "position" else "|u/eps|"),
         ),
         ("disturbance band", f"{spec.disturbance_band[0]:g} .. {spec.disturbance_band[1]:g} rad/s"),
         ("noise band", f"{spec.noise_band[0]:g} .. {spec.noise_band[1]:.1f} rad/s"),
@@ -508,8 +510,9 @@ def _sections(data: ReportData) -> list[tuple[str, str, list, str | None]]:
         (
             "Frequency responses",
             "Bode magnitude of the disturbance sensitivity |theta/tau_l| and of the noise sensitivity for the optima "
-            f"(solid) and the baselines (dashed); shaded: the disturbance band and the noise band, black: the noise "
-            f"bound {b.noise_bound_db:g} dB. A design that misses the spec or is unstable says so in the legend.",
+            "(solid) and the baselines (dashed); shaded: the disturbance band and the noise band"
+            + ("" if b.noise_bound_db is None else f", black: the noise bound {b.noise_bound_db:g} dB")
+            + ". A design that misses the spec or is unstable says so in the legend.",
             [],
             "bode.png",
         ),

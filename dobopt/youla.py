@@ -60,6 +60,7 @@ import numpy as np
 
 from .loop import ControllerLoop, Loop, plant_polys
 from .model import Problem
+from .noise import noise_rms
 from .poly import padd, pmul, psub
 from .result import Design
 from .solve import Status, certified_solve
@@ -500,20 +501,19 @@ def h2_norm(num: Sequence[float], den: Sequence[float]) -> float:
     return math.sqrt(max(float(_correlations([num], den, 1)[0, 0, 0]), 0.0))
 
 
-def noise_rms(problem: Problem) -> float:
-    """RMS of the encoder's quantisation error as white noise, ``q_enc/sqrt(12)`` [rad]."""
-    return problem.implementation.quantum / math.sqrt(12.0)
-
-
 def chatter_rms(loop: Loop | ControllerLoop) -> float:
     """RMS torque-reference noise the encoder causes, white-noise model [N*m RMS].
 
     ``sqrt(q_enc^2/12)*||u/eps||_2``, exact (``h2_norm`` of the loop's
-    ``torque_noise`` map).
+    ``torque_noise`` map, ``dobopt.noise.map_h2``; ``inf`` if the loop is
+    unstable). The noise model's own figure (``dobopt.noise.noise_figures``)
+    is the same quantity.
     """
+    from .noise import map_h2
+
     if not loop.discrete:
         raise ValueError("chatter_rms: the loop must be discrete (discrete=True)")
-    return noise_rms(loop.problem) * h2_norm(*loop.map_polys("torque_noise"))
+    return noise_rms(loop.problem) * map_h2(loop, "torque_noise")
 
 
 @dataclass(frozen=True)
