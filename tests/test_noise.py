@@ -225,3 +225,37 @@ def test_bad_budget_is_a_one_line_error(option, value, capsys):
     assert main(["design", option, value, "--family", "first-order", "--no-simulation"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and option.strip("-").replace("-", "_") in err[0], err
+
+
+def test_simulate_prints_the_encoder_figures_beside_the_prediction(capsys):
+    family, params = PAPER_DESIGNS[1]
+    design = f"{family}:" + ",".join(f"{k}={v:g}" for k, v in params.items())
+    assert main(["simulate", "--design", design, "-q"]) == 0
+    out = capsys.readouterr().out
+    pred, sim = _run(Loop(Problem(), family, params))  # the twin runs' difference and the model, from the library
+    row = next(line for line in out.splitlines() if line.startswith(design) and line.rstrip().endswith(pred.validity))
+    cells = row.split()
+    expected = [1e3 * sim.encoder_chatter_nm, 1e3 * pred.chatter_nm, 1e6 * sim.encoder_jitter_rad]
+    assert_allclose([float(c) for c in (cells[1], cells[2], cells[4])], expected, rtol=1e-3)
+    assert "ideal sensing" in out
+
+
+def test_bound_with_a_jitter_budget_and_no_db_bound():
+    from dobopt.bound import bound
+
+    problem = Problem()
+    spec = spec_from_settings({"noise_bound": "none", "jitter_bound": "0.1count"}, problem)
+    b = bound(problem, spec, n=4)
+    assert b.status == "optimal" and b.meets_spec, b.message
+    cl = b.closed_loop()  # python-control's interconnection: inputs [tau_l, eps], outputs [theta, u]
+    theta_eps = control.ss(cl.A, cl.B[:, 1:2], cl.C[0:1], cl.D[0:1, 1:2], cl.dt)
+    jitter = problem.implementation.quantum / math.sqrt(12) * control.norm(theta_eps, 2, method="scipy")
+    assert jitter <= spec.jitter_bound * (1 + 1e-6)
+    assert jitter >= 0.99 * spec.jitter_bound  # the budget is what limits the bound
+
+
+def test_bound_command_with_a_chatter_budget_alone(capsys):
+    assert main(["bound", "--noise-bound", "none", "--chatter-bound", "20mNm", "--n", "4", "-q"]) == 0
+    out = capsys.readouterr().out
+    row = next(line.split() for line in out.splitlines() if line.startswith("4 "))
+    assert row[1] == "optimal" and float(row[6]) == pytest.approx(20.0, abs=0.01)  # the chatter column: at the budget
