@@ -33,7 +33,9 @@ The chatter budget. ``chatter_bound`` [N*m RMS] adds
 torque ripple, as one exact second-order cone (``dobopt.youla.youla_h2``; no
 frequency grid) and certifies the recovered controller's chatter exactly
 (``chatter_rms``). A family's gap is reported only if the family meets the
-same budget.
+same budget. A spec's ``jitter_bound`` adds the same cone on ``theta/eps``
+(certified by ``dobopt.certify.evaluate``); a spec without a dB bound
+(``noise_bound_db=None``) has no noise-band rows at all.
 
 What does not converge (``benchmarks/bound_chatter.py``, the paper's problem
 at -20 dB): without a budget the bound falls about 5-24 dB per doubling of
@@ -395,7 +397,8 @@ def bound(
     """Limit of performance with an FIR Youla parameter of length n.
 
     Minimises the worst ``|theta/tau_l|`` over the disturbance band subject
-    to the noise bound over the noise band and ``|S| <= Ms`` (tightened for
+    to the noise bound over the noise band (if the spec has one), the
+    encoder budgets (chatter, jitter: exact H2 cones) and ``|S| <= Ms`` (tightened for
     margin limits as in ``dobopt design``) over every controller
     ``K(Q)``, ``Q`` FIR of length ``n`` in z^-1; certifies the optimum on the
     dense grid, refining the constraint grid up to ``MAX_ROUNDS`` times.

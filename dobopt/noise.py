@@ -57,9 +57,27 @@ predicted: ``T`` passes the low harmonics the white model spreads thin.
 Accuracy against the simulator (``tests/test_noise.py``,
 ``benchmarks/noise_model.py``): chatter within 8 % on the paper's problem
 (its optimum and baselines, 2000 to 2^17 counts) and 6 % on 23 random axes;
-the offset within 5 %; the jitter fluctuation is coarser, -18 % to +41 %
-(the loop feeds ``T*eps`` back into the quantiser, which no open-loop model
-of the error sees).
+the offset within 5 %; the jitter fluctuation is coarser, -18 % to +41 %.
+
+**Why the jitter is coarser, and stays so.** Not the measurement: shifting
+the motion by fractions of a count moves the simulated jitter by 2-4 %, so
+the window is long enough. Not the model's spectrum either: the sawtooth of
+the *ideal* run's angle, filtered by the exact ``T``, gives what the
+count-rate model gives (within 3 %). The loop does it: the error is a
+sawtooth of the *true* angle, which carries the jitter ``-T*eps`` itself,
+and that jitter is 0.1-0.25 of a count at every resolution (both scale with
+q), so it shifts the sawtooth's phase by 0.6-1.6 rad: power leaves the band
+where ``|T| > 1`` (the count rate crossing ``T``'s peak) and goes below 30
+rad/s and to the fast segments. On the paper's four designs (2000 to 2^20
+counts) predicted/simulated is 0.92-1.25, highest for the first-order
+designs, whose ``T`` peaks most (``|T|^2`` up to 3.4 at 300-1000 rad/s).
+A self-consistent
+model (the periodic error at constant speed by harmonic balance,
+``eps = saw(theta_ideal - T*eps)``) has no periodic solution at any speed of
+the paper's scenario: the error is not periodic at the count rate, so no
+model of this kind closes the gap. The jitter prediction is therefore
+reported with its measured band, and a jitter *budget* bounds the white
+model (exact H2, like the chatter's).
 """
 
 from __future__ import annotations
