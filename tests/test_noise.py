@@ -29,7 +29,10 @@ H2_RTOL = 1e-6  # exact H2 against independent computations
 PAPER_RTOL = 0.10  # chatter prediction against the simulator, the paper's problem
 CORPUS_RTOL = 0.15  # ... on random axes
 OFFSET_RTOL = 0.10  # the mean angle offset q/2*T(1)
-JITTER_RANGE = (0.75, 1.5)  # predicted/simulated jitter: measured 0.82-1.41 (random axes), 0.92-1.25 (paper)
+# predicted/simulated jitter fluctuation, as measured (benchmarks/noise_model.py): the loop's own jitter shifts the
+# sawtooth's phase, which no open-loop model of the error sees (dobopt.noise docstring)
+JITTER_RANGE_PAPER = (0.9, 1.3)  # measured 0.975-1.19 at 2000 counts/rev, 0.92-1.25 up to 2^17
+JITTER_RANGE = (0.8, 1.45)  # random axes: measured 0.82-1.41
 SCAN_RTOL = 1e-5  # the closed form loses digits as poles approach z = 1: 1.9e-6 at |z| = 0.99975 (Lyapunov exact)
 
 # The paper's designs: the first-order optimum at -20 dB and the fixed baselines.
@@ -108,7 +111,7 @@ def test_prediction_against_the_simulator_paper_problem():
         assert_allclose(pred.chatter_nm, sim.encoder_chatter_nm, rtol=PAPER_RTOL)
         assert_allclose(pred.jitter_offset_rad, sim.encoder_offset_rad, rtol=OFFSET_RTOL)
         # the jitter fluctuation is coarser (the loop's feedback of T*eps into the quantiser is not modelled)
-        assert JITTER_RANGE[0] <= pred.jitter_rad / sim.encoder_jitter_rad <= JITTER_RANGE[1]
+        assert JITTER_RANGE_PAPER[0] <= pred.jitter_rad / sim.encoder_jitter_rad <= JITTER_RANGE_PAPER[1]
         # the old estimate (sample-to-sample change) is not the RMS the spec bounds
         assert sim.chatter_nm < 0.8 * sim.encoder_chatter_nm
 
@@ -259,3 +262,20 @@ def test_bound_command_with_a_chatter_budget_alone(capsys):
     out = capsys.readouterr().out
     row = next(line.split() for line in out.splitlines() if line.startswith("4 "))
     assert row[1] == "optimal" and float(row[6]) == pytest.approx(20.0, abs=0.01)  # the chatter column: at the budget
+
+
+def test_design_prints_what_the_db_bound_means_in_mnm_and_counts(capsys):
+    args = ["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-simulation", "--no-baselines", "-q"]
+    assert main(args) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "at the noise bound -20 dB causes chatter" in x)
+    import re
+
+    found = re.search(r"chatter (\S+) mNm RMS and jitter (\S+) urad = (\S+) counts", line)
+    chatter, jitter, counts = (float(v) for v in found.groups())
+    sol = Search(Problem(), "first-order", Spec(noise_bound_db=-20.0)).solve()
+    cl = Loop(Problem(), "first-order", sol.params).closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
+    sigma = Problem().implementation.quantum / math.sqrt(12)
+    for value, row, scale in ((chatter, 1, 1e3), (jitter, 0, 1e6)):
+        sub = control.ss(cl.A, cl.B[:, 1:2], cl.C[row : row + 1], cl.D[row : row + 1, 1:2], cl.dt)
+        assert_allclose(value, scale * sigma * control.norm(sub, 2, method="scipy"), rtol=1e-3)
+    assert_allclose(counts, jitter * 1e-6 / Problem().implementation.quantum, rtol=1e-2)
