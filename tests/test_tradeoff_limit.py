@@ -85,12 +85,17 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
     assert lim.label == "limit N=4 (converged at some bounds)"
 
 
-def test_chatter_sweep_limit_is_no_worse_than_the_families_and_says_it_has_not_converged():
+@pytest.fixture(scope="module")
+def chatter_sweep():
+    return tradeoff(Problem(), Spec(noise_bound_db=None), "-20dB", FAMILIES, limit_n=N, chatter_bounds="5mNm,20mNm")
+
+
+def test_chatter_sweep_limit_is_no_worse_than_the_families_and_says_it_has_not_converged(chatter_sweep):
     """Under each chatter budget: the Youla limit (N=8, order 9) beside the families, its convergence in N stated.
 
     N=8 beats both families here (at N=4 it does not: a limit at a stated order, see dobopt.bound).
     """
-    t = tradeoff(Problem(), Spec(noise_bound_db=None), "-20dB", FAMILIES, limit_n=N, chatter_bounds="5mNm,20mNm")
+    t = chatter_sweep
     lim = t.limit
     assert lim.swept == "chatter_bound" and lim.status == (Status.OPTIMAL,) * 2, lim.messages
     best = np.nanmin([c.disturbance_db for c in t.curves], axis=0)
@@ -100,6 +105,39 @@ def test_chatter_sweep_limit_is_no_worse_than_the_families_and_says_it_has_not_c
     assert lim.converged == (False, False) and lim.label == f"limit N={N} (not converged)"
     d = t.to_dict(timing=False)["limit"]
     assert d["chatter_bounds_nm"] == [5e-3, 20e-3] and d["converged"] == [False, False]
+    # the figure: against the budget in mNm (log), the limit's legend saying it has not converged
+    from dobopt.figures import tradeoff_figure
+
+    fig = tradeoff_figure(t, [], None)
+    ax = fig.axes[0]
+    limit_line = next(x for x in ax.get_lines() if "limit" in x.get_label())
+    assert "not converged" in limit_line.get_label() and ax.get_xscale() == "log"
+    assert list(limit_line.get_xdata()) == [5.0, 20.0] and list(limit_line.get_ydata()) == list(lim.bound_db)
+
+
+def test_tradeoff_command_prints_the_limit_beside_a_chatter_sweep(chatter_sweep, monkeypatch, capsys, tmp_path):
+    import dobopt.tradeoff as tradeoff_module
+    from dobopt.cli import main
+
+    asked = {}
+
+    def fake(problem, spec, **kw):
+        asked.update(kw)
+        return chatter_sweep
+
+    monkeypatch.setattr(tradeoff_module, "tradeoff", fake)
+    png = tmp_path / "t.png"
+    args = ["tradeoff", "--chatter-bounds", "5mNm,20mNm", "--limit-n", str(N), "--png", str(png), "-q"]
+    assert main([*args, *(a for f in FAMILIES for a in ("--family", f))]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert asked["limit_n"] == N and list(asked["chatter_bounds"]) == [5e-3, 20e-3]
+    head = out[1].split("  ")
+    assert f"limit N={N} dB" in out[1] and "converged" in head[-1]
+    for row, value in zip(out[3:5], chatter_sweep.limit.bound_db, strict=True):
+        cells = row.split()
+        assert float(cells[3]) == pytest.approx(value, abs=0.006) and cells[-2:] == ["not", "converged"]
+    assert any(line.startswith("limit: NOT converged in N at 2 of 2 budgets") for line in out)
+    assert png.stat().st_size > 0
 
 
 def test_limit_n_is_checked():
