@@ -495,7 +495,8 @@ def _encoder_table(encoder) -> str:
     return "\n".join(
         [
             "encoder: measured = quantised run minus the same run with ideal sensing (chatter RMS of u; jitter the",
-            "RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where it holds)",
+            "RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where it holds;",
+            "the jitter's is coarser, 0.8-1.45 x the measured on random axes: the loop's own jitter moves the error)",
             align(rows),
             *(f"model: {n}" for n in notes),
         ]
