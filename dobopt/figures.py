@@ -267,7 +267,7 @@ def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float |
     """
     from matplotlib.lines import Line2D
 
-    chatter = t.swept == "chatter_bound"
+    chatter = getattr(t, "swept", "noise_bound_db") == "chatter_bound"  # duck-typed sweeps are dB sweeps
     scale = 1e3 if chatter else 1.0
     x_key = "chatter_nm" if chatter else "noise_db"
     fig = _figure(10, 5.5)

@@ -71,13 +71,17 @@ where ``|T| > 1`` (the count rate crossing ``T``'s peak) and goes below 30
 rad/s and to the fast segments. On the paper's four designs (2000 to 2^20
 counts) predicted/simulated is 0.92-1.25, highest for the first-order
 designs, whose ``T`` peaks most (``|T|^2`` up to 3.4 at 300-1000 rad/s).
-A self-consistent
-model (the periodic error at constant speed by harmonic balance,
-``eps = saw(theta_ideal - T*eps)``) has no periodic solution at any speed of
-the paper's scenario: the error is not periodic at the count rate, so no
-model of this kind closes the gap. The jitter prediction is therefore
-reported with its measured band, and a jitter *budget* bounds the white
-model (exact H2, like the chatter's).
+Two self-consistent models were tried and fail: the periodic error at
+constant speed by harmonic balance (``eps = saw(theta_ideal - T*eps)``)
+has no periodic solution at any speed of the paper's scenario (the error is
+not periodic at the count rate), and the jitter taken as Gaussian phase
+noise on each harmonic, independent of it and iterated to a fixed point,
+moves the prediction by under 3 %: what matters is the jitter's
+correlation with the error it comes from. No indicator tried (peak of
+``|T|``, share of the power where ``|T| > 1``, jitter in counts) separates
+the cases off by more than 15 %. The jitter prediction is therefore stated
+with its measured band (``dobopt simulate`` prints it), and a jitter
+*budget* bounds the white model (exact H2, like the chatter's).
 """
 
 from __future__ import annotations
@@ -240,9 +244,8 @@ def noise_figures(loop, check: bool = False) -> NoiseFigures:
     """White-model chatter, jitter and offset of a discrete loop (``inf`` figures when unstable).
 
     The H2 norms from the closed form (``h2_squared``); with ``check`` also
-    from the Lyapunov equation of the state-space interconnection
-    (``map_h2``), and the larger of the two is kept (certification does so
-    where a budget is set).
+    from the Gramian of a realisation (``map_h2``), and the larger of the two
+    is kept (certification does so where a budget is set).
     """
     q = loop.problem.implementation.quantum
     sigma = noise_rms(loop.problem)

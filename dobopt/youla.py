@@ -60,7 +60,7 @@ import numpy as np
 
 from .loop import ControllerLoop, Loop, plant_polys
 from .model import Problem
-from .noise import noise_rms
+from .noise import map_h2, noise_rms
 from .poly import padd, pmul, psub
 from .result import Design
 from .solve import Status, certified_solve
@@ -509,8 +509,6 @@ def chatter_rms(loop: Loop | ControllerLoop) -> float:
     unstable). The noise model's own figure (``dobopt.noise.noise_figures``)
     is the same quantity.
     """
-    from .noise import map_h2
-
     if not loop.discrete:
         raise ValueError("chatter_rms: the loop must be discrete (discrete=True)")
     return noise_rms(loop.problem) * map_h2(loop, "torque_noise")

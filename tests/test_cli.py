@@ -141,7 +141,10 @@ def test_simulate_command(tmp_path, capsys):
     ]
     assert main(args) == 0
     text = capsys.readouterr().out
-    rows = {line.split()[0]: line.split() for line in text.splitlines() if line.startswith("first-order:")}
+    rows = {}
+    for line in text.splitlines():  # the first table: the runs' figures (the encoder's table follows)
+        if line.startswith("first-order:"):
+            rows.setdefault(line.split()[0], line.split())
     assert rows["first-order:g_v=500,g_dis=1000"][-2:] == ["no", "-"]
     assert rows["first-order:g_v=50,g_dis=1000"][-2] == "yes"
     data = json.loads(out.read_text())
