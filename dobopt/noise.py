@@ -72,9 +72,11 @@ rad/s and to the fast segments. On the paper's four designs (2000 to 2^20
 counts) predicted/simulated is 0.92-1.25, highest for the first-order
 designs, whose ``T`` peaks most (``|T|^2`` up to 3.4 at 300-1000 rad/s).
 Two self-consistent models were tried and fail: the periodic error at
-constant speed by harmonic balance (``eps = saw(theta_ideal - T*eps)``)
-has no periodic solution at any speed of the paper's scenario (the error is
-not periodic at the count rate), and the jitter taken as Gaussian phase
+constant speed by harmonic balance (``eps = saw(theta_ideal - T*eps)``,
+1024 points per count period) does not converge at any speed of the paper's
+scenario (a damped fixed-point iteration stalls at residuals of 0.1-0.7
+count after 2000 steps: no stable periodic error, the error is not locked
+to the count rate), and the jitter taken as Gaussian phase
 noise on each harmonic, independent of it and iterated to a fixed point,
 moves the prediction by under 3 %: what matters is the jitter's
 correlation with the error it comes from. No indicator tried (peak of
