@@ -741,20 +741,6 @@ def _report(args) -> int:
     return MEETS if data.designs.best is not None else NONE_MEETS
 
 
-def _limit_summary(lim) -> str:
-    """One line on a trade-off's limit curve: converged in N or not, plainly."""
-    what = "budget" if lim.swept == "chatter_bound" else "bound"
-    if lim.n < 2:
-        return f"limit: FIR N={lim.n}, convergence in N not shown (give --limit-n 2 or more)"
-    if all(c is True for c in lim.converged):
-        return f"limit: converged in N at every {what} (N={lim.n // 2} and N={lim.n} agree): over all LTI controllers"
-    return (
-        f"limit: NOT converged in N at {sum(c is not True for c in lim.converged)} of {len(lim.converged)} {what}s "
-        f"(N={lim.n // 2} against N={lim.n}): there each figure is what a controller of order about {lim.n + 1} "
-        "reaches, not a limit over all LTI controllers (`dobopt bound --n 8,16,32,64` prints the bound against N)"
-    )
-
-
 def _tradeoff_cmd(args) -> int:
     import numpy as np
 
@@ -803,7 +789,7 @@ def _tradeoff_cmd(args) -> int:
     print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per {per}")
     print(align(rows))
     if lim is not None:
-        print(_limit_summary(lim))
+        print(f"limit: {lim.verdict} (`dobopt bound --n 8,16,32,64` prints the bound against N)")
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
         adv = t.advantage_db()
         ok = adv[np.isfinite(adv)]

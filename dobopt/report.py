@@ -388,7 +388,10 @@ def _tradeoff_rows(t: Tradeoff) -> list[tuple[str, ...]]:
             *(fmt(c.disturbance_db[i]) + ("" if c.status[i] == "optimal" else f" ({c.status[i]})") for c in t.curves),
         )
         if lim is not None:
-            cells += (fmt(lim.bound_db[i]) + ("" if lim.status[i] == "optimal" else f" ({lim.status[i]})"),)
+            state = "" if lim.status[i] == "optimal" else f" ({lim.status[i]})"
+            if lim.converged and lim.converged[i] is False:
+                state += " (not converged)"
+            cells += (fmt(lim.bound_db[i]) + state,)
         rows.append(cells)
     return rows
 
@@ -401,9 +404,8 @@ def _limit_text(t: Tradeoff) -> str:
     return (
         f" Black dashed: the certified optimum of a controller K(Q) with a Youla parameter Q of FIR length N={n} "
         f"around the conventional optimum at that bound (a controller of order about N+1): the best of that "
-        f"order, not a limit over all LTI controllers. On the paper's problem it does not converge with N, with "
-        f"or without a chatter budget (at -20 dB: -25 dB at N=8, -59 dB at N=64; `dobopt bound --n 8,16,32,64` "
-        f"prints the bound against N)."
+        f"order, not a limit over all LTI controllers unless it has converged with N: each bound is solved at "
+        f"N={n // 2} too: {t.limit.verdict} (`dobopt bound --n 8,16,32,64` prints the bound against N)."
     )
 
 

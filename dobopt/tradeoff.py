@@ -197,6 +197,27 @@ class Limit:
         )
         return f"limit N={self.n}{state}"
 
+    @property
+    def verdict(self) -> str:
+        """One sentence: has the curve converged in N (``converged``), plainly."""
+        from .bound import CONVERGED_DB
+
+        what = "budget" if self.swept == "chatter_bound" else "bound"
+        done = [c for c in self.converged if c is not None]
+        if not done:
+            return f"FIR N={self.n}: convergence in N not shown (N/2 and N need N >= 2)"
+        if all(done) and len(done) == len(self.converged):
+            return (
+                f"converged in N at every {what} (N={self.n // 2} and N={self.n} agree within {CONVERGED_DB:g} dB): "
+                "the limit over all LTI controllers"
+            )
+        off = sum(c is not True for c in self.converged)
+        return (
+            f"NOT converged in N at {off} of {len(self.converged)} {what}s (N={self.n // 2} against N={self.n}, "
+            f"tolerance {CONVERGED_DB:g} dB): there each figure is what a controller of order about {self.n + 1} "
+            "reaches, not a limit over all LTI controllers"
+        )
+
     def to_dict(self) -> dict:
         key = "noise_bounds_db" if self.swept == "noise_bound_db" else "chatter_bounds_nm"
         return json_safe(
@@ -208,6 +229,7 @@ class Limit:
                 "order": list(self.order),
                 "converged": list(self.converged),
                 "convergence": list(self.convergence),
+                "verdict": self.verdict,
                 "nominal": list(self.nominal),
                 "messages": list(self.messages),
             }

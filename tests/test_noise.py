@@ -279,3 +279,18 @@ def test_design_prints_what_the_db_bound_means_in_mnm_and_counts(capsys):
         sub = control.ss(cl.A, cl.B[:, 1:2], cl.C[row : row + 1], cl.D[row : row + 1, 1:2], cl.dt)
         assert_allclose(value, scale * sigma * control.norm(sub, 2, method="scipy"), rtol=1e-3)
     assert_allclose(counts, jitter * 1e-6 / Problem().implementation.quantum, rtol=1e-2)
+
+
+def test_report_with_a_chatter_budget_and_no_db_bound():
+    from dobopt.report import build_report, render_markdown
+
+    spec = Spec(noise_bound_db=None, chatter_bound="20mNm")
+    data = build_report(None, spec, bounds_db="-20dB", families=["conventional"], include_baselines=False)
+    (conv,) = [d for d in data.designs.designs if d.name == "conventional"]
+    assert conv.meets_spec
+    cl = conv.loop().closed_loop()  # python-control: inputs [tau_l, eps], outputs [theta, u]
+    torque = control.ss(cl.A, cl.B[:, 1:2], cl.C[1:2], cl.D[1:2, 1:2], cl.dt)
+    chatter = Problem().implementation.quantum / math.sqrt(12) * control.norm(torque, 2, method="scipy")
+    assert 0.999 * 20e-3 <= chatter <= 20e-3 * (1 + 1e-9)  # within the budget, and the budget is what limits it
+    md = render_markdown(data)
+    assert "| noise bound | none (encoder budgets only) |" in md and "black: the noise bound" not in md
