@@ -18,6 +18,8 @@ import os
 import sys
 import time
 
+import numpy as np
+
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
 from test_noise import PAPER_DESIGNS, _random_cases, _run  # noqa: E402  (the test's seeded set, not a copy)
@@ -56,18 +58,23 @@ HEADER = (
 def main(quick: bool) -> None:
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
     print(HEADER)
+    paper = []
     for counts in (2000,) if quick else (2000, 2**14, 2**17):
         problem = Problem(implementation=Implementation(counts_per_rev=counts))
         for family, params in PAPER_DESIGNS:
             label = f"paper {counts}: {family} " + ",".join(f"{k}={v:g}" for k, v in params.items())
-            print(_row(label[:44], *_run(Loop(problem, family, params))))
+            pred, sim = _run(Loop(problem, family, params))
+            paper.append((pred.chatter_nm / sim.encoder_chatter_nm, pred.jitter_rad / sim.encoder_jitter_rad))
+            print(_row(label[:44], pred, sim))
     ratios = []
     for label, loop, kind in _random_cases():
         pred, sim = _run(loop, kind)
         if pred.chatter_nm is not None:
-            ratios.append(pred.chatter_nm / sim.encoder_chatter_nm)
+            ratios.append((pred.chatter_nm / sim.encoder_chatter_nm, pred.jitter_rad / sim.encoder_jitter_rad))
         print(_row(f"{label[:30]} {loop.problem.implementation.counts_per_rev}", pred, sim))
-    print(f"random axes: {len(ratios)} predicted, chatter pred/sim {min(ratios):.3f} .. {max(ratios):.3f}")
+    for what, rows in (("paper's designs", paper), (f"random axes ({len(ratios)} predicted)", ratios)):
+        c, j = np.array(rows).T
+        print(f"{what}: pred/sim chatter {c.min():.3f} .. {c.max():.3f}, jitter {j.min():.3f} .. {j.max():.3f}")
     print()
     print("first-order optimum under a chatter budget of 1 mNm RMS (no dB bound):")
     for counts in (2**14, 2**20):
