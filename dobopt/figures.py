@@ -290,6 +290,14 @@ def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float |
         if t.spec.chatter_bound is not None:
             ax.axvline(1e3 * t.spec.chatter_bound, color="0.5", linestyle=":", label="spec chatter budget")
         ax.set_xscale("log")
+        from matplotlib.ticker import FuncFormatter
+
+        def plain(x, _, minor=False):  # 2, 5, 10, 20 mNm, not 2x10^0; minor ticks labelled at 2 and 5 only
+            mantissa = round(x / 10 ** np.floor(np.log10(x))) if x > 0 else 0
+            return f"{x:g}" if not minor or mantissa in (2, 5) else ""
+
+        ax.xaxis.set_major_formatter(FuncFormatter(plain))
+        ax.xaxis.set_minor_formatter(FuncFormatter(lambda x, pos: plain(x, pos, True)))
     elif noise_bound_db is not None:
         ax.axvline(noise_bound_db, color="0.5", linestyle=":", label=f"spec bound {noise_bound_db:g} dB")
     handles, labels = ax.get_legend_handles_labels()
