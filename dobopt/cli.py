@@ -382,16 +382,6 @@ def _spec(pf, args, need_bound: bool = True):
     return spec.resolve(pf.problem.implementation)
 
 
-def _need_db(spec, what: str):
-    """``spec`` if it has a dB noise bound; the limit over all LTI controllers and the report need one (for now)."""
-    if spec.noise_bound_db is None:
-        raise ValueError(
-            f"{what}: needs a dB noise bound (--noise-bound -20dB); with chatter or jitter budgets alone"
-            " the limit over all LTI controllers is not available yet"
-        )
-    return spec
-
-
 def _parse_design(text: str, problem):
     """A Loop from ``family:g_v=500,g_dis=80Hz`` (rates accept units)."""
     from .loop import Loop
