@@ -60,8 +60,8 @@ Accuracy against the simulator (``tests/test_noise.py``,
 the offset within 5 %; the jitter fluctuation is coarser, -18 % to +41 %.
 
 **Why the jitter is coarser, and stays so.** Not the measurement: shifting
-the motion by fractions of a count moves the simulated jitter by 2-4 %, so
-the window is long enough. Not the model's spectrum either: the sawtooth of
+the motion by fractions of a count moves the simulated jitter by 2-4 %, and
+a window six times longer (36 s) moves predicted/simulated by under 1 %. Not the model's spectrum either: the sawtooth of
 the *ideal* run's angle, filtered by the exact ``T``, gives what the
 count-rate model gives (within 3 %). The loop does it: the error is a
 sawtooth of the *true* angle, which carries the jitter ``-T*eps`` itself,
