@@ -61,9 +61,10 @@ the offset within 5 %; the jitter fluctuation is coarser, -18 % to +41 %.
 
 **Why the jitter is coarser, and stays so.** Not the measurement: shifting
 the motion by fractions of a count moves the simulated jitter by 2-4 %, and
-a window six times longer (36 s) moves predicted/simulated by under 1 %. Not the model's spectrum either: the sawtooth of
-the *ideal* run's angle, filtered by the exact ``T``, gives what the
-count-rate model gives (within 3 %). The loop does it: the error is a
+a window six times longer (36 s) moves predicted/simulated by under 1 %.
+Not the model's spectrum either: the sawtooth of the *ideal* run's angle,
+filtered by the exact ``T``, gives what the count-rate model gives (within
+3 %). The loop does it: the error is a
 sawtooth of the *true* angle, which carries the jitter ``-T*eps`` itself,
 and that jitter is 0.1-0.25 of a count at every resolution (both scale with
 q), so it shifts the sawtooth's phase by 0.6-1.6 rad: power leaves the band

@@ -243,12 +243,13 @@ def test_simulate_prints_the_encoder_figures_beside_the_prediction(capsys):
     assert "ideal sensing" in out
 
 
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")  # python-control's Lyapunov solve of an order-9 loop
 def test_bound_with_a_jitter_budget_and_no_db_bound():
     from dobopt.bound import bound
 
     problem = Problem()
     spec = spec_from_settings({"noise_bound": "none", "jitter_bound": "0.1count"}, problem)
-    b = bound(problem, spec, n=4)
+    b = bound(problem, spec, n=4, nominal=Loop(problem, *PAPER_DESIGNS[1]))  # the paper's conventional setting
     assert b.status == "optimal" and b.meets_spec, b.message
     cl = b.closed_loop()  # python-control's interconnection: inputs [tau_l, eps], outputs [theta, u]
     theta_eps = control.ss(cl.A, cl.B[:, 1:2], cl.C[0:1], cl.D[0:1, 1:2], cl.dt)
