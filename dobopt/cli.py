@@ -15,6 +15,11 @@ import os
 import sys
 from types import SimpleNamespace
 
+# dobopt's linear algebra is on matrices of a few dozen rows: BLAS threads only contend for the cores (on a loaded
+# 2-core machine `dobopt design` took twice as long with OpenBLAS's default threads). Set before numpy loads its
+# BLAS (`.checks` imports numpy); a value the user set wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from .checks import MAX_FIR, check_int
 from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, write_atomic
 from .progress import Progress

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .checks import check_int, check_physical, check_range
+from .memo import memoise
 from .plants import LtiPlant, Plant, Realisation, TwoInertiaPlant, as_plant, to_state_space
 
 if TYPE_CHECKING:
@@ -274,14 +275,22 @@ class Problem:
         return _ss2tf(sys.A, sys.B[:, :1], sys.C, sys.D[:, :1]), _ss2tf(sys.A, -sys.B[:, 1:], sys.C, -sys.D[:, 1:])
 
 
+@memoise(maxsize=64)
 def _zoh(sys: Realisation, dt: float) -> Realisation:
-    """Exact zero-order-hold discretisation at ``dt`` [s], as ``scipy.signal.cont2discrete(..., "zoh")``."""
+    """Exact zero-order-hold discretisation at ``dt`` [s], as ``scipy.signal.cont2discrete(..., "zoh")``.
+
+    Computed once per realisation and period (every certification of a design
+    needs it); the arrays returned are read-only.
+    """
     from scipy.linalg import expm
 
     n, m = sys.B.shape
     em = np.vstack((np.hstack((sys.A, sys.B)), np.zeros((m, n + m))))
     ms = expm(dt * em)[:n, :]
-    return Realisation(ms[:, :n], ms[:, n:], sys.C, sys.D, dt)
+    out = [np.array(x, float) for x in (ms[:, :n], ms[:, n:], sys.C, sys.D)]
+    for x in out:
+        x.setflags(write=False)
+    return Realisation(*out, dt)
 
 
 def _ss2tf(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
