@@ -50,6 +50,7 @@ SPARE = 24  # free grid slots per band: the starts' worst frequencies and refine
 BANDS = ("disturbance", "noise", "sensitivity")
 CROSSOVERS = ("phase_crossover", "gain_crossover")  # |1+L| >= r there is the gain / phase margin exactly
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
+_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}  # nlpsol option: function
 
 @dataclass(frozen=True)
 class Grid:
@@ -349,10 +350,15 @@ class Nlp:
         """IPOPT with the settings' options, or with the fallback options on top (built on first use).
 
         The solvers belong to the cached structure (``_built``, whose key holds
-        the settings): equal NLPs share them.
+        the settings): equal NLPs share them. The second solver of an NLP
+        takes the first's derivative functions (gradient, Jacobian, Hessian of
+        the Lagrangian: the same expressions), so only IPOPT's options differ.
         """
         if fallback not in self._solvers:
             options = {**self.settings.ipopt, **(self.settings.ipopt_fallback if fallback else {})}
+            for other in self._solvers.values():  # the same NLP: its derivatives (most of a build) serve both
+                options.update({o: other.get_function(f) for o, f in _DERIVATIVES.items() if other.has_function(f)})
+                break
             self._solvers[fallback] = ca.nlpsol("dobopt", "ipopt", self._nlp, options)
         return self._solvers[fallback]
 
