@@ -365,12 +365,9 @@ class Nlp:
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One IPOPT run from ``start`` (free parameters, their units); again with the fallback options if it fails.
 
-        The default options use the monotone barrier update, the fallback the
-        adaptive one. Monotone is the more robust (from a feasible start the
-        adaptive update can end in ``Infeasible_Problem_Detected`` or the
-        iteration limit) and, with the failed runs it saves, also the faster:
-        11 % less CPU over the default problem and 20 corpus problems, the
-        same optima to 1e-7 dB (``benchmarks/optima.py``).
+        The adaptive barrier update is the faster, the monotone one the more
+        robust: from a feasible start the adaptive one can end in
+        ``Infeasible_Problem_Detected`` or the iteration limit.
         """
         x0 = [math.log(start[p]) for p in self.free]
         t0 = float(self._objective_fn(x0, self._p)) + 1.0
