@@ -26,7 +26,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from .checks import check_fields, check_int, check_range
@@ -211,157 +210,6 @@ def observer_realisation(loop: Loop, g_reac: float) -> tuple[np.ndarray, np.ndar
     return tuple(np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
 
 
-@numba.njit(cache=True)
-def _kernel(
-    ac,
-    bc,
-    cc,
-    dc,
-    ap,
-    bp,
-    cp,
-    jn,
-    kp,
-    kv,
-    kf,
-    delay,
-    quantum,
-    limit,
-    model,
-    geometry,
-    steps,
-    substeps,
-    ts,
-    on,
-    div_limit,
-    windows,
-    xc0,
-    xp0,
-    buf0,
-    metrics,
-    series,
-    series_index,
-):  # pragma: no cover - compiled
-    # xc0, xp0, buf0: initial states, overwritten with the final ones
-    k_h, d_h, k_e, d_e = model[0], model[1], model[2], model[3]
-    contact, target, step_k = geometry[0], geometry[1], int(geometry[2])
-    n_scen, nc, npl = ac.shape[0], ac.shape[1], ap.shape[1]
-    win_len, steady0 = windows[0], windows[1]
-    for s in range(n_scen):
-        xc = xc0[s]
-        xc_new = np.zeros(nc)
-        xp = xp0[s]
-        xp_new = np.zeros(npl)
-        d = delay[s]
-        buf = buf0[s]
-        a0, r0 = dc[s, 1, 1], dc[s, 2, 1]
-        q = quantum[s]
-        row = series_index[s]
-        contact_k = -1
-        diverged_at = -1
-        peak = 0.0
-        sq = 0.0
-        n_sq = 0
-        at_contact = 0.0
-        fin = 0.0
-        fsum = 0.0
-        ctorque = 0.0
-        chat = 0.0
-        n_chat = 0
-        u_prev = 0.0
-        y = np.zeros((2, 3))
-        u = np.zeros(2)
-        tau = np.zeros(2)
-        meas = np.zeros(2)
-        for k in range(steps):
-            th_m, th_s = xp[0, 0], xp[1, 0]
-            if not (abs(th_m) < div_limit and abs(th_s) < div_limit):
-                diverged_at = k
-                break
-            for i in range(2):
-                th = xp[i, 0]
-                meas[i] = math.floor(th / q) * q if q > 0.0 else th
-                for o in range(3):
-                    acc = dc[s, o, 0] * meas[i]
-                    for j in range(nc):
-                        acc += cc[s, o, j] * xc[i, j]
-                    y[i, o] = acc  # without the u feed-through
-            if on:
-                a_dif = -kp * (meas[0] - meas[1]) - kv * (y[0, 0] - y[1, 0])
-                com = 0.5 * kf * (y[0, 2] + y[1, 2])
-                rhs_m = com + 0.5 * jn * a_dif + y[0, 1]
-                rhs_s = com - 0.5 * jn * a_dif + y[1, 1]
-                total = (rhs_m + rhs_s) / (1.0 - a0 - kf * r0)  # the observers' algebraic loop, exact
-                diff = (rhs_m - rhs_s) / (1.0 - a0)
-                u[0] = min(max(0.5 * (total + diff), -limit[s]), limit[s])
-                u[1] = min(max(0.5 * (total - diff), -limit[s]), limit[s])
-            else:
-                u[0] = 0.0
-                u[1] = 0.0
-            for i in range(2):
-                for r in range(nc):
-                    acc = bc[s, r, 0] * meas[i] + bc[s, r, 1] * u[i]
-                    for j in range(nc):
-                        acc += ac[s, r, j] * xc[i, j]
-                    xc_new[r] = acc
-                for r in range(nc):
-                    xc[i, r] = xc_new[r]
-                for j in range(d, 0, -1):
-                    buf[i, j] = buf[i, j - 1]
-                buf[i, 0] = u[i]
-            goal = target if k >= step_k else 0.0
-            for _ in range(substeps):
-                # operator on the master, environment on the slave (pushes only, never pulls)
-                tau[0] = k_h * (goal - xp[0, 0]) - d_h * xp[0, 1]
-                pen = xp[1, 0] - contact
-                tau[1] = 0.0
-                if pen > 0.0:
-                    tau[1] = min(0.0, -(k_e * pen + d_e * xp[1, 1]))
-                for i in range(2):
-                    for r in range(npl):
-                        acc = bp[s, r, 0] * buf[i, d] - bp[s, r, 1] * tau[i]  # plant input tau_l = -tau_ext
-                        for j in range(npl):
-                            acc += ap[s, r, j] * xp[i, j]
-                        xp_new[r] = acc
-                    for r in range(npl):
-                        xp[i, r] = xp_new[r]
-            diff_true = xp[0, 0] - xp[1, 0]
-            if contact_k < 0 and xp[1, 0] > contact:
-                contact_k = k
-                at_contact = diff_true
-            if contact_k < 0:
-                if k > 0:
-                    chat += (u[0] - u_prev) ** 2
-                    n_chat += 1
-            elif k < contact_k + win_len:
-                if abs(diff_true) > peak:
-                    peak = abs(diff_true)
-                sq += diff_true * diff_true
-                n_sq += 1
-            if k >= steady0:
-                fin += diff_true
-                fsum += tau[0] + tau[1]
-                ctorque += -tau[1]
-            u_prev = u[0]
-            if row >= 0:
-                series[row, 0, k] = xp[0, 0]
-                series[row, 1, k] = xp[1, 0]
-                series[row, 2, k] = u[0]
-                series[row, 3, k] = u[1]
-                series[row, 4, k] = tau[0]
-                series[row, 5, k] = tau[1]
-        n_steady = steps - steady0
-        metrics[s, 0] = peak
-        metrics[s, 1] = math.sqrt(sq / n_sq) if n_sq > 0 else 0.0
-        metrics[s, 2] = at_contact
-        metrics[s, 3] = fin / n_steady
-        metrics[s, 4] = fsum / n_steady
-        metrics[s, 5] = ctorque / n_steady
-        metrics[s, 6] = math.sqrt(chat / n_chat / 2.0) if n_chat > 0 else 0.0
-        metrics[s, 7] = contact_k
-        metrics[s, 8] = diverged_at
-
-
 def _matrices(loops: Sequence[Loop], scenario: BilateralScenario) -> tuple[np.ndarray, ...]:
     """Observer and plant matrices of each loop, stacked for the kernel."""
     problem = loops[0].problem
@@ -416,8 +264,10 @@ def linearised_poles(loop: Loop, scenario: BilateralScenario, in_contact: bool) 
     rep = [np.repeat(x, m, axis=0) for x in (ac, bc, cc, dc, ap, bp, cp)]
     c = loop.problem.controller
     metrics = np.zeros((m, 9))
+    from .kernels import bilateral_kernel  # numba: only where a simulation runs
+
     # fmt: off
-    _kernel(*rep, loop.problem.nominal.jn, c.kp, c.kv, scenario.kf, np.full(m, d, np.int64), np.zeros(m),
+    bilateral_kernel(*rep, loop.problem.nominal.jn, c.kp, c.kv, scenario.kf, np.full(m, d, np.int64), np.zeros(m),
             np.full(m, np.inf), np.array(scenario.torque_model()), geometry, 1, scenario.substeps, impl.ts,
             scenario.controller, np.inf, np.array([1, 0], np.int64), xc0, xp0, buf0, metrics,
             np.zeros((0, 6, 1)), np.full(m, -1))
@@ -466,9 +316,11 @@ def simulate_bilateral(
     index = np.arange(len(loops)) if series else np.full(len(loops), -1)
     buf = np.full((len(loops) if series else 0, 6, steps), np.nan)
     c = problem.controller
+    from .kernels import bilateral_kernel  # numba: only where a simulation runs
+
     # fmt: off
     xc0, xp0, buf0 = _initial_states(len(loops), nc, ap.shape[1], impl.delay, scenario.initial_velocity)
-    _kernel(ac, bc, cc, dc, ap, bp, cp, problem.nominal.jn, c.kp, c.kv, scenario.kf,
+    bilateral_kernel(ac, bc, cc, dc, ap, bp, cp, problem.nominal.jn, c.kp, c.kv, scenario.kf,
             np.full(len(loops), impl.delay, np.int64), quantum, np.full(len(loops), impl.torque_limit),
             np.array(scenario.torque_model()), geometry, steps, scenario.substeps, ts, scenario.controller,
             DIVERGENCE_RAD, windows, xc0, xp0, buf0, metrics, buf, index)

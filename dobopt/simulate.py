@@ -12,7 +12,7 @@ torque limit and applied after the computation delay; the encoder is a floor
 quantiser. The load torque is sampled and held, as in the frequency analysis.
 
 Many scenarios (designs x disturbances x plants) run as one call of a compiled
-kernel (numba, cached on disk: compiled once), shared among numba's threads
+kernel (``dobopt.kernels``: numba, cached on disk, compiled once), shared among numba's threads
 with the serial kernel's results bit for bit; a diverging scenario is stopped
 and reported with its time, so NaN or overflow never reaches a result.
 """
@@ -24,7 +24,6 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 
 from ._verbs import callable_module
@@ -269,153 +268,6 @@ def plant_matrices(problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return sys.A, sys.B, sys.C
 
 
-@numba.njit(cache=True)
-def _run_scenario(
-    s,
-    ac,
-    bc,
-    cc,
-    dc,
-    ap,
-    bp,
-    cp,
-    delay,
-    quantum,
-    limit,
-    ref,
-    dist,
-    steps,
-    ts,
-    windows,
-    theta0,
-    div_limit,
-    metrics,
-    series,
-    series_index,
-):  # pragma: no cover - compiled
-    """Scenario ``s`` of the batch: its metrics into ``metrics[s]``, its series (if asked) into ``series``."""
-    nc = ac.shape[1]
-    npl = ap.shape[1]
-    xc = np.zeros(nc)
-    xc_new = np.zeros(nc)
-    xp = np.zeros(npl)
-    xp_new = np.zeros(npl)
-    th0 = theta0[s]  # the plant starts at rest at th0: its state is the offset from there
-    d = delay[s]
-    buf = np.zeros(d + 1)
-    r0, r1, wr = ref[s, 0], ref[s, 1], ref[s, 2]
-    p_amp, p_k0, p_k1 = dist[s, 0], dist[s, 1], dist[s, 2]
-    s_amp, s_k0 = dist[s, 3], dist[s, 4]
-    n_amp, n_w, n_ph = dist[s, 5], dist[s, 6], dist[s, 7]
-    e0, e1, c0, c1, t0, t1 = (
-        windows[s, 0],
-        windows[s, 1],
-        windows[s, 2],
-        windows[s, 3],
-        windows[s, 4],
-        windows[s, 5],
-    )
-    du = dc[s, 4]
-    peak = 0.0
-    sq = 0.0
-    chat = 0.0
-    steady = 0.0
-    u_prev = 0.0
-    diverged_at = -1
-    row = series_index[s]
-    q = quantum[s]
-    for k in range(steps):
-        t = k * ts
-        theta = th0
-        for i in range(npl):
-            theta += cp[s, i] * xp[i]
-        cmd = r0 + r1 * math.cos(wr * t)
-        err = theta - cmd
-        if not (abs(err) < div_limit):  # also catches NaN
-            diverged_at = k
-            break
-        theta_m = math.floor(theta / q) * q if q > 0.0 else theta
-        vel = -r1 * wr * math.sin(wr * t)
-        acc = -r1 * wr * wr * math.cos(wr * t)
-        # The controller runs on angles relative to th0: it reacts to differences and
-        # derivatives only, so it starts at rest too.
-        m_rel, c_rel = theta_m - th0, cmd - th0
-        y = dc[s, 0] * m_rel + dc[s, 1] * c_rel + dc[s, 2] * vel + dc[s, 3] * acc
-        for i in range(nc):
-            y += cc[s, i] * xc[i]
-        u = y / (1.0 - du)  # the observer's algebraic loop, exact
-        if u > limit[s]:
-            u = limit[s]
-        elif u < -limit[s]:
-            u = -limit[s]
-        for i in range(nc):
-            acc_i = bc[s, i, 0] * m_rel + bc[s, i, 1] * c_rel + bc[s, i, 2] * vel + bc[s, i, 3] * acc
-            acc_i += bc[s, i, 4] * u
-            for j in range(nc):
-                acc_i += ac[s, i, j] * xc[j]
-            xc_new[i] = acc_i
-        for i in range(nc):
-            xc[i] = xc_new[i]
-        # computation delay: u computed now is applied d samples later
-        for i in range(d, 0, -1):
-            buf[i] = buf[i - 1]
-        buf[0] = u
-        u_applied = buf[d]
-        tau = 0.0
-        if p_k0 <= k < p_k1:
-            tau += p_amp
-        if k >= s_k0:
-            tau += s_amp
-        if n_amp != 0.0:
-            tau += n_amp * math.sin(n_w * t + n_ph)
-        for i in range(npl):
-            acc_i = bp[s, i, 0] * u_applied + bp[s, i, 1] * tau
-            for j in range(npl):
-                acc_i += ap[s, i, j] * xp[j]
-            xp_new[i] = acc_i
-        for i in range(npl):
-            xp[i] = xp_new[i]
-        if e0 <= k < e1:
-            a_err = abs(err)
-            if a_err > peak:
-                peak = a_err
-            sq += err * err
-        if c0 < k < c1:
-            chat += (u - u_prev) * (u - u_prev)
-        if t0 <= k < t1:
-            steady += err
-        u_prev = u
-        if row >= 0:
-            series[row, 0, k] = theta
-            series[row, 1, k] = theta_m
-            series[row, 2, k] = cmd
-            series[row, 3, k] = u
-            series[row, 4, k] = tau
-    metrics[s, 0] = peak
-    metrics[s, 1] = math.sqrt(sq / (e1 - e0))
-    metrics[s, 2] = math.sqrt(chat / max(c1 - c0 - 1, 1) / 2.0)
-    metrics[s, 3] = steady / (t1 - t0)
-    metrics[s, 4] = diverged_at
-
-
-@numba.njit(cache=True)
-def _kernel(args):  # pragma: no cover - compiled
-    """Every scenario of the batch, one after another; ``args`` are ``_run_scenario``'s after ``s``."""
-    for s in range(args[0].shape[0]):
-        _run_scenario(s, *args)
-
-
-@numba.njit(cache=True, parallel=True)
-def _kernel_parallel(args):  # pragma: no cover - compiled
-    """``_kernel`` with the scenarios shared among numba's threads.
-
-    Each thread runs the same compiled ``_run_scenario`` on its own rows, so
-    the results are the serial kernel's bit for bit.
-    """
-    for s in numba.prange(args[0].shape[0]):
-        _run_scenario(s, *args)
-
-
 def _stack(mats: Sequence[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
     out = np.zeros((len(mats), *shape))
     for i, m in enumerate(mats):
@@ -480,6 +332,10 @@ def simulate(
     check_type("twins", twins, bool, "True or False")
     if twins:
         return _with_twins(scenarios, series, progress, chunk, threads)
+    import numba  # here, not at import: the commands that never simulate do without it
+
+    from .kernels import kernel, kernel_parallel
+
     chunk = check_int("chunk", chunk, 1, 2**31)
     if threads is not None:
         threads = check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
@@ -527,14 +383,14 @@ def simulate(
     previous = numba.get_num_threads()
     threads = previous if threads is None else threads
     threaded = threads > 1 and min(step, len(scenarios)) > 1 and _THREADED.acquire(blocking=False)
-    kernel = _kernel_parallel if threaded else _kernel
+    run = kernel_parallel if threaded else kernel
     numba.set_num_threads(threads)  # this thread's setting, restored below
     try:
         for first in range(0, len(scenarios), step):
             part = slice(first, min(first + step, len(scenarios)))
             # fmt: off
-            kernel((*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
-                    metrics[part], buf, index[part]))
+            run((*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
+                 metrics[part], buf, index[part]))
             # fmt: on
             if progress is not None:
                 progress(part.stop, len(scenarios))
@@ -580,6 +436,18 @@ def _with_twins(
             encoder_jitter_rad=float(np.sqrt(np.mean((dtheta - offset) ** 2))),
         )
     return results[: len(scenarios)], {i: runs[i] for i in series}
+
+
+_KERNELS = {"_run_scenario": "run_scenario", "_kernel": "kernel", "_kernel_parallel": "kernel_parallel"}
+
+
+def __getattr__(name: str):
+    """The compiled kernels under their former names (``dobopt.kernels``, imported on first use)."""
+    if name in _KERNELS:
+        from . import kernels
+
+        return getattr(kernels, _KERNELS[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 callable_module(__name__, simulate)  # dobopt.simulate(...) is simulate(...)

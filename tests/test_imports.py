@@ -80,6 +80,15 @@ print(json.dumps({{"code": code, "text": out.getvalue(), "loaded": loaded, "simu
     assert out["same"]  # ``dobopt.montecarlo`` is the function, as when __init__ imported it eagerly
 
 
+def test_commands_that_never_simulate_load_no_numba():
+    """The trade-off and bound commands' modules (problem files included) import the simulator's compiler nowhere."""
+    out = _loaded(
+        "import json, sys\nimport dobopt.cli, dobopt.problems, dobopt.tradeoff, dobopt.bound, dobopt.simulate\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite'))))"
+    )
+    assert out == []
+
+
 PLANTS = {
     "inertia": Problem(),
     "two-inertia, lag": Problem(plant=TwoInertiaPlant(current_lag=1e-4, b_load=1e-5)),
