@@ -9,8 +9,9 @@ On the default problem (``Problem()``, ``Spec(noise_bound_db=-20)``) this measur
    first), and the first-order NLP split into build, start scan and IPOPT
    solves (all starts);
 2. the median wall time of ``dobopt design --noise-bound -20dB`` as a subprocess
-   (interpreter start and imports included; also with OPENBLAS_NUM_THREADS=1,
-   as BLAS threads slow it on a busy machine), and of ``import dobopt``;
+   (interpreter start and imports included; the command runs with one BLAS
+   thread unless the environment says otherwise, so also with
+   OPENBLAS_NUM_THREADS set to every core, what it ran with before), and of ``import dobopt``;
 3. a brute-force first-order design on a 400x400 log grid of (g_v, g_dis) in plain
    numpy, feasible on the optimiser's constraint grid (``default_grid``) and on
    certify's dense grid, each refined on 200x200 nearby, against the optimiser;
@@ -302,7 +303,7 @@ def bench_command(repeats):
         codes.append(subprocess.run(cmd, capture_output=True, env={**os.environ, **env}).returncode)
 
     t_cli, _ = median_time(run, repeats)
-    t_cli1, _ = median_time(lambda: run(OPENBLAS_NUM_THREADS="1"), repeats)
+    t_cli1, _ = median_time(lambda: run(OPENBLAS_NUM_THREADS=str(os.cpu_count())), repeats)
     t_import, _ = median_time(lambda: subprocess.run([sys.executable, "-c", "import dobopt"], check=True), repeats)
     t_python, _ = median_time(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), repeats)
     trace = subprocess.run(
@@ -321,7 +322,7 @@ def bench_command(repeats):
             [
                 ("what", "median s"),
                 ("the command", f"{t_cli:.3f}"),
-                ("the command, OPENBLAS_NUM_THREADS=1 (BLAS threads off)", f"{t_cli1:.3f}"),
+                (f"the command, OPENBLAS_NUM_THREADS={os.cpu_count()} (BLAS threads on)", f"{t_cli1:.3f}"),
                 ("python -c 'import dobopt'", f"{t_import:.3f}"),
                 ("python -c 'pass'", f"{t_python:.3f}"),
             ]
@@ -542,7 +543,7 @@ def main() -> int:
         (
             f"dobopt design wall time < {TARGET_CLI_S:g} s",
             t_cli < TARGET_CLI_S and set(codes) == {0},
-            f"{t_cli:.2f} s; {t_cli1:.2f} s with OPENBLAS_NUM_THREADS=1; import dobopt {t_import:.2f} s",
+            f"{t_cli:.2f} s; {t_cli1:.2f} s with BLAS threads on every core; import dobopt {t_import:.2f} s",
         ),
         (
             "NLP optimum no worse than the 400x400 grid's (default_grid)",
