@@ -534,6 +534,8 @@ def _simulate(args) -> int:
         loop = loops[i]
         name = design_text(loop.family.name, loop.params)
         figures = {k: v for k, v in r.to_dict().items() if not k.startswith("encoder_")}
+        if r.encoder_chatter_nm is not None:  # what the encoder causes, measured against the twin run
+            figures["chatter_nm"] = r.encoder_chatter_nm
         cells = [_column(k, v) for k, v in {**labels, **figures}.items()]
         if not rows:
             rows.append(("design", *(h for h, _ in cells)))

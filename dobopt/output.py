@@ -262,7 +262,7 @@ COLUMNS: tuple[Column, ...] = (
     Column(_sim_title, "mrad", lambda r, d: _sim_peak(r, d, True)),
     Column("sim peak", "mrad", lambda r, d: _sim_peak(r, d, False), default=True, wide=False),
     Column("sim rms", "mrad", _sim("rms_error_rad")),
-    Column("chatter", "mNm", _sim("chatter_nm")),
+    Column("chatter", "mNm", _sim("chatter_nm"), shown=lambda r: not _has_noise(r)),  # else "enc chatter" has it
     Column("enc chatter", "mNm pred/sim", _noise("chatter_pred_nm", "chatter_sim_nm", 1e3), shown=_has_noise),
     Column("enc jitter", "urad pred/sim", _noise("jitter_pred_rad", "jitter_sim_rad", 1e6), shown=_has_noise),
     Column("noise model", "", lambda r, d: r.noise_columns(r.designs.index(d))["noise_model"] or "-", shown=_has_noise),
