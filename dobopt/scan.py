@@ -137,13 +137,16 @@ class Scan:
                     out.append(20 * np.log10(figure / bound))
         return out
 
-    def basins(self, spec: Spec, objective: str = "disturbance", count: int = 6) -> list[int]:
+    def basins(self, spec: Spec, objective: str = "disturbance", count: int = 6, slack_db: float = 0.0) -> list[int]:
         """The best point of each basin of the feasible points, best first, at most ``count``.
 
         A basin's best point is a feasible point no feasible grid neighbour
-        (diagonals included) improves on.
+        (diagonals included) improves on. With ``slack_db`` > 0 a point
+        counts as feasible if it violates the spec by at most that [dB]: a
+        basin whose feasible part is thinner than a grid cell has no feasible
+        scan point, yet a local solve from its near-feasible points finds it.
         """
-        feasible = (self.violation(spec, objective) <= 0).reshape(self.shape)
+        feasible = (self.violation(spec, objective) <= slack_db).reshape(self.shape)
         f = np.where(feasible, self.objective(objective).reshape(self.shape), np.inf)
         padded = np.pad(f, 1, constant_values=np.inf)
         minimum = feasible.copy()

@@ -10,8 +10,10 @@ trade-off sweep, robust designs, the nominal of the Youla bound) goes through
 2. **Basins**: the feasible scan points' grid-local minima, best first; each
    is a start, as is every design the caller already knows (a neighbouring
    bound's optimum, a nested family's optimum).
-3. **Local solves** (``dobopt.optimize.Nlp``, IPOPT) from every start on one
-   constraint grid seeded with the starts' worst frequencies.
+3. **Local solves** (``dobopt.optimize.Nlp``, IPOPT) from every start, each
+   on its own constraint grid (the default grid, the worst frequencies of a
+   fixed set of scan points and the start's own), so that no start's solve
+   depends on which other starts exist: more starts never make it worse.
 4. **Certify and refine**: in order of the NLP objective, each accepted
    solution is certified (``dobopt.certify.evaluate``) and, where the dense
    check disagrees with the grid, the grid is refined at the worst
@@ -100,6 +102,18 @@ class SolverSettings:
         For three free parameters, also a start at the best feasible scan
         point of each of this many log slices of the first parameter (0:
         none). Two-parameter scans are dense enough without (the corpus).
+    near_basins : int
+        Also a start at the best point of each of this many basins of the
+        nearly feasible scan points (violating the spec by at most
+        ``near_db``) that beat every feasible scan point: a basin thinner than
+        a scan cell has no feasible scan point (0: none).
+    near_db : float
+        How far a nearly feasible scan point may violate the spec [dB].
+    seed_basins, seed_slices : int
+        The worst frequencies of the best points of this many basins (and,
+        for three parameters, slices) seed every local solve's grid. Kept
+        apart from ``basins`` and ``slices`` so that more starts change no
+        start's grid: more starts never make the result worse.
     nlp_grid : (int, int, int)
         Initial NLP constraint points: disturbance band, noise band, whole band.
     rounds : int
@@ -120,17 +134,22 @@ class SolverSettings:
     scan_frequencies: int = 192
     basins: int = 6
     slices: int = 4
+    near_basins: int = 4
+    near_db: float = 1.0
+    seed_basins: int = 6
+    seed_slices: int = 4
     nlp_grid: tuple[int, int, int] = (16, 32, 80)
-    rounds: int = 6
+    rounds: int = 12
     agree_db: float = 0.01
     refine_gap_db: float = 1e-3
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "monotone"})
 
     def __post_init__(self):
-        for name in ("scan_frequencies", "basins", "rounds", "slices"):
+        counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
+        for name in counts:
             v = getattr(self, name)
-            lo = 0 if name in ("rounds", "slices") else 1
+            lo = 1 if name in ("scan_frequencies", "basins") else 0
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed integers >= {lo}")
         pts = dict(self.scan_points)
@@ -141,7 +160,7 @@ class SolverSettings:
         grid = self.nlp_grid
         if len(grid) != 3 or any(isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in grid):
             raise ValueError(f"settings.nlp_grid = {self.nlp_grid!r}: give three integers >= 2")
-        for name in ("agree_db", "refine_gap_db"):
+        for name in ("agree_db", "refine_gap_db", "near_db"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf):
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
@@ -406,6 +425,28 @@ class Search:
     def _value(self, ev: Evaluation, objective: str) -> float:
         return ev.disturbance_db if objective == "disturbance" else ev.noise_db
 
+    def _scan_starts(self, spec: Spec, objective: str, basins: int, slices: int, near: int = 0) -> list[int]:
+        """Scan points to start from: the best points of ``basins`` basins, of ``slices`` log slices of ``g_v``
+        (three parameters) and of ``near`` basins of the nearly feasible points that beat every feasible one.
+
+        Basins seen as grid-local minima can merge along a constraint
+        boundary; the slices keep the starts spread over the box. A basin
+        whose feasible part is thinner than a scan cell has no feasible scan
+        point at all: its nearly feasible points (within
+        ``SolverSettings.near_db``) are starts if they beat the best feasible
+        point.
+        """
+        scan = self.scan
+        idx = scan.basins(spec, objective, basins) if basins else []
+        if idx and slices and len(scan.free) >= 3:
+            idx += [i for i in scan.slices(spec, objective, slices) if i not in idx]
+        if near:
+            values, violation = scan.objective(objective), scan.violation(spec, objective)
+            best = values[violation <= 0].min() if np.any(violation <= 0) else math.inf
+            near_idx = scan.basins(spec, objective, 4 * near, self.settings.near_db)
+            idx += [i for i in near_idx if violation[i] > 0 and values[i] < best][:near]
+        return idx
+
     def _solve(self, spec: Spec, objective: str, known: list, extra_starts: list, basins: bool = True) -> Solution:
         from .optimize import default_grid
 
@@ -415,14 +456,20 @@ class Search:
         feasible = violation <= 0
         values = scan.objective(objective)
         best_scan = float(values[feasible].min()) if feasible.any() else None
-        basin_idx = scan.basins(spec, objective, s.basins) if basins else []
-        if basin_idx and s.slices and len(scan.free) >= 3:  # and the best of every slice of g_v (basins merge)
-            basin_idx += [i for i in scan.slices(spec, objective, s.slices) if i not in basin_idx]
+        basin_idx = self._scan_starts(spec, objective, s.basins, s.slices) if basins else []
         scan_starts = basin_idx
         if basins and not basin_idx and objective == "noise":
             # Nothing within the margin on the scan's grid: the least violating points, where the grid may be coarse.
             # (For the design objective the least-noisy search decides whether the bound is reachable at all.)
             scan_starts = scan.least_violating(spec, objective, 2)
+        if basins and s.near_basins:
+            near = self._scan_starts(spec, objective, 0, 0, s.near_basins)
+            scan_starts = scan_starts + [i for i in near if i not in scan_starts]
+        # The worst frequencies that seed every start's grid: those of a fixed set of scan points, whatever the
+        # starts (more basins or slices, known designs, extra starts must not change another start's grid).
+        seeds = self._scan_starts(spec, objective, s.seed_basins, s.seed_slices) if basins else []
+        if basins and not seeds and objective == "noise":
+            seeds = scan.least_violating(spec, objective, 2)
 
         found: list[_Found] = []
         for label, params, *given in known:
@@ -433,33 +480,34 @@ class Search:
             if self._meets(ev, objective):
                 found.append(_Found(params, ev, self._value(ev, objective), label, False))
 
-        # Starts: the known designs first, then a looser neighbour's, then each basin's best point.
-        starts = [f.params for f in found] + [dict(p) for p in extra_starts if self.in_box(p)]
-        starts += [scan.params(i, self.fixed) for i in scan_starts]
-        hints = {"disturbance": [], "noise": [], "sensitivity": []}
-        for i in scan_starts:
-            hints["disturbance"].append(scan.disturbance_at[i])
-            hints["noise"].append(scan.noise_at[i])
-            hints["sensitivity"].append(scan.ms_at[i])
-        for f in found:
-            ev = f.evaluation
-            hints["disturbance"].append(ev.disturbance_at)
-            hints["noise"].append(ev.noise_at)
-            hints["sensitivity"].append(ev.ms_at)
-        grid = default_grid(spec, self.problem.implementation.nyquist, *s.nlp_grid).refined(
-            **{b: np.asarray([w for w in v if np.isfinite(w)]) for b, v in hints.items()}
-        )
-        nlp = self._nlp(objective, spec, grid) if starts else None
-        runs = [nlp.solve({p: st[p] for p in nlp.free}) for st in starts]
+        # Starts: the known designs first, then a looser neighbour's, then each basin's best point. Each start is
+        # solved and refined on its own grid: the default grid, the seeds' worst frequencies and its own. What one
+        # start finds does not depend on which other starts exist, so more starts or known designs never make the
+        # result worse (tests/test_global.py).
+        base = default_grid(spec, self.problem.implementation.nyquist, *s.nlp_grid)
+        if seeds:
+            hints = [_worst_at(scan, i) for i in seeds]
+            base = base.refined(**{b: np.concatenate([h[b] for h in hints]) for b in hints[0]})
+        starts = [(f.params, _worst_at(f.evaluation)) for f in found]
+        starts += [(dict(p), None) for p in extra_starts if self.in_box(p)]
+        starts += [(scan.params(i, self.fixed), _worst_at(scan, i)) for i in scan_starts]
+        grids = [base.refined(**hint) if hint else base for _, hint in starts]
+        grid = base
+        nlp = self._nlp(objective, spec, base) if starts else None
+        runs = []
+        for (start, _), own in zip(starts, grids, strict=True):
+            nlp.set_grid(own)
+            runs.append(nlp.solve({p: start[p] for p in nlp.free}))
         iterations = sum(r.iterations for r in runs)
-        accepted = [r for r in runs if r.success]
+        accepted = sorted((k for k, r in enumerate(runs) if r.success), key=lambda k: runs[k].objective)
         rounds_used = 0
 
         # Certify in order of the NLP objective; one that is already worse than a certified design is skipped.
         # With margin limits the starts' solves impose them through the sensitivity circle (sufficient); each is
         # then polished with the margins imposed exactly, at its own crossovers (Nlp.exact_margins).
         margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
-        for run in sorted(accepted, key=lambda r: r.objective):
+        for k_run in accepted:
+            run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
             if run.objective > incumbent + s.agree_db and not margins:
                 break
@@ -494,32 +542,32 @@ class Search:
                 if self._meets(ev, objective):  # every certified round is kept: a later one may fail
                     value = self._value(ev, objective)
                     found.append(_Found(dict(r.params), ev, value, "local solve", exact and gap <= s.agree_db))
+                if not margins and r.objective > min((f.value for f in found), default=math.inf) + s.agree_db:
+                    return False, None  # this refinement cannot beat a certified design any more: stop it
                 done = self._meets(ev, objective) and gap <= s.refine_gap_db and exact
-                return done, {"disturbance": ev.disturbance_at, "noise": ev.noise_at, "sensitivity": ev.ms_at}
+                return done, _worst_at(ev)
 
-            start_grid = nlp.grid
             try:
-                _, _, k = refine_until_certified(solve_on, certify, start_grid, s.rounds)
+                _, _, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
             finally:
-                if margins:
-                    nlp.exact_margins = False
-                    nlp.set_grid(start_grid)
+                nlp.exact_margins = False
             rounds_used += k
 
-        # No certified design from any start: certify the best scan points (the scan may be right where IPOPT is not).
-        # With margin limits also when the scan's best beats every local optimum: the scan checks the margins
-        # themselves, the local solves start from the circle and may not get out of its basin.
+        # No certified design from any start, or none as good as the best scan point: certify the best scan points
+        # (the scan may be right where IPOPT is not; with margin limits the local solves start from the circle and
+        # may not get out of its basin). The same points whatever the starts found, so that more starts cannot
+        # lose a scan point's design.
         incumbent = min((f.value for f in found), default=math.inf)
-        if basins and feasible.any() and (not found or (margins and best_scan < incumbent - s.agree_db)):
+        if basins and feasible.any() and best_scan < incumbent - s.agree_db:
             order = np.argsort(np.where(feasible, values, np.inf), kind="stable")
-            for i in [*basin_idx, *order[: 2 * s.basins]][: 2 * s.basins if not found else 3]:
+            for i in [*basin_idx, *order[: 2 * s.basins]][: 2 * s.basins]:
                 params = scan.params(int(i), self.fixed)
                 ev = self.evaluate(params, spec)
                 if self._meets(ev, objective):
                     found.append(_Found(params, ev, self._value(ev, objective), "scan point", False))
                     break
 
-        status_text = (min(accepted, key=lambda r: r.objective) if accepted else (runs[0] if runs else None))
+        status_text = runs[accepted[0]] if accepted else (runs[0] if runs else None)
         return_status = status_text.return_status if status_text is not None else "no start"
 
         def stats(agreeing: int, source: str) -> SolverStats:
@@ -643,6 +691,15 @@ def share_nested(found: Mapping[str, Solution], agree_db: float) -> dict[str, So
             note = f"the {name} optimum, which meets {m}'s ordering"
             stats = dataclasses.replace(outer.stats, source=note) if outer.stats is not None else None
             out[m] = dataclasses.replace(outer, stats=stats)
+    return out
+
+
+def _worst_at(figures, i: int | None = None) -> dict[str, np.ndarray]:
+    """Where a design's (an ``Evaluation``'s) or scan point ``i``'s worst cases lie, per NLP band [rad/s]."""
+    out = {}
+    for band, name in (("disturbance", "disturbance_at"), ("noise", "noise_at"), ("sensitivity", "ms_at")):
+        w = np.atleast_1d(np.asarray(getattr(figures, name) if i is None else getattr(figures, name)[i], float))
+        out[band] = w[np.isfinite(w)]
     return out
 
 

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from dobopt import Loop, design, evaluate, get_family
-from dobopt.corpus import random_problems
+from dobopt.corpus import random_problems, resonant_problems
 from dobopt.reference import brute_force
-from dobopt.solve import Status
+from dobopt.solve import Search, SolverSettings, Status
 from dobopt.tradeoff import tradeoff
 
 CORPUS = random_problems(50, seed=2026)
@@ -32,6 +32,7 @@ SAME_DB = 1e-9  # shared results are the same design
 TWO, THREE = ("first-order", "conventional"), ("second-order", "velocity-based")
 BRUTE = {2: {"points": 32, "frequencies": 600}, 3: {"points": 12, "frequencies": 600}}  # zooming does the rest
 SWEEP = range(0, 50, 10)  # problems whose trade-off sweep is checked
+RESONANT = resonant_problems(8, seed=7)  # two-inertia, delay 1-2, lag, resonance within a decade of the noise band
 REGRESSIONS = (6, 32)  # 3-parameter families checked here too: the 2nd-order basin was missed (scan, slices)
 
 
@@ -107,19 +108,25 @@ def test_the_sweep_is_monotone_and_agrees_with_design(index):
     assert np.all(fo.feasible[conv.feasible])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known miss: the scan's basins and 4 slices of g_v stop at -10.71 dB; 8 slices find -13.17 dB here but "
-    "make corpus #10's 2nd-order optimum a false infeasible (docs/search.md)",
-)
-def test_second_order_on_a_delayed_belt_axis_is_not_beaten_by_a_known_design():
-    """A resonant axis with one sample of delay where 4 slices of g_v missed the 2nd-order optimum.
+@pytest.mark.parametrize("index, family", [(6, "second-order"), (1, "first-order")])
+def test_search_on_a_resonant_delayed_axis(index, family):
+    """Against the brute force on axes like the belt drive (``benchmarks/resonant.py`` runs the whole set).
 
-    The search returns ``optimal`` at -10.71 dB; its own
-    trade-off sweep, started from the -22 dB optimum, certified
-    g_v=15708, k1=90182, k2=184.8 at -13.17 dB under the same spec. An
-    optimum must not be beaten by a design the certification accepts.
+    R6, 2nd order, once stopped at -29.67 dB where the brute force certifies -30.04 dB: the basin's
+    feasible part is thinner than a scan cell, and only its nearly feasible scan points lead there.
     """
+    cp = RESONANT[index]
+    d = design(cp.problem, cp.spec, [family], include_baselines=False, reference=False).best
+    n = len(get_family(family).params)
+    ref = brute_force(cp.problem, family, cp.spec, points=16 if n == 3 else 32, frequencies=600)
+    assert ref.evaluation is not None and d.status == Status.OPTIMAL, (cp.label, d.status, d.message)
+    assert _value(d) <= ref.disturbance_db + AGREE_DB, (cp.label, family, _value(d), ref.params)
+    ev = evaluate(Loop(cp.problem, family, d.params), cp.spec)
+    assert ev.meets_spec and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= SAME_DB
+
+
+def _belt_axis():
+    """A delayed belt axis (two-inertia, resonance at 816 rad/s, one sample of delay) and its spec."""
     from dobopt import Problem, Spec, TwoInertiaPlant
     from dobopt.model import Implementation, Nominal, Outer
 
@@ -129,9 +136,52 @@ def test_second_order_on_a_delayed_belt_axis_is_not_beaten_by_a_known_design():
         controller=Outer(900.0, 60.0),
         implementation=Implementation(ts=1e-4, method="tustin", delay=1, counts_per_rev=131072),
     )
-    spec = Spec(noise_bound_db=-20.0, disturbance_band=(1.0, 50.0), noise_band=(5000.0, None), ms=2.0)
+    return problem, Spec(noise_bound_db=-20.0, disturbance_band=(1.0, 50.0), noise_band=(5000.0, None), ms=2.0)
+
+
+@pytest.mark.parametrize("index", (10,))
+def test_more_starts_or_known_designs_never_make_the_result_worse(index):
+    """The same problem with a superset of starts and known designs: never a worse optimum nor a worse status.
+
+    Corpus #10 is where going from 4 to 8 slices of g_v once turned the 2nd-order optimum (-3.754 dB)
+    into a false infeasible, because every start shared one NLP grid seeded with all starts' worst
+    frequencies.
+    """
+    cp = CORPUS[index]
+    fewer = Search(cp.problem, "second-order", cp.spec)  # the default: 4 slices
+    more = Search(cp.problem, "second-order", cp.spec, settings=SolverSettings(slices=8))
+    spec = fewer.spec
+
+    def scan_starts(search):  # of the design objective and of the least-noisy search (#10 has only the latter)
+        s, scan = search.settings, search.scan
+        return {
+            (objective, i)
+            for objective in ("disturbance", "noise")
+            for i in scan.basins(spec, objective, s.basins) + scan.slices(spec, objective, s.slices)
+        }
+
+    assert scan_starts(fewer) < scan_starts(more)  # a strict superset of scan starts
+    feasible = np.flatnonzero(more.scan.violation(spec, "noise") <= 0)
+    points = [more.scan.params(int(i)) for i in np.random.default_rng(index).choice(feasible, 3, replace=False)]
+    a = fewer.solve()
+    assert a.status in (Status.OPTIMAL, Status.FEASIBLE), (cp.label, a.status, a.message)
+    for b in (more.solve(), more.solve(known=[("a scan point within the limits", points[0])], starts=points[1:])):
+        assert b.status == Status.OPTIMAL or b.status == a.status, (cp.label, a.status, b.status, b.message)
+        assert b.evaluation.disturbance_db <= a.evaluation.disturbance_db + AGREE_DB, (cp.label, a.params, b.params)
+
+
+def test_second_order_on_a_delayed_belt_axis_is_not_beaten_by_a_known_design():
+    """A resonant axis with one sample of delay where the 2nd-order search once stopped 2.46 dB short.
+
+    It returned ``optimal`` at -10.71 dB (a local optimum limited by the |S|
+    peak at 1576 rad/s) while its own trade-off sweep certified g_v=15708,
+    k1=90182, k2=184.8 at -13.17 dB under the same spec (limited by the |S|
+    peak at 256 rad/s). An optimum must not be beaten by a design the
+    certification accepts.
+    """
+    problem, spec = _belt_axis()
     known = evaluate(Loop(problem, "second-order", {"g_v": 15707.96, "k1": 90182.14, "k2": 184.824}), spec)
-    assert known.meets_spec
+    assert known.meets_spec and known.disturbance_db == pytest.approx(-13.166, abs=0.01)
     best = design(problem, spec, ["second-order"], include_baselines=False, reference=False).best
     assert best.status == Status.OPTIMAL
     assert best.evaluation.disturbance_db <= known.disturbance_db + AGREE_DB
