@@ -11,7 +11,10 @@ trade-off sweep monotone and equal to ``design`` at equal bounds.
 
 The two-parameter families are checked on every problem, the
 three-parameter families on every fifth (the brute force over three
-parameters is the slow part).
+parameters is the slow part). Resonant, delayed axes
+(``dobopt.corpus.resonant_problems``, like a belt drive) are checked on two
+problems and a belt axis; ``benchmarks/resonant.py`` runs more. A superset of
+starts and known designs must never give a worse result.
 """
 
 import dataclasses
