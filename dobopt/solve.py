@@ -674,8 +674,10 @@ def share_nested(found: Mapping[str, Solution], agree_db: float) -> dict[str, So
 
     ``found`` maps family names to their results. Where a family's certified
     design meets the orderings of a family it contains (the first-order
-    optimum with ``g_dis <= g_v``) and beats that family's result, it is that
-    family's result too: the optimum over the larger set, inside the smaller.
+    optimum with ``g_dis <= g_v``) and beats that family's result (by any
+    margin: the two are then one design), it is that family's result too: the
+    optimum over the larger set, inside the smaller. An ``optimal`` result is
+    kept against a merely ``feasible`` one within ``agree_db``.
     """
     out = dict(found)
     for name, outer in found.items():
@@ -686,8 +688,13 @@ def share_nested(found: Mapping[str, Solution], agree_db: float) -> dict[str, So
             if not get_family(m).admits(outer.params):
                 continue
             ok = inner.evaluation is not None and inner.status in (Status.OPTIMAL, Status.FEASIBLE)
-            if ok and inner.evaluation.disturbance_db <= outer.evaluation.disturbance_db + agree_db:
-                continue
+            if ok:
+                inner_db, outer_db = inner.evaluation.disturbance_db, outer.evaluation.disturbance_db
+                better = inner.params == outer.params or inner_db < outer_db
+                # an optimum is not replaced by a design that is only feasible and no better than agree_db
+                only_feasible = inner.status == Status.OPTIMAL and outer.status != Status.OPTIMAL
+                if better or (only_feasible and inner_db <= outer_db + agree_db):
+                    continue
             note = f"the {name} optimum, which meets {m}'s ordering"
             stats = dataclasses.replace(outer.stats, source=note) if outer.stats is not None else None
             out[m] = dataclasses.replace(outer, stats=stats)
