@@ -282,7 +282,11 @@ def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float |
             color="k",
             linestyle="--",
             marker=".",
-            label=f"limit, all LTI controllers (FIR N={t.limit.n}{_convergence_note(t.limit)})",
+            label=(
+                f"limit, all LTI controllers (FIR N={t.limit.n}{_convergence_note(t.limit)})"
+                if False not in t.limit.converged
+                else f"Youla bound at FIR N={t.limit.n}{_convergence_note(t.limit)} (no limit)"
+            ),
         )
     for p in points:
         ax.plot(scale * p[x_key], p["disturbance_db"], "k*" if p["meets_spec"] else "kx", markersize=7)
