@@ -114,6 +114,7 @@ __all__ = [
     "SOLVER",
     "MAX_ROUNDS",
     "CONVERGED_DB",
+    "CONVERGED_MIN_N",
 ]
 
 SOLVER = "CLARABEL"
@@ -124,6 +125,7 @@ RCOND = 1e-12  # relative singular value below which a direction of the taps is 
 _INACCURATE = (cp.OPTIMAL_INACCURATE,)
 _BACKOFF = 10 ** (-BACKOFF_DB / 20)  # gridded levels are kept this factor inside the spec
 CONVERGED_DB = 0.1  # a sweep has converged when its two longest FIR lengths agree to this [dB]
+CONVERGED_MIN_N = 8  # ... and the shorter is at least this long: two very short Q agree without being a limit
 H2_BACKOFF = 1e-6  # the exact chatter cone is kept this share inside the budget (Clarabel's accuracy)
 CHATTER_RANGE = (1e-9, 1e6)  # a chatter budget [N*m RMS]: positive and finite
 
@@ -597,7 +599,8 @@ class Convergence:
     """Whether a sweep's bound has settled as N grows.
 
     ``converged`` when the bounds at the two longest FIR lengths (both
-    ``optimal``) agree within ``tol_db``; ``change_db`` is the later minus
+    ``optimal``, the shorter at least ``CONVERGED_MIN_N`` taps) agree within
+    ``tol_db``; ``change_db`` is the later minus
     the earlier (negative: still falling); ``order`` the controller order of
     the last one. ``text`` says what the figures mean either way.
     """
@@ -649,6 +652,12 @@ def convergence(bounds: Iterable[Bound], tol_db: float = CONVERGED_DB) -> Conver
         return Convergence(False, tol_db, None, last and last.n, None, last and last.order, text)
     a, b = done[-2], done[-1]
     change = b.bound_db - a.bound_db
+    if abs(change) <= tol_db and a.n < CONVERGED_MIN_N:
+        text = (
+            f"convergence in N not shown: N={a.n} and N={b.n} agree ({change:+.3f} dB), but a Q of fewer than "
+            f"{CONVERGED_MIN_N} taps says nothing of longer ones (order {b.order} at N={b.n}){floor}"
+        )
+        return Convergence(False, tol_db, a.n, b.n, change, b.order, text)
     if abs(change) <= tol_db:
         text = (
             f"the bound has converged: {b.bound_db:.2f} dB at N={b.n}, {change:+.3f} dB from N={a.n} "

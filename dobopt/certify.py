@@ -322,9 +322,11 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
 def _noise_figures(loop, spec: Spec, stable: bool) -> dict:
     """The encoder's chatter, jitter and offset (white model, exact H2: ``dobopt.noise.noise_figures``).
 
-    Where the spec sets a budget the closed form is checked by the discrete
-    Lyapunov equation of python-control's state-space interconnection, an
-    independent realisation, and the larger figure kept.
+    Where the spec sets a budget the closed form is checked by another
+    algorithm on the same polynomials (``dobopt.noise.map_h2``: the Gramian
+    of a realisation), which guards against lost digits, and the larger
+    figure kept; the polynomials themselves are checked against
+    python-control's interconnection in the tests.
     """
     from .noise import budget_h2, noise_figures
 

@@ -39,6 +39,9 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):  # no prefixes: --noise-bound must not silently mean --noise-bounds
+        super().__init__(*args, **{"allow_abbrev": False, **kwargs})
+
     def error(self, message):  # one line, no usage dump
         raise UsageError(message)
 
@@ -384,7 +387,13 @@ def _spec(pf, args, need_bound: bool = True):
             "noise_bound: give --noise-bound (e.g. -20dB), --chatter-bound (5mNm) or --jitter-bound (20urad),"
             " or spec.noise_bound in the problem file"
         )
-    return spec.resolve(pf.problem.implementation)
+    spec = spec.resolve(pf.problem.implementation)
+    if need_bound and spec.noise_bound_db is None and spec.chatter_bound is None and spec.jitter_bound is None:
+        raise ValueError(
+            "noise_bound: none leaves no noise limit at all; give --chatter-bound or --jitter-bound with it,"
+            " or a dB bound (e.g. -20dB)"
+        )
+    return spec
 
 
 def _parse_design(text: str, problem):
@@ -533,9 +542,10 @@ def _simulate(args) -> int:
     for (i, labels, r), pred in zip(runs, predictions, strict=True):
         loop = loops[i]
         name = design_text(loop.family.name, loop.params)
+        # with a twin run the encoder's table measures the chatter the spec bounds: no second figure of that name
         figures = {k: v for k, v in r.to_dict().items() if not k.startswith("encoder_")}
-        if r.encoder_chatter_nm is not None:  # what the encoder causes, measured against the twin run
-            figures["chatter_nm"] = r.encoder_chatter_nm
+        if pred is not None:
+            figures.pop("chatter_nm", None)
         cells = [_column(k, v) for k, v in {**labels, **figures}.items()]
         if not rows:
             rows.append(("design", *(h for h, _ in cells)))
@@ -797,7 +807,8 @@ def _tradeoff_cmd(args) -> int:
     if args.png:
         from .figures import draw_tradeoff
 
-        draw_tradeoff(t, [], spec.noise_bound_db, args.png)
+        given = chatter or pf.settings.get("noise_bound") is not None  # else spec's -20 dB is a default, not a spec
+        draw_tradeoff(t, [], spec.noise_bound_db if given else None, args.png)
         print(f"figure: {args.png}")
     return MEETS if any(np.isfinite(c.disturbance_db).any() for c in t.curves) else NONE_MEETS
 

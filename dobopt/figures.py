@@ -284,7 +284,7 @@ def tradeoff_figure(t: Tradeoff, points: Sequence[dict], noise_bound_db: float |
             marker=".",
             label=(
                 f"limit, all LTI controllers (FIR N={t.limit.n}{_convergence_note(t.limit)})"
-                if False not in t.limit.converged
+                if t.limit.converged and all(c is True for c in t.limit.converged)
                 else f"Youla bound at FIR N={t.limit.n}{_convergence_note(t.limit)} (no limit)"
             ),
         )

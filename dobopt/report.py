@@ -404,8 +404,9 @@ def _limit_text(t: Tradeoff) -> str:
     return (
         f" Black dashed: the certified optimum of a controller K(Q) with a Youla parameter Q of FIR length N={n} "
         f"around the conventional optimum at that bound (a controller of order about N+1): the best of that "
-        f"order, not a limit over all LTI controllers unless it has converged with N: each bound is solved at "
-        f"N={n // 2} too: {t.limit.verdict} (`dobopt bound --n 8,16,32,64` prints the bound against N)."
+        f"order, not a limit over all LTI controllers unless it has converged with N"
+        f"{f': each bound is solved at N={n // 2} too' if n >= 2 else ''}: {t.limit.verdict} "
+        "(`dobopt bound --n 8,16,32,64` prints the bound against N)."
     )
 
 

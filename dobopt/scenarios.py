@@ -83,8 +83,7 @@ class PositionScenario(_Timed):
             f"{sensing} position control, {self.load:g} Nm load for {self.load_start:g} <= t < {self.load_end:g} s;"
             f" peak/RMS error of the true angle over {self.error_window[0]:g}-{self.error_window[1]:g} s;"
             f" chatter = RMS torque noise over {self.chatter_window[0]:g}-{self.chatter_window[1]:g} s"
-            f" ({'against an ideal-sensing twin run where one ran, else ' if quantise else ''}"
-            "sample-to-sample change of u / sqrt 2)"
+            " (sample-to-sample change of u / sqrt 2; the encoder's own, against an ideal-sensing run, is apart)"
         )
 
     def run(self, loops: Sequence[Loop], quantise: bool = True, series: bool = False):

@@ -190,7 +190,7 @@ class Limit:
             ""
             if not done
             else " (converged)"
-            if all(done)
+            if all(c is True for c in self.converged)
             else " (not converged)"
             if not any(done)
             else " (converged at some bounds)"
@@ -205,8 +205,9 @@ class Limit:
         what = "budget" if self.swept == "chatter_bound" else "bound"
         done = [c for c in self.converged if c is not None]
         if not done:
-            return f"FIR N={self.n}: convergence in N not shown (N/2 and N need N >= 2)"
-        if all(done) and len(done) == len(self.converged):
+            why = "N/2 and N need N >= 2" if self.n < 2 else "no certified bound to compare"
+            return f"FIR N={self.n}: convergence in N not shown ({why})"
+        if all(c is True for c in self.converged):
             return (
                 f"converged in N at every {what} (N={self.n // 2} and N={self.n} agree within {CONVERGED_DB:g} dB): "
                 "the limit over all LTI controllers"

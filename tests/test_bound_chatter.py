@@ -196,6 +196,10 @@ def test_convergence_says_what_the_sweep_shows(chatter_sweep):
     c = convergence([b8, settled])
     assert c.converged and "has converged" in c.text
     assert not convergence([b8]).converged and "not shown" in convergence([b8]).text
+    # two very short Q that agree show nothing of longer ones (seen: N=1 and N=2 agree, N=16 is 7.5 dB lower)
+    short = [dataclasses.replace(b8, n=1), dataclasses.replace(settled, n=2)]
+    c = convergence(short)
+    assert not c.converged and "not shown" in c.text and (c.n_from, c.n_to) == (1, 2)
     assert not convergence([b8, dataclasses.replace(settled, status=Status.SOLVER_FAILURE)]).converged
     with pytest.raises(ValueError, match="tol_db"):
         convergence([b8, b16], tol_db=0.0)

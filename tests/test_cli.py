@@ -277,3 +277,24 @@ def test_tradeoff_and_report_commands(tmp_path, capsys):
     assert main(args) == 0
     assert (rep / "report.html").exists() and (rep / "report.md").exists()
     assert main(["tradeoff", "--noise-bounds", "-30dBx"]) == 2
+
+
+def test_simulate_bilateral_command(capsys):
+    """The two-axis scenario has no encoder twin table; its run prints its own figures."""
+    assert main(["simulate", "--scenario", "bilateral", "--design", "conventional:g_v=1000,g_dis=600", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "contact torque mNm" in out and "conventional:g_v=1000,g_dis=600" in out and "encoder:" not in out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bound", "--noise-bound", "none"], "none leaves no noise limit"),
+        (["tradeoff", "--chatter-bounds", "5mNm", "--noise-bound", "-20dB"], "unrecognized arguments"),
+    ],
+)
+def test_no_noise_limit_and_no_abbreviated_options(argv, message, capsys):
+    """--noise-bound none alone bounds nothing; an option is never a prefix of another (tradeoff's --noise-bounds)."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]

@@ -56,14 +56,14 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
 
     def fake(problem, spec, n, nominal):
         b = spec.noise_bound_db
-        if n == 2:  # the half-length solve of the convergence check: 1 dB above -30 dB's, the same elsewhere
-            return types.SimpleNamespace(status=Status.OPTIMAL, bound_db=-9.0 if b == -30.0 else -12.0, n=2,
+        if n == 8:  # the half-length solve of the convergence check: 1 dB above -30 dB's, the same elsewhere
+            return types.SimpleNamespace(status=Status.OPTIMAL, bound_db=-9.0 if b == -30.0 else -12.0, n=8,
                                          order=3, floor_db=-99.0)  # fmt: skip
         calls.append((b, nominal))
 
         def res(status, db, label, message=""):
             return types.SimpleNamespace(status=status, bound_db=db, nominal=types.SimpleNamespace(label=label),
-                                         message=message, order=5, n=4, floor_db=-99.0)  # fmt: skip
+                                         message=message, order=5, n=16, floor_db=-99.0)  # fmt: skip
 
         if b == -20.0:
             return res(Status.OPTIMAL, -9.0 if nominal is None else -12.0, f"n{-9.0 if nominal is None else -12.0}")
@@ -72,17 +72,17 @@ def test_not_optimal_is_nan_and_null_and_a_worse_point_is_solved_again(monkeypat
         return res(Status.OPTIMAL, -10.0, "n30")
 
     monkeypatch.setattr(bound_module, "bound", fake)
-    lim = _limit(Problem(), Spec().resolve(Problem().implementation), np.array([-30.0, -20.0, -10.0]), None, 4)
+    lim = _limit(Problem(), Spec().resolve(Problem().implementation), np.array([-30.0, -20.0, -10.0]), None, 16)
     # -20 dB again around -30 dB's nominal; -10 dB (not optimal) again around -20 dB's kept one
     assert [c[0] for c in calls] == [-30.0, -20.0, -20.0, -10.0, -10.0]
     assert calls[2][1].label == "n30" and calls[4][1].label == "n-12.0"
     assert list(lim.bound_db[:2]) == [-10.0, -12.0] and math.isnan(lim.bound_db[2])
     assert lim.status == (Status.OPTIMAL, Status.OPTIMAL, "infeasible") and lim.nominal[1] == "n-12.0"
     assert lim.to_dict()["bound_db"][2] is None
-    # N=2 against N=4: 1 dB apart at -30 dB (not converged), equal at -20 dB, one certified bound at -10 dB
+    # N=8 against N=16: 1 dB apart at -30 dB (not converged), equal at -20 dB, one certified bound at -10 dB
     assert lim.converged == (False, True, None) and lim.order == (5, 5, 5)
     assert "NOT converged" in lim.convergence[0] and "not shown" in lim.convergence[2]
-    assert lim.label == "limit N=4 (converged at some bounds)"
+    assert lim.label == "limit N=16 (converged at some bounds)"
 
 
 @pytest.fixture(scope="module")
