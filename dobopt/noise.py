@@ -298,8 +298,10 @@ class NoisePrediction:
     note: str
 
     @property
-    def jitter_offset_rad(self) -> float:
-        return self.white.jitter_offset_rad
+    def jitter_offset_rad(self) -> float | None:
+        """The mean offset q/2*T(1) [rad] where a model holds; None where it is refused (at standstill the error
+        is one fixed value in (-q, 0], not its mean -q/2)."""
+        return self.white.jitter_offset_rad if self.chatter_nm is not None else None
 
     def to_dict(self) -> dict:
         out = {k: v for k, v in asdict(self).items() if k != "white"}

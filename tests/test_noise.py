@@ -156,6 +156,7 @@ def test_cases_where_the_model_does_not_hold_are_detected():
     loop = Loop(Problem(), *PAPER_DESIGNS[0])
     pred, sim = _run(loop, PositionScenario(amplitude=0.0))
     assert pred.validity == "standstill" and pred.chatter_nm is None and sim.encoder_chatter_nm > 0
+    assert pred.jitter_offset_rad is None  # nor the offset: at standstill the error is not its mean -q/2
     pred, _ = _run(loop, PositionScenario(omega=0.05))  # 9 counts in 6 s
     assert pred.validity == "too few counts" and pred.chatter_nm is None
     coarse = Loop(Problem(implementation=Implementation(counts_per_rev=500)), *PAPER_DESIGNS[0])
