@@ -365,9 +365,13 @@ class Nlp:
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One IPOPT run from ``start`` (free parameters, their units); again with the fallback options if it fails.
 
-        The adaptive barrier update is the faster, the monotone one the more
-        robust: from a feasible start the adaptive one can end in
-        ``Infeasible_Problem_Detected`` or the iteration limit.
+        The default options use the monotone barrier update, the fallback the
+        adaptive one. Monotone is the more robust (from a feasible start the
+        adaptive update can end in ``Infeasible_Problem_Detected`` or the
+        iteration limit) and, with the failed runs it saves, also the faster:
+        over the default problem and the 50 corpus problems, 297 s CPU
+        against 351 s, the same optima to 1e-5 dB and the same statuses
+        (``benchmarks/optima.py --write``, both orders run side by side).
         """
         x0 = [math.log(start[p]) for p in self.free]
         t0 = float(self._objective_fn(x0, self._p)) + 1.0
