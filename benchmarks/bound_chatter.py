@@ -34,6 +34,7 @@ import dobopt
 from dobopt.bound import _bound, _rows, bound_sweep, convergence, gap_to_bound_db, nominal_controller
 from dobopt.certify import dense_grid
 from dobopt.model import Problem
+from dobopt.output import align
 from dobopt.spec import Spec
 from dobopt.youla import chatter_rms, h2_norm, noise_rms, youla_h2, youla_maps
 
@@ -41,12 +42,6 @@ NS = (8, 16, 32, 64, 128)
 GAP_NS = (16, 32)
 FAMILIES = ("first-order", "conventional", "second-order", "velocity-based")
 J_RATIO = (0.5, 2.0)  # the robust set's default inertia spread (dobopt.robust.RobustSet)
-
-
-def table(rows):
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
 def fmt(x, digits=2):
@@ -127,7 +122,7 @@ def main(argv=None) -> int:
             )
         )
     print("families' certified optima (no chatter budget); candidate constraints each meets:")
-    print(table(rows))
+    print(align(rows))
     print()
 
     budget = chatter["first-order"]
@@ -150,7 +145,7 @@ def main(argv=None) -> int:
             )
         )
     print(f"bound against N (nominal {nom.label}); Bode floor {plain[0].floor_db:.1f} dB")
-    print(table(rows))
+    print(align(rows))
     print("without a budget:", convergence(plain).text)
     print("with the budget: ", convergence(capped).text)
     print()
@@ -171,7 +166,7 @@ def main(argv=None) -> int:
             )
         )
     print("each family against the bound under its own chatter as the budget (the constraints it meets):")
-    print(table(rows))
+    print(align(rows))
 
     if args.candidates:
         print()
@@ -188,7 +183,7 @@ def main(argv=None) -> int:
             rows.append((n, *(fmt(results[c][-1].bound_db) for c in names)))
         peak_db = 20 * np.log10(torque_peak)
         print(f"candidates (J/Jn in {J_RATIO}, torque peak {peak_db:.2f} dB, jitter {jitter * 1e6:.1f} urad):")
-        print(table(rows))
+        print(align(rows))
         for c in names:
             print(f"{c}: {convergence(results[c]).text}")
         print(f"load average at the end {os.getloadavg()}")

@@ -32,6 +32,7 @@ import dobopt
 from dobopt.bound import bound, gap_to_bound_db, nominal_controller
 from dobopt.model import Problem
 from dobopt.observers import FAMILIES
+from dobopt.output import align
 from dobopt.spec import Spec
 
 NS = (8, 16, 32, 64, 128)
@@ -39,12 +40,6 @@ SPECS = {
     "position noise, |theta/eps| <= -20 dB": Spec(noise_bound_db=-20.0),
     "torque noise, |u/eps| <= 0 dB": Spec(noise_bound_db=0.0, noise_channel="torque"),
 }
-
-
-def table(rows):
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
 def fmt(x, digits=3):
@@ -98,7 +93,7 @@ def bench(problem, spec, ns, repeats):
                 "yes" if b.meets_spec else "no",
             )
         )
-    print(table(rows))
+    print(align(rows))
     print(
         f"nominal: {nominal.label} (resolved in {t_nominal:.3f} s, not timed above); "
         f"Bode-integral floor {results[0][0].floor_db:.2f} dB (no LTI controller does better)"
@@ -113,7 +108,7 @@ def bench(problem, spec, ns, repeats):
         d = dobopt.optimise(problem, name, spec)
         gaps = [fmt(gap_to_bound_db(d, b), 2) for b, _, _ in results]
         rows.append((name, d.status, fmt(d.evaluation.disturbance_db if d.meets_spec else None, 4), *gaps))
-    print(table(rows))
+    print(align(rows))
 
 
 def main() -> int:

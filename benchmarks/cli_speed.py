@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dobopt.output import align
+
 # name, arguments after the command (after python for the first two), target wall time [s] (issue 13's table)
 COMMANDS = (
     ("python -c pass (interpreter start, for reference)", ["-c", "pass"], None),
@@ -56,12 +58,6 @@ def run_once(cmd: list[str]) -> tuple[float, float, float]:
             text = err.read().decode(errors="replace").strip()[-500:]
             raise RuntimeError(f"{shlex.join(cmd)} exited {proc.returncode}: {text}")
     return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024  # ru_maxrss: KiB on Linux
-
-
-def table(rows: list[tuple[str, ...]]) -> str:
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
 def main() -> int:
@@ -113,7 +109,7 @@ def main() -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print()
-    print(table(rows))
+    print(align(rows))
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     return 0
 

@@ -51,6 +51,7 @@ from dobopt.loop import Loop
 from dobopt.model import Problem
 from dobopt.observers import FAMILIES, get_family
 from dobopt.optimize import Grid, Nlp, _built, default_grid
+from dobopt.output import align
 from dobopt.reference import brute_force
 from dobopt.scan import _scan
 from dobopt.solve import Search
@@ -92,12 +93,6 @@ GRID_N, LOCAL_N, LOCAL_CELLS = 400, 200, 2  # the local grid spans +-2 cells of 
 ELEMENTS = 1 << 18  # points x frequencies per vectorised block
 CANDIDATES = 1000  # points per block of dense checks
 CLI_ARGS = ["design", "--noise-bound", "-20dB"]
-
-
-def table(rows):
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
 # --- the 1st-order loop in numpy, one row per (g_v, g_dis) point ---------------
@@ -265,7 +260,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
                 d.stats.iterations if d.stats else "-",
             )
         )
-    print("\n1. dobopt.optimise(problem, family, spec)\n" + table(rows))
+    print("\n1. dobopt.optimise(problem, family, spec)\n" + align(rows))
     samples = []
     for _ in range(repeats):
         clear_caches()
@@ -287,7 +282,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
     )
     names = ("build (casadi + IPOPT)", "scan of the box and basins", "solve, all basins", "total")
     print(
-        table([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
+        align([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
     )
     return designs, timings, phases, min(accepted, key=lambda r: r.objective) if accepted else None
 
@@ -318,7 +313,7 @@ def bench_command(repeats):
         f"'python -m dobopt.cli --help' {'works' if module_ok else 'FAILS'})"
     )
     print(
-        table(
+        align(
             [
                 ("what", "median s"),
                 ("the command", f"{t_cli:.3f}"),
@@ -388,7 +383,7 @@ def bench_brute_force(problem, spec, box, coarse, dense, nlp_best, opt):
                 "yes" if ev.meets_spec else "no",
             )
         )
-    print(table(rows))
+    print(align(rows))
     print(
         f"default_grid = the NLP's constraint grid before refinement; dense = certify's grid "
         f"({len(dense.disturbance)}/{len(dense.noise)}/{len(dense.sensitivity)} points); ok = stable and within "
@@ -426,7 +421,7 @@ def bench_commands(repeats: int) -> dict:
             codes_text = "all 0" if set(codes) == {0} else str(codes)
             rows.append((f"dobopt {shown}", repeats, f"{out[label]:.2f}", f"{out[label + ' cpu']:.2f}", codes_text))
             out[label + " ok"] = set(codes) == {0}
-    print("\n5. whole commands (subprocesses; interpreter start and imports included)\n" + table(rows))
+    print("\n5. whole commands (subprocesses; interpreter start and imports included)\n" + align(rows))
     return out
 
 
@@ -460,7 +455,7 @@ def bench_corpus(count: int, seed: int) -> bool:
             )
         print(f"  {cp.label}", file=sys.stderr)
     print(f"\n4. corpus: {count} random problems (dobopt.corpus, seed {seed}) against dobopt.reference.brute_force")
-    print(table(rows))
+    print(align(rows))
     print(
         f"optimal results worse than the brute force by > {TARGET_GAP_DB:g} dB: {len(worse)} {worse}; "
         f"no certified design where the brute force has one: {len(failures)} {failures}; "
@@ -533,7 +528,7 @@ def main() -> int:
             ok = commands[label] <= target and commands[label + " ok"]
             measured = f"{commands[label]:.2f} s ({commands[label + ' cpu']:.2f} s CPU)"
             rows.append((f"dobopt {label}", measured, f"<= {target:g} s", "met" if ok else "missed"))
-    print(table(rows))
+    print(align(rows))
     for text, met, detail in [
         (
             f"first-order NLP solve, all starts < {TARGET_SOLVE_S * 1e3:g} ms",

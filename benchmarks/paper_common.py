@@ -15,11 +15,13 @@ import contextlib
 import statistics
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from dobopt.output import align
 
 SUPPORTED = "supported"
 NOT_SUPPORTED = "NOT supported"
@@ -66,15 +68,6 @@ class Result:
     seconds: float = field(default=0.0, compare=False)
 
 
-def table(rows: Sequence[Sequence[object]]) -> str:
-    """Rows as left-aligned columns with a rule under the header."""
-    rows = [[str(c) for c in r] for r in rows]
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
 def claims_rows(result: Result) -> list[tuple[str, ...]]:
     return [("claim (paper)", "measured", "criterion", "verdict")] + [
         (c.claim, c.measured, c.criterion, c.verdict) for c in result.claims
@@ -84,7 +77,7 @@ def claims_rows(result: Result) -> list[tuple[str, ...]]:
 def text(result: Result) -> str:
     """A result as printed: heading, notes, the measurement table, the claims."""
     head = f"== {result.figure}: {result.title} ({result.seconds:.1f} s) =="
-    parts = [head, *result.notes, "", result.table, "", table(claims_rows(result))]
+    parts = [head, *result.notes, "", result.table, "", align(claims_rows(result))]
     if result.figures:
         parts += ["", "figure: " + ", ".join(result.figures)]
     return "\n".join(parts)

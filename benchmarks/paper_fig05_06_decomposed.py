@@ -26,6 +26,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Problem
+from dobopt.output import align
 
 CASES = ((250, 250), (1000, 250), (4000, 250), (250, 1000), (1000, 1000))  # (G_disi, G_diso) [rad/s]
 LOW = (1.0, 10.0)  # low band [rad/s]
@@ -167,7 +168,7 @@ def run(out, quick: bool) -> pc.Result:
     return pc.Result(
         "Figs. 5-6",
         "decomposed observer: inner and outer cut-offs (continuous)",
-        pc.table(rows),
+        align(rows),
         claims,
         (name,),
         ("PD on the ideal velocity; python-control transfer functions.",),

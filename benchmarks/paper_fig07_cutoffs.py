@@ -17,6 +17,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Loop, Problem
+from dobopt.output import align
 
 G_DIS = (250.0, 500.0, 1000.0, 2000.0)  # at G_v = 1000
 G_V = (250.0, 500.0, 1000.0, 2000.0)  # at G_dis = 500
@@ -91,7 +92,7 @@ def run(out, quick: bool) -> pc.Result:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     name = pc.save(fig, out, "fig07_cutoffs.png")
-    return pc.Result("Fig. 7", "effect of G_v and G_dis (continuous)", pc.table(rows), claims, (name,))
+    return pc.Result("Fig. 7", "effect of G_v and G_dis (continuous)", align(rows), claims, (name,))
 
 
 if __name__ == "__main__":

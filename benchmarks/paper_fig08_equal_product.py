@@ -16,6 +16,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Loop, Problem, Spec, evaluate, optimise
+from dobopt.output import align
 
 CONVENTIONAL = {"g_v": 1000.0, "g_dis": 600.0}
 PROPOSED = {"g_v": 500.0, "g_dis": 1200.0}
@@ -133,7 +134,7 @@ def run(out, quick: bool) -> pc.Result:
         + (f" with {best.evaluation.disturbance_db:.2f} dB" if best.evaluation is not None else "")
         + ".",
     )
-    return pc.Result("Fig. 8", "equal product: 1000/600 against 500/1200", pc.table(rows), claims, (name,), notes)
+    return pc.Result("Fig. 8", "equal product: 1000/600 against 500/1200", align(rows), claims, (name,), notes)
 
 
 if __name__ == "__main__":

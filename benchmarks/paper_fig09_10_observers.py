@@ -27,6 +27,7 @@ import paper_common as pc
 
 from dobopt import Loop, Problem
 from dobopt.model import Outer
+from dobopt.output import align
 
 WC = 1000.0
 LOW = (1.0, 10.0)
@@ -177,7 +178,7 @@ def run(out, quick: bool) -> pc.Result:
     return pc.Result(
         "Figs. 9-10",
         "proposed vs 2nd-order and velocity-based observers (continuous)",
-        pc.table(rows),
+        align(rows),
         claims,
         (name,),
         notes,

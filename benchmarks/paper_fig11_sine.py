@@ -23,6 +23,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Loop, Problem
+from dobopt.output import align
 from dobopt.scenarios import SineScenario, scenario_batch
 from dobopt.simulate import simulate
 
@@ -133,7 +134,7 @@ def run(out, quick: bool) -> pc.Result:
     return pc.Result(
         "Fig. 11",
         "sinusoidal load 10-100 Hz (simulation)",
-        pc.table(rows),
+        align(rows),
         claims,
         (name,),
         ("Claims judged on ideal sensing (the paper's simulations); quantised runs beside them.",),

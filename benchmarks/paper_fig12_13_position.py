@@ -19,6 +19,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Loop, Problem
+from dobopt.output import align
 from dobopt.scenarios import PositionScenario
 
 FIG12 = ((500.0, 400.0), (300.0, 400.0))
@@ -113,7 +114,7 @@ def run(out, quick: bool) -> pc.Result:
     axes[0].set_ylabel("theta - theta_cmd [mrad]")
     name = pc.save(fig, out, "fig12_13_position.png")
     return pc.Result(
-        "Figs. 12-13", "position control under a load pulse (quantised simulation)", pc.table(rows), claims, (name,)
+        "Figs. 12-13", "position control under a load pulse (quantised simulation)", align(rows), claims, (name,)
     )
 
 

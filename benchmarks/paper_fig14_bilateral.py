@@ -19,6 +19,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Loop, load_problem
+from dobopt.output import align
 
 PROBLEM = Path(__file__).resolve().parents[1] / "problems" / "paper-bilateral.toml"
 SAME_G_DIS = ((1000.0, 500.0), (500.0, 500.0))  # lower G_v at the same G_dis
@@ -111,7 +112,7 @@ def run(out, quick: bool) -> pc.Result:
     return pc.Result(
         "Fig. 14",
         "bilateral control: position difference at contact (simulation)",
-        pc.table(rows),
+        align(rows),
         claims,
         (name,),
         (f"problem: {PROBLEM.name}; {kind.describe()}",),

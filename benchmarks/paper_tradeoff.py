@@ -19,6 +19,7 @@ import numpy as np
 import paper_common as pc
 
 from dobopt import Problem, Spec, optimise
+from dobopt.output import align
 from dobopt.tradeoff import tradeoff
 
 AGREE_DB = 0.01
@@ -111,7 +112,7 @@ def run(out, quick: bool) -> pc.Result:
     return pc.Result(
         "Trade-off",
         "best suppression against the noise bound, per family (discrete loop)",
-        pc.table(rows),
+        align(rows),
         claims,
         (name,),
         notes,

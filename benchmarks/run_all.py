@@ -28,6 +28,7 @@ from pathlib import Path
 import paper_common as pc
 
 import dobopt
+from dobopt.output import align
 from dobopt.report import write_directory_atomic
 from dobopt.scenarios import SCENARIOS
 
@@ -109,7 +110,7 @@ def _write_index(out: Path, results, missing, perf, quick: bool, seconds: float)
             "```",
             "",
             "```",
-            pc.table(pc.claims_rows(r)),
+            align(pc.claims_rows(r)),
             "```",
             "",
         ]
@@ -137,8 +138,8 @@ def _write_index(out: Path, results, missing, perf, quick: bool, seconds: float)
             f'<p>Output also in <a href="{name}.txt">{name}.txt</a>.</p>',
             f"<pre>{html.escape(output)}</pre>",
         ]
-    md += ["## All claims", "", pc.table(_summary_rows(results)).replace("\n", "  \n"), ""]
-    page += ["<h2>All claims</h2>", f"<pre>{html.escape(pc.table(_summary_rows(results)))}</pre>", "</body></html>", ""]
+    md += ["## All claims", "", align(_summary_rows(results)).replace("\n", "  \n"), ""]
+    page += ["<h2>All claims</h2>", f"<pre>{html.escape(align(_summary_rows(results)))}</pre>", "</body></html>", ""]
     (out / "index.md").write_text("\n".join(md), encoding="utf-8")
     (out / "index.html").write_text("\n".join(page), encoding="utf-8")
 
@@ -180,7 +181,7 @@ def main() -> int:
                     + output.rstrip(),
                     flush=True,
                 )
-        print("\n== All claims ==\n" + pc.table(_summary_rows(results)), flush=True)
+        print("\n== All claims ==\n" + align(_summary_rows(results)), flush=True)
         _write_index(tmp, results, missing, perf, args.quick, time.perf_counter() - clock)
 
     write_directory_atomic(args.out, build)

@@ -39,6 +39,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dobopt import Loop, Problem  # noqa: E402
+from dobopt.output import align  # noqa: E402
 from dobopt.scenarios import PositionScenario  # noqa: E402
 from dobopt.simulate import Disturbance, Scenario, _kernel, controller_realisation, simulate  # noqa: E402
 
@@ -60,12 +61,6 @@ def median_time(fn, repeats):
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return (statistics.median(wall), statistics.median(cpu)), out
-
-
-def table(rows):
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
-    return "\n".join([lines[0], "  ".join("-" * w for w in widths), *lines[1:]])
 
 
 def sweep(sc, n):
@@ -156,7 +151,7 @@ def bench_simulator(sc, batches, repeats):
         f"first call in this process {first:.3f} s (numba cache {'hit' if hit else 'miss: compiled'}); in a "
         f"fresh process with an empty NUMBA_CACHE_DIR {cold:.3f} s (cold compile)"
     )
-    print(table(rows))
+    print(align(rows))
     print("steps/s: scenario-steps; Python set-up: controller_realisation + ZOH per scenario, part of simulate()")
     traced = []
     for series in ((), (0,)):
@@ -208,7 +203,7 @@ def bench_control(loop, repeats):
         ("dobopt simulate, quantise=False, series=[0]", *cells(t_sim, n)),
     ]
     print(f"\n3. linear unquantised closed loop [tau_l, eps] -> theta, {n} steps, {amp} Nm on steps {k0}..{k1 - 1}")
-    print(table(rows))
+    print(align(rows))
     ok = diff <= RTOL_CHECK * scale
     print(
         f"check theta, input_output_response vs simulate(quantise=False): max |diff| {diff:.2e} rad = "
@@ -239,7 +234,7 @@ def bench_threads(sc, n, repeats):
     rows = [("numba threads", "wall s", "scenario-steps/s", "CPU s", "steps/CPU-s")]
     rows += [(k, *cells((wall[k], cpu[k]), n * sc.steps)) for k in (1, 2)]
     print(f"\n4. batch of {n} quantised scenarios (the sweep of part 1), numba.set_num_threads(1) vs (2)")
-    print(table(rows))
+    print(align(rows))
     print(
         f"speed-up {wall[1] / wall[2]:.2f}x wall ({cpu[2] / cpu[1]:.2f}x the CPU time); results of 2 threads vs 1: "
         f"{'identical' if same else 'DIFFERENT'} ({n} scenarios, every metric compared exactly)"

@@ -151,7 +151,8 @@ def design_text(family: str, params: dict) -> str:
 
 
 def align(rows: Sequence[Sequence[str]], header_lines: int = 1) -> str:
-    """Rows as left-aligned columns with a rule under the first ``header_lines`` rows."""
+    """Rows as left-aligned columns (cells as ``str``) with a rule under the first ``header_lines`` rows."""
+    rows = [[str(c) for c in r] for r in rows]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(header_lines, "  ".join("-" * w for w in widths))
