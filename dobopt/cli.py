@@ -77,6 +77,19 @@ def _add_baselines(p) -> None:
     group.add_argument("--no-baselines", action="store_true", help="not even on the paper's problems (the default)")
 
 
+def _add_workers(p) -> None:
+    p.add_argument("--workers", type=int, help="processes for the families' searches (default: one per core)")
+
+
+def _settings(args):
+    """The search's settings of a designing command: ``--workers`` processes, by default one per core."""
+    from .parallel import MAX_WORKERS, cores
+    from .solve import SolverSettings
+
+    workers = cores() if args.workers is None else check_int("--workers", args.workers, 1, MAX_WORKERS)
+    return SolverSettings(workers=workers)
+
+
 def _add_quiet(p) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr (shown only on a terminal)")
 
@@ -113,6 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--robustness", action="store_true", help="the best design's J/Jn interval (always with [robust])")
     d.add_argument("--bound", metavar="N", **limit)
     d.add_argument("--json", help="also write the full result to this file")
+    _add_workers(d)
     _add_quiet(d)
 
     r = sub.add_parser("report", help="write an HTML and Markdown report with figures")
@@ -126,6 +140,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-quantise", action="store_true", help="ideal sensing in the simulated responses")
     r.add_argument("--limit-n", **limit)
     r.add_argument("--out", required=True, help="directory to write the report into (replaced atomically)")
+    _add_workers(r)
     _add_quiet(r)
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
@@ -137,6 +152,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--limit-n", **limit)
     t.add_argument("--json", help="also write the curves to this file")
     t.add_argument("--png", help="also draw the curves (and the limit curve) into this PNG file")
+    _add_workers(t)
     _add_quiet(t)
 
     bo = sub.add_parser("bound", help="the limit of performance over all LTI controllers (Youla, cvxpy)")
@@ -144,6 +160,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_spec(bo)
     bo.add_argument("--n", default="8,16,32,64", help="FIR lengths of the Youla parameter, e.g. 8,16,32,64")
     bo.add_argument("--json", help="also write the result to this file")
+    _add_workers(bo)
     _add_quiet(bo)
 
     m = sub.add_parser("simulate", help="simulate given designs in a scenario (quantised, discrete time)")
@@ -318,6 +335,7 @@ def _design(args) -> int:
         validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
     if args.bound is not None:
         check_int("--bound", args.bound, 1, MAX_FIR)
+    settings = _settings(args)
     families = list(args.family or FAMILIES)
     print(header(pf, spec, [*families, PD_ONLY.name], _load(pf)))
     print(flush=True)
@@ -333,6 +351,7 @@ def _design(args) -> int:
             reference=True,
             progress=bar.stage,
             digits=PARAM_DIGITS,
+            settings=settings,
         )
         limit = None
         if args.bound is not None:
@@ -653,11 +672,13 @@ def _bound_cmd(args) -> int:
         raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
     for n in ns:
         check_int("--n", n, 1, MAX_FIR)
+    settings = _settings(args)
     names = ("first-order", "conventional", "second-order")
     print(header(pf, spec, names, _load(pf)))
     print(flush=True)
     with Progress("bound", args.quiet) as bar:
-        families = list(design(pf.problem, spec, names, include_baselines=False, progress=bar.stage).designs)
+        found = design(pf.problem, spec, names, include_baselines=False, progress=bar.stage, settings=settings)
+        families = list(found.designs)
         conv = families[1] if families[1].meets_spec else None
         bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
         bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
@@ -716,6 +737,7 @@ def _report(args) -> int:
     spec = _spec(pf, args)
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
+    settings = _settings(args)
     given = None
     if args.design or args.from_json or args.pick:
         given = [(name, loop.family.name, dict(loop.params)) for name, loop in _given(args, pf)]
@@ -740,6 +762,7 @@ def _report(args) -> int:
             limit_n=args.limit_n,
             design_progress=lambda what, done, total: bar.stage(f"design: {what}", done, total),
             designs=designs,
+            settings=settings,
         )
     print(_table(data.designs, wide=args.wide))
     print()
@@ -770,9 +793,12 @@ def _tradeoff_cmd(args) -> int:
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     sweep = {"chatter_bounds": bounds} if chatter else {"bounds_db": bounds}
+    settings = _settings(args)
     with Progress("tradeoff", args.quiet) as bar:
         tick = bar.counter("chatter budget (per family)" if chatter else "noise bound (per family)")
-        t = tradeoff(pf.problem, spec, families=args.family, progress=tick, limit_n=args.limit_n, **sweep)
+        t = tradeoff(
+            pf.problem, spec, families=args.family, progress=tick, limit_n=args.limit_n, settings=settings, **sweep
+        )
     rows = [("chatter bound mNm" if chatter else "noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
         rows.append(

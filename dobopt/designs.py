@@ -13,6 +13,7 @@ prints or writes files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -22,9 +23,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from . import parallel
 from .checks import check_int, check_type
 from .model import Implementation, Nominal, Outer, Plant, Problem, TwoInertiaPlant
-from .observers import FAMILIES, PD_ONLY, Family, baselines, contained_families, get_family, nesting_order
+from .observers import (
+    FAMILIES,
+    PD_ONLY,
+    Family,
+    baselines,
+    contained_families,
+    get_family,
+    nesting_groups,
+    nesting_order,
+)
 from .result import Design
 from .robust import RobustSet, j_ratio_interval
 from .solve import Search, Solution, SolverSettings, Status, evaluate_worst, share_nested
@@ -109,16 +120,33 @@ def _nested(
     and its optimum is a known design of the family containing it.
     """
     plants = robust.members(problem) if robust is not None else ()
-    found: dict[str, Solution] = {}
-    searches: dict[str, Search] = {}
-    for name in nesting_order(names):
-        stage(f"family {name}")
-        inner = [m for m in contained_families(get_family(name), names) if m in found]
-        known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
-        searches[name] = search = Search(problem, name, spec, None, plants, settings)
-        any(search.share_scan(searches[m]) for m in inner)
-        found[name] = search.solve(known=known)
-    found = share_nested(found, (settings or SolverSettings()).agree_db)
+    settings = settings or SolverSettings()
+
+    def solve_group(group: list[str], tick: Callable[[str], None]) -> dict[str, Solution]:
+        found: dict[str, Solution] = {}
+        searches: dict[str, Search] = {}
+        for name in group:
+            inner = [m for m in contained_families(get_family(name), group) if m in found]
+            known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
+            searches[name] = search = Search(problem, name, spec, None, plants, settings)
+            any(search.share_scan(searches[m]) for m in inner)
+            found[name] = search.solve(known=known)
+            tick(name)
+        return found
+
+    # The groups of nested families are independent: solved in parallel where settings.workers allow. The stages
+    # are announced in the serial order, one further as each family is solved (whichever group solved it).
+    order = iter(nesting_order(names))
+    stage(f"family {next(order)}")
+
+    def tick(_name: str) -> None:
+        following = next(order, None)
+        if following is not None:
+            stage(f"family {following}")
+
+    jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
+    found = {n: sol for part in parallel.run(jobs, settings.workers, tick) for n, sol in part.items()}
+    found = share_nested(found, settings.agree_db)
     return [_from_solution(found[n], n, n, "optimal", problem) for n in names]
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "Baseline",
     "contained_families",
     "nesting_order",
+    "nesting_groups",
 ]
 
 
@@ -216,6 +217,27 @@ def nesting_order(names: Sequence[str]) -> list[str]:
             done += pending
             break
     return done
+
+
+def nesting_groups(names: Sequence[str]) -> list[list[str]]:
+    """``names`` split into groups that share no containment, each in ``nesting_order``.
+
+    Families in different groups can be solved independently (in parallel,
+    ``dobopt.parallel``). Groups with more free parameters (the longer
+    searches) come first, then in the order given.
+    """
+
+    def nested(a: str, b: str) -> bool:
+        return bool(contained_families(get_family(a), [b]) or contained_families(get_family(b), [a]))
+
+    groups: list[list[str]] = []
+    for n in names:
+        linked = [g for g in groups if any(nested(n, m) for m in g)]
+        groups = [g for g in groups if g not in linked] + [[m for g in linked for m in g] + [n]]
+    size = {n: len(get_family(n).params) for n in names}
+    first = {n: i for i, n in enumerate(names)}
+    groups.sort(key=lambda g: (-max(size[n] for n in g), min(first[n] for n in g)))
+    return [nesting_order(g) for g in groups]
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ from .figures import (
 )
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
+from .solve import SolverSettings
 from .spec import Spec
 from .tradeoff import Tradeoff, parse_noise_bounds, tradeoff
 
@@ -319,6 +320,7 @@ def build_report(
     limit_n: int | None = None,
     design_progress: Callable[[str, int, int], None] | None = None,
     designs: DesignReport | None = None,
+    settings: SolverSettings | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -347,6 +349,8 @@ def build_report(
         ``progress(what, done, total)`` of the design stage (``dobopt.designs.design``).
     designs : DesignReport, optional
         The designs to report (``dobopt.designs.compare``) instead of each family's optimum.
+    settings : SolverSettings, optional
+        The search's settings (``dobopt.solve.SolverSettings``) of the designs and the trade-off.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -364,10 +368,10 @@ def build_report(
     else:
         report = design(
             pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-            progress=design_progress, digits=PARAM_DIGITS,
+            progress=design_progress, digits=PARAM_DIGITS, settings=settings,
         )  # fmt: skip
     report, sim = _simulate(report, kind, quantise)
-    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n)
+    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
 
 
@@ -711,7 +715,7 @@ def write_report(
     ``out_dir`` gets ``report.html``, ``report.md``, ``report.json`` and the
     PNG figures (``FIGURES``). Options are those of ``build_report``
     (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
-    ``progress``, ``limit_n``). Returns the report's data.
+    ``progress``, ``limit_n``, ``settings``). Returns the report's data.
 
     Examples
     --------

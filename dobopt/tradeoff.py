@@ -22,6 +22,7 @@ Nothing here prints or writes files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import time
@@ -30,11 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import parallel
 from ._verbs import callable_module
 from .checks import MAX_FIR, check_int
 from .loop import Loop
 from .model import Problem
-from .observers import FAMILIES, Family, contained_families, get_family, nesting_order
+from .observers import FAMILIES, Family, contained_families, get_family, nesting_groups
 from .output import json_safe
 from .solve import Search, Solution, SolverSettings, Status, share_nested
 from .spec import Spec, parse_db, parse_torque
@@ -558,15 +560,23 @@ def tradeoff(
             progress(done[0], total)
 
     clock = time.perf_counter()
-    solved: dict[str, list[Solution]] = {}
-    searches: dict[str, Search] = {}
-    for name in nesting_order(names):
-        fam = get_family(name)
-        inner = {m: solved[m] for m in contained_families(fam, names) if m in solved}
-        solved[name], searches[name] = _sweep(
-            problem, fam, spec, bounds, inner, settings, tick, [searches[m] for m in inner], swept
-        )
-    agree = (settings or SolverSettings()).agree_db
+
+    def sweep_group(group: list[str], tick: Callable[[], None]) -> dict[str, list[Solution]]:
+        """The curves of one group of nested families, the contained ones first (their designs are known)."""
+        solved: dict[str, list[Solution]] = {}
+        searches: dict[str, Search] = {}
+        for name in group:
+            fam = get_family(name)
+            inner = {m: solved[m] for m in contained_families(fam, group) if m in solved}
+            solved[name], searches[name] = _sweep(
+                problem, fam, spec, bounds, inner, settings, tick, [searches[m] for m in inner], swept
+            )
+        return solved
+
+    settings = settings or SolverSettings()
+    jobs = [functools.partial(sweep_group, group) for group in nesting_groups(names)]
+    solved = {name: points for part in parallel.run(jobs, settings.workers, tick) for name, points in part.items()}
+    agree = settings.agree_db
     for i in range(len(bounds)):
         shared = share_nested({n: solved[n][i] for n in names}, agree)
         for n in names:
