@@ -113,11 +113,14 @@ def _nested(
     robust: RobustSet | None,
     settings: SolverSettings | None,
     stage: Callable[[str], None] = lambda what: None,
-) -> list[Design]:
+    beside: Callable[[], Design] | None = None,
+) -> tuple[list[Design], Design | None]:
     """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
 
     A contained family (``conventional`` in ``first-order``) is solved first
-    and its optimum is a known design of the family containing it.
+    and its optimum is a known design of the family containing it. ``beside()``
+    (the reference design) is computed as one more independent job; returns
+    the families' designs and its result.
     """
     plants = robust.members(problem) if robust is not None else ()
     settings = settings or SolverSettings()
@@ -145,9 +148,12 @@ def _nested(
             stage(f"family {following}")
 
     jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
-    found = {n: sol for part in parallel.run(jobs, settings.workers, tick) for n, sol in part.items()}
-    found = share_nested(found, settings.agree_db)
-    return [_from_solution(found[n], n, n, "optimal", problem) for n in names]
+    if beside is not None:
+        jobs.append(lambda tick: beside())
+    parts = parallel.run(jobs, settings.workers, tick)
+    other = parts.pop() if beside is not None else None
+    found = share_nested({n: sol for part in parts for n, sol in part.items()}, settings.agree_db)
+    return [_from_solution(found[n], n, n, "optimal", problem) for n in names], other
 
 
 def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec, plants: tuple = ()) -> Design:
@@ -411,7 +417,12 @@ def design(
         if progress is not None:
             progress(what, stages.index(what), len(stages))
 
-    designs = _nested(problem, spec, names, robust, settings, stage)
+    beside = None
+    if reference:  # independent of the families: solved beside them
+        beside = functools.partial(
+            optimise, problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust, settings=settings
+        )
+    designs, reference_design = _nested(problem, spec, names, robust, settings, stage, beside)
     if include_baselines:
         stage("baselines")
         first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
@@ -429,8 +440,7 @@ def design(
     noise = ()
     if reference:
         stage("reference")
-        designs.append(optimise(problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust,
-                                settings=settings))  # fmt: skip
+        designs.append(reference_design)
     if digits is not None:
         stage("rounding")
         designs = list(rounded(DesignReport(problem, spec, tuple(designs), None, robust), digits).designs)

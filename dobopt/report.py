@@ -370,8 +370,10 @@ def build_report(
             pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
             progress=design_progress, digits=PARAM_DIGITS, settings=settings,
         )  # fmt: skip
-    report, sim = _simulate(report, kind, quantise)
+    # The sweep before the simulation: a simulation starts numba's thread pool, after which no worker process may be
+    # forked (dobopt.parallel), so the sweep would run its families one after another.
     curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings)
+    report, sim = _simulate(report, kind, quantise)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
 
 
