@@ -1,8 +1,10 @@
 """Independent searches in worker processes: the same results as one after another, progress and errors back."""
 
+import json
 import os
 import subprocess
 import sys
+import textwrap
 import types
 
 import pytest
@@ -10,6 +12,7 @@ import pytest
 import dobopt
 from dobopt import Problem, Spec, parallel
 from dobopt.observers import FAMILIES, nesting_groups
+from dobopt.output import json_safe
 from dobopt.solve import SolverSettings
 
 FAMILIES_HERE = ["first-order", "conventional", "velocity-based"]  # two groups; the slow second-order left out
@@ -24,13 +27,32 @@ def _fail(tick):
     raise ValueError("spec.ms = 0.5 is out of range")
 
 
+def _fresh(code: str):
+    """What ``code`` (defining ``out``) computes in a fresh interpreter, through JSON.
+
+    A process that has run a numba parallel kernel (an earlier test in this
+    worker) never forks (``test_no_fork_where_it_is_unsafe``): the parallel
+    paths are run where nothing has.
+    """
+    script = f"import json, os, dobopt\nfrom dobopt import parallel\n{textwrap.dedent(code)}\nprint(json.dumps(out))"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.splitlines()[-1])
+
+
 def test_jobs_run_in_other_processes_and_come_back_in_order():
-    ticks = []
-    jobs = [lambda tick, x=x: _square(x, tick) for x in range(5)]
-    out = parallel.run(jobs, 2, ticks.append)
-    assert [r[0] for r in out] == [x * x for x in range(5)]
-    assert os.getpid() not in {r[1] for r in out}
-    assert sorted(ticks) == list(range(5))
+    out = _fresh(
+        """
+        def job(x, tick):
+            tick(x)
+            return x * x, os.getpid()
+        ticks = []
+        res = parallel.run([lambda tick, x=x: job(x, tick) for x in range(5)], 2, ticks.append)
+        out = {"results": res, "me": os.getpid(), "ticks": ticks}
+        """
+    )
+    assert [r[0] for r in out["results"]] == [x * x for x in range(5)]
+    assert out["me"] not in {r[1] for r in out["results"]}
+    assert sorted(out["ticks"]) == list(range(5))
 
 
 def test_one_worker_runs_the_jobs_here():
@@ -62,27 +84,37 @@ def test_nested_families_stay_in_one_group():
 
 
 def test_design_in_two_processes_is_the_design_in_one():
-    spec = Spec(noise_bound_db=-20)
-    stages = []
-    one = dobopt.design(Problem(), spec, FAMILIES_HERE, include_baselines=False)
-    two = dobopt.design(
-        Problem(), spec, FAMILIES_HERE, include_baselines=False, settings=SolverSettings(workers=2),
-        progress=lambda what, done, total: stages.append((what, done, total)),
-    )  # fmt: skip
-    assert [(d.name, d.status, d.params) for d in two.designs] == [(d.name, d.status, d.params) for d in one.designs]
-    assert [d.evaluation.disturbance_db for d in two.designs] == [d.evaluation.disturbance_db for d in one.designs]
-    assert [s[1] for s in stages] == [0, 1, 2] and all(s[2] == 3 for s in stages)
+    two = _fresh(
+        f"""
+        from dobopt.solve import SolverSettings
+        stages = []
+        r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), {FAMILIES_HERE!r},
+                          include_baselines=False, reference=True, settings=SolverSettings(workers=2),
+                          progress=lambda what, done, total: stages.append([what, done, total]))
+        out = {{"designs": [[d.name, str(d.status), d.params, d.evaluation.disturbance_db] for d in r.designs],
+               "stages": stages}}
+        """
+    )
+    one = dobopt.design(Problem(), Spec(noise_bound_db=-20), FAMILIES_HERE, include_baselines=False, reference=True)
+    assert two["designs"] == [[d.name, str(d.status), d.params, d.evaluation.disturbance_db] for d in one.designs]
+    assert [s[1:] for s in two["stages"]] == [[0, 4], [1, 4], [2, 4], [3, 4]]
+    assert two["stages"][-1][0] == "reference"
 
 
 def test_tradeoff_in_two_processes_is_the_tradeoff_in_one():
-    ticks = []
+    two = _fresh(
+        f"""
+        from dobopt.output import json_safe
+        from dobopt.solve import SolverSettings
+        ticks = []
+        t = dobopt.tradeoff(dobopt.Problem(), dobopt.Spec(), "-30dB,-20dB", {FAMILIES_HERE!r},
+                            settings=SolverSettings(workers=2), progress=lambda *a: ticks.append(list(a)))
+        out = {{"tradeoff": json_safe(t.to_dict(timing=False)), "ticks": ticks}}
+        """
+    )
     one = dobopt.tradeoff(Problem(), Spec(), "-30dB,-20dB", FAMILIES_HERE)
-    two = dobopt.tradeoff(
-        Problem(), Spec(), "-30dB,-20dB", FAMILIES_HERE, settings=SolverSettings(workers=2),
-        progress=lambda done, total: ticks.append((done, total)),
-    )  # fmt: skip
-    assert one.to_dict(timing=False) == two.to_dict(timing=False)
-    assert ticks == [(k, 6) for k in range(1, 7)]
+    assert two["tradeoff"] == json.loads(json.dumps(json_safe(one.to_dict(timing=False))))
+    assert two["ticks"] == [[k, 6] for k in range(1, 7)]
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, 10**6])
