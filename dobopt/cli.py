@@ -22,15 +22,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .checks import MAX_FIR, check_int
 from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, write_atomic
+from .parallel import WorkerDied
 from .progress import Progress
 
 __all__ = ["main", "EXIT_STATUS", "MEETS", "NONE_MEETS", "BAD_INPUT"]
 
-MEETS, NONE_MEETS, BAD_INPUT = 0, 1, 2
+MEETS, NONE_MEETS, BAD_INPUT, WORKER_DIED = 0, 1, 2, 3
 EXIT_STATUS = """exit status:
   0  a design meets the spec (design, report, tradeoff, bound); simulate, export, montecarlo: done
   1  no design meets the spec (design, report, tradeoff, bound); the table and files are still written
   2  bad input: an option, a value, a problem file or a design file (one line on stderr, nothing written)
+  3  a worker process died (killed, out of memory?): one line on stderr, nothing written
   130  interrupted"""
 
 
@@ -81,13 +83,11 @@ def _add_workers(p) -> None:
     p.add_argument("--workers", type=int, help="processes for the families' searches (default: one per core)")
 
 
-def _settings(args):
-    """The search's settings of a designing command: ``--workers`` processes, by default one per core."""
+def _workers(args) -> int:
+    """``--workers``, checked; by default one process per core."""
     from .parallel import MAX_WORKERS, cores
-    from .solve import SolverSettings
 
-    workers = cores() if args.workers is None else check_int("--workers", args.workers, 1, MAX_WORKERS)
-    return SolverSettings(workers=workers)
+    return cores() if args.workers is None else check_int("--workers", args.workers, 1, MAX_WORKERS)
 
 
 def _add_quiet(p) -> None:
@@ -335,7 +335,7 @@ def _design(args) -> int:
         validation.steps(pf.problem.implementation.ts)  # a simulation too long for the limit fails now, not after
     if args.bound is not None:
         check_int("--bound", args.bound, 1, MAX_FIR)
-    settings = _settings(args)
+    workers = _workers(args)
     families = list(args.family or FAMILIES)
     print(header(pf, spec, [*families, PD_ONLY.name], _load(pf)))
     print(flush=True)
@@ -351,7 +351,7 @@ def _design(args) -> int:
             reference=True,
             progress=bar.stage,
             digits=PARAM_DIGITS,
-            settings=settings,
+            workers=workers,
         )
         limit = None
         if args.bound is not None:
@@ -672,12 +672,12 @@ def _bound_cmd(args) -> int:
         raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
     for n in ns:
         check_int("--n", n, 1, MAX_FIR)
-    settings = _settings(args)
+    workers = _workers(args)
     names = ("first-order", "conventional", "second-order")
     print(header(pf, spec, names, _load(pf)))
     print(flush=True)
     with Progress("bound", args.quiet) as bar:
-        found = design(pf.problem, spec, names, include_baselines=False, progress=bar.stage, settings=settings)
+        found = design(pf.problem, spec, names, include_baselines=False, progress=bar.stage, workers=workers)
         families = list(found.designs)
         conv = families[1] if families[1].meets_spec else None
         bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
@@ -737,7 +737,7 @@ def _report(args) -> int:
     spec = _spec(pf, args)
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
-    settings = _settings(args)
+    workers = _workers(args)
     given = None
     if args.design or args.from_json or args.pick:
         given = [(name, loop.family.name, dict(loop.params)) for name, loop in _given(args, pf)]
@@ -762,7 +762,7 @@ def _report(args) -> int:
             limit_n=args.limit_n,
             design_progress=lambda what, done, total: bar.stage(f"design: {what}", done, total),
             designs=designs,
-            settings=settings,
+            workers=workers,
         )
     print(_table(data.designs, wide=args.wide))
     print()
@@ -793,11 +793,11 @@ def _tradeoff_cmd(args) -> int:
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     sweep = {"chatter_bounds": bounds} if chatter else {"bounds_db": bounds}
-    settings = _settings(args)
+    workers = _workers(args)
     with Progress("tradeoff", args.quiet) as bar:
         tick = bar.counter("chatter budget (per family)" if chatter else "noise bound (per family)")
         t = tradeoff(
-            pf.problem, spec, families=args.family, progress=tick, limit_n=args.limit_n, settings=settings, **sweep
+            pf.problem, spec, families=args.family, progress=tick, limit_n=args.limit_n, workers=workers, **sweep
         )
     rows = [("chatter bound mNm" if chatter else "noise bound dB", *(f"{c.family} dB" for c in t.curves))]
     for i, b in enumerate(t.curves[0].bounds_db):
@@ -887,6 +887,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dobopt: interrupted", file=sys.stderr)
         return 130
+    except WorkerDied as exc:
+        print(f"dobopt: error: {exc}", file=sys.stderr)
+        return WORKER_DIED
 
 
 if __name__ == "__main__":

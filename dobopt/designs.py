@@ -34,7 +34,6 @@ from .observers import (
     contained_families,
     get_family,
     nesting_groups,
-    nesting_order,
 )
 from .result import Design
 from .robust import RobustSet, j_ratio_interval
@@ -112,15 +111,18 @@ def _nested(
     names: list[str],
     robust: RobustSet | None,
     settings: SolverSettings | None,
+    workers: int = 1,
     stage: Callable[[str], None] = lambda what: None,
     beside: Callable[[], Design] | None = None,
 ) -> tuple[list[Design], Design | None]:
     """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
 
     A contained family (``conventional`` in ``first-order``) is solved first
-    and its optimum is a known design of the family containing it. ``beside()``
-    (the reference design) is computed as one more independent job; returns
-    the families' designs and its result.
+    and its optimum is a known design of the family containing it. The groups
+    of nested families are independent jobs (``dobopt.parallel``, up to
+    ``workers`` processes), and so is ``beside()`` (the reference design,
+    stage ``"reference"``); ``stage`` is called as each family (and the
+    reference) starts. Returns the families' designs and ``beside``'s.
     """
     plants = robust.members(problem) if robust is not None else ()
     settings = settings or SolverSettings()
@@ -129,28 +131,20 @@ def _nested(
         found: dict[str, Solution] = {}
         searches: dict[str, Search] = {}
         for name in group:
+            tick(f"family {name}")
             inner = [m for m in contained_families(get_family(name), group) if m in found]
             known = [(f"{m} optimum", found[m].params, found[m].evaluation) for m in inner if found[m].evaluation]
             searches[name] = search = Search(problem, name, spec, None, plants, settings)
             any(search.share_scan(searches[m]) for m in inner)
             found[name] = search.solve(known=known)
-            tick(name)
         return found
 
-    # The groups of nested families are independent: solved in parallel where settings.workers allow. The stages
-    # are announced in the serial order, one further as each family is solved (whichever group solved it).
-    order = iter(nesting_order(names))
-    stage(f"family {next(order)}")
-
-    def tick(_name: str) -> None:
-        following = next(order, None)
-        if following is not None:
-            stage(f"family {following}")
+    def solve_beside(tick: Callable[[str], None]) -> Design:
+        tick("reference")
+        return beside()
 
     jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
-    if beside is not None:
-        jobs.append(lambda tick: beside())
-    parts = parallel.run(jobs, settings.workers, tick)
+    parts = parallel.run([*jobs, solve_beside] if beside is not None else jobs, workers, stage)
     other = parts.pop() if beside is not None else None
     found = share_nested({n: sol for part in parts for n, sol in part.items()}, settings.agree_db)
     return [_from_solution(found[n], n, n, "optimal", problem) for n in names], other
@@ -335,6 +329,7 @@ def design(
     reference: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     digits: int | None = None,
+    workers: int = 1,
 ) -> DesignReport:
     """Optimise the observer families and compare them with the baselines.
 
@@ -369,9 +364,15 @@ def design(
         kind ``"reference"``: ``DesignReport.no_better_than_reference`` flags
         the designs that do not beat it. It is never ``best``.
     progress : callable, optional
-        ``progress(what, done, total)`` before each stage: ``("family NAME",
-        i, n)`` for the i-th of n searches, then ``("baselines", ...)``,
-        ``("reference", ...)``, ``("rounding", ...)``, ``("simulation", ...)``.
+        ``progress(what, done, total)`` as each stage starts (``done`` stages
+        started before it, of ``total``): ``"family NAME"`` for each family and
+        ``"reference"``, in the order they start (side by side with
+        ``workers`` > 1), then ``"baselines"``, ``"rounding"``, ``"simulation"``.
+    workers : int
+        Processes for the independent searches (``dobopt.parallel``): the
+        groups of nested families and the reference. The same results as with
+        one, in less wall time on several cores. Default 1; the command line
+        uses every core.
     digits : int, optional
         Report each design at this many significant digits where that keeps
         its figures (``rounded``), before the simulation; default: as found.
@@ -409,20 +410,19 @@ def design(
             raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
     if include_baselines is None:
         include_baselines = is_paper_problem(problem)
-    stages = [*(f"family {n}" for n in nesting_order(names)), *(("baselines",) if include_baselines else ())]
-    stages += [*(("reference",) if reference else ()), *(("rounding",) if digits is not None else ())]
-    stages += ["simulation"] if validation is not None else []
+    total = len(names) + reference + include_baselines + (digits is not None) + (validation is not None)
+    started = iter(range(total))
 
     def stage(what: str) -> None:
         if progress is not None:
-            progress(what, stages.index(what), len(stages))
+            progress(what, next(started), total)
 
     beside = None
     if reference:  # independent of the families: solved beside them
         beside = functools.partial(
             optimise, problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust, settings=settings
         )
-    designs, reference_design = _nested(problem, spec, names, robust, settings, stage, beside)
+    designs, reference_design = _nested(problem, spec, names, robust, settings, workers, stage, beside)
     if include_baselines:
         stage("baselines")
         first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
@@ -439,7 +439,6 @@ def design(
                 designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
     noise = ()
     if reference:
-        stage("reference")
         designs.append(reference_design)
     if digits is not None:
         stage("rounding")

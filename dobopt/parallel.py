@@ -1,17 +1,23 @@
 """Independent jobs on the machine's cores, in forked worker processes.
 
 casadi holds the GIL through an IPOPT solve, so threads do not overlap two
-searches; processes do. A job is a callable ``job(tick)`` (``tick(*values)``
-reports progress, with picklable values); it runs in a
-child forked from this process, so it sees this process's state at the fork
-(its caches included) and nothing of the other jobs, and its result comes
-back pickled. The results are those of the same jobs run one after another
-in a fresh copy of this process: only the wall time changes.
+searches; processes do. A job is a callable ``job(tick)``; ``tick(*values)``
+reports progress with picklable values. Each job runs in a child forked from
+this process, so it sees this process's state at the fork (its caches
+included) and nothing of the other jobs, and its result comes back pickled.
+The results are those of the same jobs run one after another in a fresh copy
+of this process: only the wall time changes.
 
-Processes are forked only where that is safe: where ``fork`` exists, in a
-process that is not itself a daemon (a pool's worker may not have children)
-and before numba has started its thread pool (a fork after that can hang the
-child). Otherwise, and for one worker or one job, the jobs run here, in order.
+Processes are forked only where that is safe: where ``fork`` exists, from a
+process that is not a daemon (a pool's worker may not have children), runs
+no other thread (a fork copies locks another thread may hold) and has not
+started numba's thread pool (GNU OpenMP terminates a forked child; any
+simulation starts it). Otherwise, and for one worker or one job, the jobs run
+here, in order.
+
+The children ignore Ctrl-C: an interrupt, an error in a job or a dead child
+stops every child at once and is raised here (``WorkerDied`` for a child that
+ended without a result, e.g. killed for memory).
 
 Nothing here knows about designs; ``dobopt.designs`` and ``dobopt.tradeoff``
 split their families into jobs (``dobopt.observers.nesting_groups``).
@@ -19,22 +25,26 @@ split their families into jobs (``dobopt.observers.nesting_groups``).
 
 from __future__ import annotations
 
-import concurrent.futures
 import multiprocessing
 import os
+import queue
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
 from .checks import check_int
 
-__all__ = ["MAX_WORKERS", "cores", "run"]
+__all__ = ["MAX_WORKERS", "WorkerDied", "cores", "run"]
 
 T = TypeVar("T")
 MAX_WORKERS = 256
+_POLL_S = 0.05  # how often the parent looks at its children while it waits for a message
 
-_JOBS: Sequence[Callable] = ()  # the jobs of the running pool: inherited by its forked workers
-_TICKS = None  # their progress ticks, back to the parent
+
+class WorkerDied(RuntimeError):
+    """A worker process ended without a result (killed, out of memory)."""
 
 
 def cores() -> int:
@@ -48,40 +58,79 @@ def cores() -> int:
 def _can_fork() -> bool:
     if "fork" not in multiprocessing.get_all_start_methods() or multiprocessing.current_process().daemon:
         return False
+    if threading.active_count() > 1:
+        return False
     numba_threads = sys.modules.get("numba.np.ufunc.parallel")
-    return numba_threads is None or not getattr(numba_threads, "_is_initialized", False)
+    return numba_threads is None or getattr(numba_threads, "_is_initialized", True) is False
 
 
-def _call(i: int):
-    return _JOBS[i](_tick)
-
-
-def _tick(*values) -> None:
-    _TICKS.put(values)
+def _child(job: Callable, i: int, messages) -> None:
+    """Run job ``i`` in a forked child; its ticks, its result or its error go to ``messages``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
+    try:
+        result = ("done", i, job(lambda *values: messages.put(("tick", values))))
+    except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
+        result = ("error", i, exc)
+    try:
+        messages.put(result)
+    except Exception as exc:  # noqa: BLE001  (a result or error that does not pickle)
+        messages.put(("error", i, RuntimeError(f"job {i}: {type(exc).__name__}: {exc}")))
 
 
 def run(jobs: Sequence[Callable[[Callable], T]], workers: int = 1, tick: Callable = lambda *values: None) -> list[T]:
-    """Every ``job(tick)``, in up to ``workers`` processes; the results in job order.
+    """Every ``job(tick)``, in up to ``workers`` forked processes; the results in job order.
 
-    Jobs are started in the order given: put the longest first. ``tick`` is
-    called here, in this process, for every tick of any job, with its values.
-    An exception in a job is raised here.
+    Parameters
+    ----------
+    jobs : sequence of callables
+        ``job(tick) -> result``; started in the order given (put the longest
+        first). Neither a job nor its inputs are pickled (the children are
+        forked); its result and its ticks' values are.
+    workers : int
+        Most processes at once (1: every job here, in order).
+    tick : callable
+        Called here, in this process, for every ``tick(*values)`` of any job.
+
+    Returns
+    -------
+    list
+        The jobs' results, in job order. The first error of a job is raised
+        here, after every child has been stopped; so is ``KeyboardInterrupt``.
     """
-    global _JOBS, _TICKS
     jobs = list(jobs)
     n = min(len(jobs), check_int("workers", workers, 1, MAX_WORKERS))
     if n <= 1 or not _can_fork():
         return [job(tick) for job in jobs]
     context = multiprocessing.get_context("fork")
-    _JOBS, _TICKS = jobs, context.SimpleQueue()
+    messages = context.Queue()
+    waiting, running, results = list(range(len(jobs))), {}, {}
     try:
-        with concurrent.futures.ProcessPoolExecutor(n, mp_context=context) as pool:
-            futures = [pool.submit(_call, i) for i in range(len(jobs))]
-            pending = set(futures)
-            while pending:
-                _, pending = concurrent.futures.wait(pending, timeout=0.05)
-                while not _TICKS.empty():
-                    tick(*_TICKS.get())
-            return [f.result() for f in futures]
+        while waiting or running:
+            while waiting and len(running) < n:
+                i = waiting.pop(0)
+                running[i] = context.Process(target=_child, args=(jobs[i], i, messages), daemon=True)
+                running[i].start()
+            try:
+                kind, *rest = messages.get(timeout=_POLL_S)
+            except queue.Empty:
+                dead = [i for i, p in running.items() if p.exitcode is not None]
+                if dead and messages.empty():  # a child that ended has flushed its messages: none left means no result
+                    code = running[dead[0]].exitcode
+                    how = f"signal {-code}" if code < 0 else f"exit status {code}"
+                    raise WorkerDied(f"a worker process died ({how}): killed, or out of memory?") from None
+                continue
+            if kind == "tick":
+                tick(*rest[0])
+            elif kind == "error":
+                raise rest[1]
+            else:
+                i, value = rest
+                results[i] = value
+                running.pop(i).join()
+        return [results[i] for i in range(len(jobs))]
     finally:
-        _JOBS, _TICKS = (), None
+        for p in running.values():  # an error, an interrupt or a dead child: stop the rest now
+            p.terminate()
+        for p in running.values():
+            p.join()
+        messages.close()

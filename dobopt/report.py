@@ -321,6 +321,7 @@ def build_report(
     design_progress: Callable[[str, int, int], None] | None = None,
     designs: DesignReport | None = None,
     settings: SolverSettings | None = None,
+    workers: int = 1,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -351,6 +352,8 @@ def build_report(
         The designs to report (``dobopt.designs.compare``) instead of each family's optimum.
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``) of the designs and the trade-off.
+    workers : int
+        Processes for their independent searches (``dobopt.parallel``); default 1.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -368,11 +371,13 @@ def build_report(
     else:
         report = design(
             pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-            progress=design_progress, digits=PARAM_DIGITS, settings=settings,
+            progress=design_progress, digits=PARAM_DIGITS, settings=settings, workers=workers,
         )  # fmt: skip
     # The sweep before the simulation: a simulation starts numba's thread pool, after which no worker process may be
     # forked (dobopt.parallel), so the sweep would run its families one after another.
-    curve = tradeoff(pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings)
+    curve = tradeoff(
+        pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings, workers=workers
+    )
     report, sim = _simulate(report, kind, quantise)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
 
@@ -717,7 +722,7 @@ def write_report(
     ``out_dir`` gets ``report.html``, ``report.md``, ``report.json`` and the
     PNG figures (``FIGURES``). Options are those of ``build_report``
     (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
-    ``progress``, ``limit_n``, ``settings``). Returns the report's data.
+    ``progress``, ``limit_n``, ``settings``, ``workers``). Returns the report's data.
 
     Examples
     --------

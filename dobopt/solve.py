@@ -43,11 +43,9 @@ from enum import StrEnum
 import numpy as np
 
 from .certify import Evaluation, evaluate, judge
-from .checks import check_int
 from .loop import Loop
 from .model import Problem
 from .observers import Family, contained_families, get_family
-from .parallel import MAX_WORKERS
 from .robust import worst_case
 from .scan import Scan, scan_box
 from .spec import Spec
@@ -130,11 +128,6 @@ class SolverSettings:
     ipopt_fallback : mapping
         Options on top of ``ipopt`` for a second run where the first fails
         (empty: none).
-    workers : int
-        Processes for independent searches (the groups of nested families in
-        ``dobopt.design`` and ``dobopt.tradeoff``; ``dobopt.parallel``): the
-        same results, in less wall time on several cores. The command line
-        uses every core; the library one process unless asked.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -151,7 +144,6 @@ class SolverSettings:
     refine_gap_db: float = 1e-3
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
-    workers: int = 1
 
     def __post_init__(self):
         counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
@@ -172,7 +164,6 @@ class SolverSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf):
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
-        check_int("settings.workers", self.workers, 1, MAX_WORKERS)
         object.__setattr__(self, "ipopt", dict(self.ipopt))
         object.__setattr__(self, "ipopt_fallback", dict(self.ipopt_fallback))
 

@@ -493,6 +493,7 @@ def tradeoff(
     limit_n: int | None = None,
     settings: SolverSettings | None = None,
     chatter_bounds: str | Iterable[float] | None = None,
+    workers: int = 1,
 ) -> Tradeoff:
     """Best certified low-band suppression of each family against the noise bound (or the chatter budget).
 
@@ -523,6 +524,10 @@ def tradeoff(
         log-spaced; N m RMS, ``dobopt.noise``), the spec's noise bound held
         (None: no dB bound); ``bounds_db`` is then ignored and the curves'
         ``bounds_db`` hold the chatter bounds [N m].
+    workers : int
+        Processes for the independent sweeps (``dobopt.parallel``; the
+        groups of nested families): the same curves, in less wall time on
+        several cores. Default 1; the command line uses every core.
 
     Returns
     -------
@@ -573,10 +578,9 @@ def tradeoff(
             )
         return solved
 
-    settings = settings or SolverSettings()
     jobs = [functools.partial(sweep_group, group) for group in nesting_groups(names)]
-    solved = {name: points for part in parallel.run(jobs, settings.workers, tick) for name, points in part.items()}
-    agree = settings.agree_db
+    solved = {name: points for part in parallel.run(jobs, workers, tick) for name, points in part.items()}
+    agree = (settings or SolverSettings()).agree_db
     for i in range(len(bounds)):
         shared = share_nested({n: solved[n][i] for n in names}, agree)
         for n in names:

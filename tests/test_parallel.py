@@ -2,9 +2,11 @@
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 import types
 
 import pytest
@@ -13,7 +15,6 @@ import dobopt
 from dobopt import Problem, Spec, parallel
 from dobopt.observers import FAMILIES, nesting_groups
 from dobopt.output import json_safe
-from dobopt.solve import SolverSettings
 
 FAMILIES_HERE = ["first-order", "conventional", "velocity-based"]  # two groups; the slow second-order left out
 
@@ -21,10 +22,6 @@ FAMILIES_HERE = ["first-order", "conventional", "velocity-based"]  # two groups;
 def _square(x, tick):
     tick(x)
     return x * x, os.getpid()
-
-
-def _fail(tick):
-    raise ValueError("spec.ms = 0.5 is out of range")
 
 
 def _fresh(code: str):
@@ -60,17 +57,61 @@ def test_one_worker_runs_the_jobs_here():
     assert {r[1] for r in out} == {os.getpid()}
 
 
-def test_an_error_in_a_job_is_raised_here():
-    with pytest.raises(ValueError, match="spec.ms = 0.5"):
-        parallel.run([_fail, lambda tick: _square(2, tick)], 2)
+def test_an_error_in_a_job_is_raised_at_once_and_stops_the_others():
+    out = _fresh(
+        """
+        import time
+        def fail(tick):
+            raise ValueError("spec.ms = 0.5 is out of range")
+        clock = time.perf_counter()
+        try:
+            parallel.run([lambda tick: time.sleep(60), fail], 2)
+        except ValueError as exc:
+            import multiprocessing
+            out = [str(exc), time.perf_counter() - clock, len(multiprocessing.active_children())]
+        """
+    )
+    assert out[0] == "spec.ms = 0.5 is out of range"
+    assert out[1] < 30 and out[2] == 0  # not after the other job's minute; no child left
 
 
-@pytest.mark.parametrize("why", ["daemon", "numba threads"])
+def test_a_worker_that_dies_is_an_error_not_a_hang():
+    out = _fresh(
+        """
+        import signal
+        try:
+            parallel.run([lambda tick: os.kill(os.getpid(), signal.SIGKILL), lambda tick: 1], 2)
+        except parallel.WorkerDied as exc:
+            out = str(exc)
+        """
+    )
+    assert out == "a worker process died (signal 9): killed, or out of memory?"
+
+
+def test_an_interrupt_stops_every_worker_at_once():
+    code = (
+        "import multiprocessing, os, time\nfrom dobopt import parallel\n"
+        "print('ready', flush=True)\n"
+        "try:\n    parallel.run([lambda tick: time.sleep(60)] * 4, 2)\n"
+        "except KeyboardInterrupt:\n    print('interrupted', len(multiprocessing.active_children()), flush=True)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(1.0)  # the workers are forked and sleeping
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert stdout.split() == ["interrupted", "0"]
+    assert "Traceback" not in stderr  # the workers ignore Ctrl-C: no traceback of theirs
+
+
+@pytest.mark.parametrize("why", ["daemon", "numba threads", "other threads"])
 def test_no_fork_where_it_is_unsafe(monkeypatch, why):
     if why == "daemon":
         monkeypatch.setattr(parallel.multiprocessing, "current_process", lambda: types.SimpleNamespace(daemon=True))
-    else:
+    elif why == "numba threads":
         monkeypatch.setitem(sys.modules, "numba.np.ufunc.parallel", types.SimpleNamespace(_is_initialized=True))
+    else:
+        monkeypatch.setattr(parallel.threading, "active_count", lambda: 2)
     out = parallel.run([lambda tick, x=x: _square(x, tick) for x in range(2)], 2)
     assert {r[1] for r in out} == {os.getpid()}
 
@@ -86,10 +127,9 @@ def test_nested_families_stay_in_one_group():
 def test_design_in_two_processes_is_the_design_in_one():
     two = _fresh(
         f"""
-        from dobopt.solve import SolverSettings
         stages = []
         r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), {FAMILIES_HERE!r},
-                          include_baselines=False, reference=True, settings=SolverSettings(workers=2),
+                          include_baselines=False, reference=True, workers=2,
                           progress=lambda what, done, total: stages.append([what, done, total]))
         out = {{"designs": [[d.name, str(d.status), d.params, d.evaluation.disturbance_db] for d in r.designs],
                "stages": stages}}
@@ -97,18 +137,20 @@ def test_design_in_two_processes_is_the_design_in_one():
     )
     one = dobopt.design(Problem(), Spec(noise_bound_db=-20), FAMILIES_HERE, include_baselines=False, reference=True)
     assert two["designs"] == [[d.name, str(d.status), d.params, d.evaluation.disturbance_db] for d in one.designs]
-    assert [s[1:] for s in two["stages"]] == [[0, 4], [1, 4], [2, 4], [3, 4]]
-    assert two["stages"][-1][0] == "reference"
+    assert [s[1:] for s in two["stages"]] == [[0, 4], [1, 4], [2, 4], [3, 4]]  # as each starts
+    # the two groups side by side: each group's families in nesting order, and each family and the reference once
+    labels = [s[0] for s in two["stages"]]
+    assert sorted(labels) == sorted([*(f"family {n}" for n in FAMILIES_HERE), "reference"])
+    assert labels.index("family conventional") < labels.index("family first-order")
 
 
 def test_tradeoff_in_two_processes_is_the_tradeoff_in_one():
     two = _fresh(
         f"""
         from dobopt.output import json_safe
-        from dobopt.solve import SolverSettings
         ticks = []
         t = dobopt.tradeoff(dobopt.Problem(), dobopt.Spec(), "-30dB,-20dB", {FAMILIES_HERE!r},
-                            settings=SolverSettings(workers=2), progress=lambda *a: ticks.append(list(a)))
+                            workers=2, progress=lambda *a: ticks.append(list(a)))
         out = {{"tradeoff": json_safe(t.to_dict(timing=False)), "ticks": ticks}}
         """
     )
@@ -118,9 +160,16 @@ def test_tradeoff_in_two_processes_is_the_tradeoff_in_one():
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, 10**6])
-def test_bad_workers_name_the_setting(bad):
-    with pytest.raises(ValueError, match="settings.workers"):
-        SolverSettings(workers=bad)
+def test_bad_workers_name_the_argument(bad):
+    with pytest.raises(ValueError, match="workers"):
+        parallel.run([lambda tick: 1], bad)
+
+
+def test_serial_stages_name_what_is_being_solved():
+    stages = []
+    dobopt.design(Problem(), Spec(noise_bound_db=-20), ["first-order", "conventional"], include_baselines=False,
+                  reference=True, progress=lambda what, done, total: stages.append((what, done, total)))  # fmt: skip
+    assert stages == [("family conventional", 0, 3), ("family first-order", 1, 3), ("reference", 2, 3)]
 
 
 def test_cli_bad_workers_is_one_line_and_exit_2():
@@ -129,3 +178,15 @@ def test_cli_bad_workers_is_one_line_and_exit_2():
     assert out.returncode == 2
     line = "dobopt: error: --workers = 0 is out of range: allowed integers in [1, 256]"
     assert out.stderr.strip().splitlines() == [line]
+
+
+def test_cli_dead_worker_is_one_line_and_exit_3(monkeypatch, capsys):
+    from dobopt import cli, designs
+
+    def dies(*args, **kwargs):
+        raise parallel.WorkerDied("a worker process died (signal 9): killed, or out of memory?")
+
+    monkeypatch.setattr(designs, "design", dies)
+    assert cli.main(["design", "--noise-bound", "-20dB", "--no-simulation", "-q"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dobopt: error: a worker process died (signal 9): killed, or out of memory?"]
