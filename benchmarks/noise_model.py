@@ -43,8 +43,8 @@ def _row(label, pred, sim) -> str:
         f" {1e3 * sim.encoder_chatter_nm:8.4g} {_ratio(pred.chatter_nm, sim.encoder_chatter_nm):>6}"
         f" {1e6 * w.jitter_rad:8.4g} {'-' if pred.jitter_rad is None else f'{1e6 * pred.jitter_rad:8.4g}':>8}"
         f" {1e6 * sim.encoder_jitter_rad:8.4g} {_ratio(pred.jitter_rad, sim.encoder_jitter_rad):>6}"
-        f" {1e6 * pred.jitter_offset_rad:8.4g} {1e6 * sim.encoder_offset_rad:8.4g}"
-        f" {_ratio(pred.jitter_offset_rad, sim.encoder_offset_rad):>6}"
+        f" {'-' if pred.jitter_offset_rad is None else f'{1e6 * pred.jitter_offset_rad:8.4g}':>8}"
+        f" {1e6 * sim.encoder_offset_rad:8.4g} {_ratio(pred.jitter_offset_rad, sim.encoder_offset_rad):>6}"
     )
 
 
