@@ -9,16 +9,26 @@ offset = its mean), with the ratios. Then the budgets in the search: the
 first-order optimum under one chatter budget for encoders of 2^14 and 2^20
 counts, and its simulated chatter.
 
-Run:  .venv/bin/python benchmarks/noise_model.py [--quick]
+With ``--diagnose``, why the jitter prediction is coarser than the
+chatter's: for the paper's designs, the simulated jitter power split by the
+count rate of the moment (against the open-loop model, the sawtooth of the
+ideal run's angle filtered by the exact theta/eps) and the mean of the
+quantiser's error by direction of motion; then a tried model, the
+quantiser's describing function at the count rate (``_balance``), against
+the simulator on the paper's designs and two seeded random sets.
+
+Run:  .venv/bin/python benchmarks/noise_model.py [--quick | --diagnose]
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
 
 import numpy as np
+from scipy import signal
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
 
@@ -27,6 +37,10 @@ from test_noise import PAPER_DESIGNS, _random_cases, _run  # noqa: E402  (the te
 from dobopt import Problem  # noqa: E402
 from dobopt.loop import Loop  # noqa: E402
 from dobopt.model import Implementation  # noqa: E402
+from dobopt.noise import HARMONICS, _count_rate_power, noise_figures, window_velocity  # noqa: E402
+from dobopt.output import align  # noqa: E402
+from dobopt.scenarios import PositionScenario  # noqa: E402
+from dobopt.simulate import simulate  # noqa: E402
 from dobopt.solve import Search  # noqa: E402
 from dobopt.spec import Spec  # noqa: E402
 
@@ -90,5 +104,197 @@ def main(quick: bool) -> None:
         )
 
 
+PHASES = 512  # points of one count period in the describing function
+BANDS = (0.0, 0.5, 1.0, 2.0, 4.0, 16.0, np.inf)  # count rate over the frequency of |T|'s peak
+
+
+def _eps_to_theta(loop, eps: np.ndarray) -> np.ndarray:
+    """theta(quantised) - theta(ideal) caused by the encoder error sequence ``eps``: the exact closed loop."""
+    cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
+    _, y, _ = signal.dlsim((cl.A, cl.B[:, 1:2], cl.C[0:1], cl.D[0:1, 1:2], cl.dt), eps)
+    return y.ravel()
+
+
+def _peak_frequency(loop) -> float:
+    w = np.geomspace(1.0, loop.problem.implementation.nyquist, 4000)
+    return float(w[np.argmax(np.abs(loop.response(w).noise))])
+
+
+def where_the_jitter_comes_from(loop) -> list[list[str]]:
+    """Rows: per band of the count rate, the window's share, jitter power (simulated, open-loop), error mean."""
+    sc = PositionScenario().scenarios(loop)[0][1]
+    _, runs = simulate([sc, dataclasses.replace(sc, quantise=False)], series=[0, 1])
+    quantised, ideal = runs[0], runs[1]
+    q, ts = loop.problem.implementation.quantum, loop.problem.implementation.ts
+    c0, c1 = sc.windows.chatter
+    eps = quantised.theta_m - quantised.theta
+    jitter = quantised.theta - ideal.theta
+    check = _eps_to_theta(loop, eps)  # the loop is linear: the encoder's jitter is exactly theta/eps * eps
+    if np.max(np.abs(check - jitter)) > 1e-9 * q + 1e-6 * np.max(np.abs(jitter)):
+        raise RuntimeError("the encoder's jitter is not theta/eps * eps: the run saturated")
+    open_loop = _eps_to_theta(loop, np.floor(ideal.theta / q) * q - ideal.theta)  # the sawtooth of the ideal angle
+    window = slice(c0, c1)
+    v = -sc.reference.amplitude * sc.reference.omega * np.sin(sc.reference.omega * np.arange(c0, c1) * ts)
+    rate = 2 * np.pi * np.abs(v) / q / _peak_frequency(loop)
+    sim, model = (x[window] - np.mean(x[window]) for x in (jitter, open_loop))
+    rows = []
+    for lo, hi in zip(BANDS[:-1], BANDS[1:], strict=True):
+        band = (rate >= lo) & (rate < hi)
+        if not band.any():
+            continue
+        bias = [np.mean(eps[window][band & (np.sign(v) == s)]) / q + 0.5 for s in (1, -1)]
+        rows.append(
+            [
+                f"{lo:g}-{hi:g}",
+                f"{band.mean():.3f}",
+                f"{np.sum(sim[band] ** 2) / sim.size / q**2:.5f}",
+                f"{np.sum(model[band] ** 2) / sim.size / q**2:.5f}",
+                f"{bias[0]:+.3f} {bias[1]:+.3f}",
+            ]
+        )
+    return rows
+
+
+def _coefficients(a: np.ndarray, harmonics: int = HARMONICS) -> tuple[np.ndarray, np.ndarray]:
+    """Fourier coefficients of the error (counts) over one count period, the loop's fundamental ``a`` given.
+
+    The quantiser's input over the period is ``u = phi + Re(a*exp(2j*pi*phi))`` counts, its error
+    ``floor(u) - u``; from the crossings of ``u`` through the integers (linear between ``PHASES`` points),
+    ``E_m = sum(+-exp(-2j*pi*m*phi_c))/(2j*pi*m)``, less ``a/2`` at ``m = 1``, for m = 1 ..
+    ``harmonics``; and the mean, its excess over -1/2 (the bias). Returns ``(E, bias)`` per entry of ``a``.
+    """
+    phi = np.arange(PHASES + 1) / PHASES
+    u = phi[None, :] + (a[:, None] * np.exp(2j * np.pi * phi[None, :])).real
+    f = np.floor(u)
+    jump = np.diff(f, axis=1)  # -1, 0, +1: the slope of u stays below PHASES per period
+    row, col = np.nonzero(jump)
+    level = np.maximum(f[row, col], f[row, col + 1])
+    crossing = phi[col] + (level - u[row, col]) / (u[row, col + 1] - u[row, col]) / PHASES
+    m = np.arange(1, harmonics + 1)
+    sums = np.zeros((a.size, harmonics), complex)
+    np.add.at(sums, row, jump[row, col][:, None] * np.exp(-2j * np.pi * np.outer(crossing, m)))
+    coefficients = sums / (2j * np.pi * m)
+    coefficients[:, 0] -= a / 2
+    floor_mean = np.mean(f[:, :-1], axis=1)
+    np.add.at(floor_mean, row, jump[row, col] * (phi[col + 1] - crossing))
+    return coefficients, floor_mean  # the mean of floor(u) - u is floor_mean - 1/2 (u's mean is 1/2)
+
+
+def _balance(t1: np.ndarray, iterations: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """The fundamental ``a`` (counts) with ``a = 2*T(w_c)*E_1(a)`` for each count rate, by Newton; and converged.
+
+    The quantiser's describing function at the count rate, the loop closed through ``T`` there: the
+    loop's response at the count rate shifts the sawtooth's phase, which changes what drives it.
+    Started at the open-loop response ``2*T/(2j*pi)``, then at 0.3 and 0.1 of it where that fails.
+    """
+    a_out = np.zeros(t1.size, complex)
+    done = np.zeros(t1.size, bool)
+    for start in (1.0, 0.3, 0.1):
+        index = np.flatnonzero(~done)
+        a = start * 2 * t1[index] / (2j * np.pi)
+        r = 2 * t1[index] * _coefficients(a, 1)[0][:, 0] - a
+        with np.errstate(all="ignore"):  # a diverging start overflows: it is then not converged
+            for _ in range(iterations):
+                going = np.flatnonzero(np.abs(r) >= 1e-9)
+                if not going.size:
+                    break
+                a[going], r[going] = _newton_step(a[going], r[going], t1[index[going]])
+        ok = (np.abs(r) < 1e-9) & (np.abs(a) < (PHASES - 1) / (2 * np.pi))  # then u moves < 1 count per point
+        a_out[index[ok]], done[index[ok]] = a[ok], True
+    return a_out, done
+
+
+def _newton_step(a: np.ndarray, r: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One damped Newton step on ``2*t1*E_1(a) - a = 0`` in the real and imaginary parts of each ``a``."""
+
+    def residual(x):
+        return 2 * t1 * _coefficients(x, 1)[0][:, 0] - x
+
+    h = 1e-7
+    jr, ji = ((residual(a + d) - r) / h for d in (h, 1j * h))  # columns d/dRe(a), d/dIm(a)
+    det = jr.real * ji.imag - ji.real * jr.imag
+    det = np.where(det == 0, 1e-300, det)
+    step = -((ji.imag * r.real - ji.real * r.imag) + 1j * (jr.real * r.imag - jr.imag * r.real)) / det
+    scale = np.ones(a.size)
+    trial = residual(a + step)
+    for _ in range(12):  # backtracking: halve the step where it does not lower |r|
+        worse = np.abs(trial) >= np.abs(r)
+        if not worse.any():
+            break
+        scale = np.where(worse, scale / 2, scale)
+        trial = residual(a + scale * step)
+    return a + scale * step, trial
+
+
+def describing_function_jitter(sc) -> tuple[float, float, float]:
+    """Jitter (rad RMS) of the describing-function model with and without the bias; share without a balance.
+
+    Per instant of the window: the balance at the count rate gives the fundamental, the harmonics
+    (``T(m w_c)*E_m``), and the error's mean, whose sign follows the motion's: a slow signal through
+    ``T(1) = 1``. Where no balance exists the open-loop lines (``dobopt.noise``'s count-rate model).
+    """
+    loop = sc.loop
+    q = loop.problem.implementation.quantum
+    v = window_velocity(sc)
+    rate = 2 * np.pi * np.abs(v) / q
+    m = np.arange(1, HARMONICS + 1)
+    w = np.outer(rate, m)
+    w = np.where(np.mod(w * loop.problem.implementation.ts, 2 * np.pi) < 1e-9, w + 1e-6, w)  # z = 1 is 0/0
+    t = loop.response(w.ravel()).noise.reshape(w.shape)
+    a, ok = _balance(t[:, 0])
+    ok &= rate > 0
+    coefficients, bias = _coefficients(a)
+    lines = np.abs(a) ** 2 / 2 + 2 * np.sum(np.abs(t[:, 1:] * coefficients[:, 1:]) ** 2, axis=1)
+    h2 = noise_figures(loop).jitter_rad / (q / np.sqrt(12))
+    tail = (1 / 12 - np.sum(1 / (2 * np.pi**2 * m**2))) * h2**2
+    power = np.sum(lines[ok] + tail) / rate.size  # counts^2
+    if not ok.all():
+        power += _count_rate_power(loop, "noise", rate[~ok], q, h2) / q**2 * np.mean(~ok)
+    slow = np.where(ok, np.sign(v) * bias, 0.0)
+    return q * np.sqrt(power + np.var(slow)), q * np.sqrt(power), float(np.mean(~ok))
+
+
+def diagnose() -> None:
+    print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
+    print("where the jitter comes from: by count rate / frequency of |T|'s peak (window share), the")
+    print("simulated jitter power and the open-loop model's (q^2 per window), the error's mean + 1/2 by direction")
+    for counts in (2000, 2**14):
+        problem = Problem(implementation=Implementation(counts_per_rev=counts))
+        for family, params in PAPER_DESIGNS:
+            loop = Loop(problem, family, params)
+            print(f"\npaper {counts}: {family} " + ",".join(f"{k}={v:g}" for k, v in params.items()))
+            head = ["rate/w_T", "share", "sim", "open-loop", "bias v>0 v<0 [count]"]
+            print(align([head, *where_the_jitter_comes_from(loop)]))
+    print("\ntried: the quantiser's describing function at the count rate (pred/sim jitter)")
+    sets = [("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))]
+    sets.append(("random axes, seed 5", _random_cases(seed=5)))
+    for what, cases in sets:
+        rows, clock = [], time.process_time()
+        for _label, loop, kind in cases:
+            pred, sim = _run(loop, kind)
+            if pred.jitter_rad is None:
+                continue
+            sc = (kind or PositionScenario()).scenarios(loop)[0][1]
+            with_bias, lines_only, failed = describing_function_jitter(sc)
+            rows.append([x / sim.encoder_jitter_rad for x in (pred.jitter_rad, with_bias, lines_only)] + [failed])
+        r = np.array(rows)
+        print(
+            f"  {what} ({len(rows)} predicted, {time.process_time() - clock:.0f} s CPU): count-rate model"
+            f" {r[:, 0].min():.3f} .. {r[:, 0].max():.3f}; describing function {r[:, 1].min():.3f} .. "
+            f"{r[:, 1].max():.3f}, without the bias {r[:, 2].min():.3f} .. {r[:, 2].max():.3f}; no balance in"
+            f" {r[:, 3].min():.2f} .. {r[:, 3].max():.2f} of the window"
+        )
+
+
+def _paper_cases():
+    for counts in (2000, 2**14, 2**17):
+        problem = Problem(implementation=Implementation(counts_per_rev=counts))
+        for family, params in PAPER_DESIGNS:
+            yield f"paper {counts} {family}", Loop(problem, family, params), None
+
+
 if __name__ == "__main__":
-    main("--quick" in sys.argv[1:])
+    if "--diagnose" in sys.argv[1:]:
+        diagnose()
+    else:
+        main("--quick" in sys.argv[1:])

@@ -72,7 +72,25 @@ where ``|T| > 1`` (the count rate crossing ``T``'s peak) and goes below 30
 rad/s and to the fast segments. On the paper's four designs (2000 to 2^20
 counts) predicted/simulated is 0.92-1.25, highest for the first-order
 designs, whose ``T`` peaks most (``|T|^2`` up to 3.4 at 300-1000 rad/s).
-Two self-consistent models were tried and fail: the periodic error at
+Where, measured (``benchmarks/noise_model.py --diagnose``: the simulated
+jitter power split by the count rate of the moment, over ``w_T``, the
+frequency of ``|T|``'s peak): the open-loop sawtooth overstates it 1.5-4
+times while the count rate is below ``w_T`` (it drives ``T``'s resonance,
+whose response detunes it) and understates it up to 7 times at 2-4 ``w_T``.
+There the quantiser's error has a mean that follows the direction of
+motion, +-0.1 to 0.2 count at 0.5-2 ``w_T`` (the ideal angle's sawtooth has
+none): a slow square wave that ``T`` passes with gain 1. The two errors
+partly cancel, by an amount that depends on the design. A describing
+function of the quantiser at the count rate (per instant of the window, the
+loop's fundamental ``a = 2*T(w_c)*E_1(a)`` solved by Newton on the
+sawtooth of ``phi + Re(a*exp(2j*pi*phi))``, its harmonics and its mean,
+the bias, from the same) has that bias, and narrows predicted/simulated to
+0.91-1.13 on the paper's designs and 0.81-1.27 and 0.83-1.22 on the random
+axes of seeds 3 and 5 (the count-rate model: 0.92-1.25, 0.82-1.41,
+0.90-1.31), but it has no balance near ``w_T`` (up to 21 % of the window,
+where it falls back on the open-loop lines) and it is off by up to 27 %
+where it has one: not the 10 %/15 %, at 2-4 s of CPU per design, so it is
+not the prediction. Two self-consistent models were tried before and fail: the periodic error at
 constant speed by harmonic balance (``eps = saw(theta_ideal - T*eps)``,
 1024 points per count period) does not converge at any speed of the paper's
 scenario (a damped fixed-point iteration stalls at residuals of 0.1-0.7
@@ -105,6 +123,7 @@ __all__ = [
     "budget_h2",
     "NoisePrediction",
     "predict",
+    "window_velocity",
     "noise_columns",
     "HARMONICS",
     "AGREE",
@@ -322,6 +341,14 @@ def _count_rate_power(loop, name: str, rate: np.ndarray, q: float, h2: float) ->
     return exact + tail * h2**2
 
 
+def window_velocity(scenario) -> np.ndarray:
+    """The reference's velocity [rad/s] at ``_TIME_POINTS`` times evenly spread over the chatter window."""
+    c0, c1 = scenario.windows.chatter
+    ref = scenario.reference
+    t = (c0 + (c1 - c0) * (np.arange(_TIME_POINTS) + 0.5) / _TIME_POINTS) * scenario.loop.problem.implementation.ts
+    return -ref.amplitude * ref.omega * np.sin(ref.omega * t)
+
+
 def predict(scenario) -> NoisePrediction:
     """Predicted chatter and jitter of a quantised ``dobopt.simulate.Scenario``, with when each model holds.
 
@@ -333,9 +360,7 @@ def predict(scenario) -> NoisePrediction:
     q, ts = impl.quantum, impl.ts
     white = noise_figures(loop)
     c0, c1 = scenario.windows.chatter
-    ref = scenario.reference
-    t = (c0 + (c1 - c0) * (np.arange(_TIME_POINTS) + 0.5) / _TIME_POINTS) * ts
-    speed = np.abs(ref.amplitude * ref.omega * np.sin(ref.omega * t))  # |theta_cmd'| [rad/s]
+    speed = np.abs(window_velocity(scenario))  # |theta_cmd'| [rad/s]
     counts = float(np.mean(speed) * (c1 - c0) * ts / q)
     rate_hz = float(np.max(speed) / q) if speed.size else 0.0
     if not math.isfinite(white.chatter_nm):
