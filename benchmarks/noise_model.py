@@ -12,10 +12,11 @@ counts, and its simulated chatter.
 With ``--diagnose``, why the jitter prediction is coarser than the
 chatter's: for the paper's designs, the simulated jitter power split by the
 count rate of the moment (against the open-loop model, the sawtooth of the
-ideal run's angle filtered by the exact theta/eps) and the mean of the
-quantiser's error by direction of motion; then a tried model, the
-quantiser's describing function at the count rate (``_balance``), against
-the simulator on the paper's designs and two seeded random sets.
+ideal run's angle filtered by the exact theta/eps, and the describing
+function below) and the mean of the quantiser's error by direction of
+motion; then a tried model, the quantiser's describing function at the
+count rate (``_balance``), against the simulator on the paper's designs and
+two seeded random sets.
 
 Run:  .venv/bin/python benchmarks/noise_model.py [--quick | --diagnose]
 """
@@ -137,6 +138,9 @@ def where_the_jitter_comes_from(loop) -> list[list[str]]:
     v = -sc.reference.amplitude * sc.reference.omega * np.sin(sc.reference.omega * np.arange(c0, c1) * ts)
     rate = 2 * np.pi * np.abs(v) / q / _peak_frequency(loop)
     sim, model = (x[window] - np.mean(x[window]) for x in (jitter, open_loop))
+    df_rate, lines, slow, _ = _describing_function(sc)
+    df_rate = df_rate / _peak_frequency(loop)
+    df_power = lines + (slow - np.mean(slow)) ** 2
     rows = []
     for lo, hi in zip(BANDS[:-1], BANDS[1:], strict=True):
         band = (rate >= lo) & (rate < hi)
@@ -149,6 +153,7 @@ def where_the_jitter_comes_from(loop) -> list[list[str]]:
                 f"{band.mean():.3f}",
                 f"{np.sum(sim[band] ** 2) / sim.size / q**2:.5f}",
                 f"{np.sum(model[band] ** 2) / sim.size / q**2:.5f}",
+                f"{np.sum(df_power[(df_rate >= lo) & (df_rate < hi)]) / df_power.size:.5f}",
                 f"{bias[0]:+.3f} {bias[1]:+.3f}",
             ]
         )
@@ -226,12 +231,12 @@ def _newton_step(a: np.ndarray, r: np.ndarray, t1: np.ndarray) -> tuple[np.ndarr
     return a + scale * step, trial
 
 
-def describing_function_jitter(sc) -> tuple[float, float, float]:
-    """Jitter (rad RMS) of the describing-function model with and without the bias; share without a balance.
+def _describing_function(sc) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per instant of ``window_velocity``: count rate [rad/s], line power and slow signal [counts], balanced.
 
-    Per instant of the window: the balance at the count rate gives the fundamental, the harmonics
-    (``T(m w_c)*E_m``), and the error's mean, whose sign follows the motion's: a slow signal through
-    ``T(1) = 1``. Where no balance exists the open-loop lines (``dobopt.noise``'s count-rate model).
+    The balance at the count rate gives the fundamental, the harmonics (``T(m w_c)*E_m``) and the
+    error's mean, whose sign follows the motion's: a slow signal through ``T(1) = 1``. Where no balance
+    exists the open-loop lines (``dobopt.noise``'s count-rate model at that instant) and no slow signal.
     """
     loop = sc.loop
     q = loop.problem.implementation.quantum
@@ -244,26 +249,32 @@ def describing_function_jitter(sc) -> tuple[float, float, float]:
     a, ok = _balance(t[:, 0])
     ok &= rate > 0
     coefficients, bias = _coefficients(a)
-    lines = np.abs(a) ** 2 / 2 + 2 * np.sum(np.abs(t[:, 1:] * coefficients[:, 1:]) ** 2, axis=1)
     h2 = noise_figures(loop).jitter_rad / (q / np.sqrt(12))
     tail = (1 / 12 - np.sum(1 / (2 * np.pi**2 * m**2))) * h2**2
-    power = np.sum(lines[ok] + tail) / rate.size  # counts^2
-    if not ok.all():
-        power += _count_rate_power(loop, "noise", rate[~ok], q, h2) / q**2 * np.mean(~ok)
-    slow = np.where(ok, np.sign(v) * bias, 0.0)
-    return q * np.sqrt(power + np.var(slow)), q * np.sqrt(power), float(np.mean(~ok))
+    lines = np.abs(a) ** 2 / 2 + 2 * np.sum(np.abs(t[:, 1:] * coefficients[:, 1:]) ** 2, axis=1) + tail
+    for i in np.flatnonzero(~ok):
+        lines[i] = _count_rate_power(loop, "noise", rate[i : i + 1], q, h2) / q**2
+    return rate, lines, np.where(ok, np.sign(v) * bias, 0.0), ok
+
+
+def describing_function_jitter(sc) -> tuple[float, float, float]:
+    """Jitter (rad RMS) of the describing-function model with and without the bias; share without a balance."""
+    q = sc.loop.problem.implementation.quantum
+    _, lines, slow, ok = _describing_function(sc)
+    return q * np.sqrt(np.mean(lines) + np.var(slow)), q * np.sqrt(np.mean(lines)), float(np.mean(~ok))
 
 
 def diagnose() -> None:
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
     print("where the jitter comes from: by count rate / frequency of |T|'s peak (window share), the")
-    print("simulated jitter power and the open-loop model's (q^2 per window), the error's mean + 1/2 by direction")
+    print("simulated jitter power, the open-loop model's and the describing function's (q^2 per window), and the")
+    print("quantiser error's mean + 1/2 by direction of motion")
     for counts in (2000, 2**14):
         problem = Problem(implementation=Implementation(counts_per_rev=counts))
         for family, params in PAPER_DESIGNS:
             loop = Loop(problem, family, params)
             print(f"\npaper {counts}: {family} " + ",".join(f"{k}={v:g}" for k, v in params.items()))
-            head = ["rate/w_T", "share", "sim", "open-loop", "bias v>0 v<0 [count]"]
+            head = ["rate/w_T", "share", "sim", "open-loop", "describing fn", "bias v>0 v<0 [count]"]
             print(align([head, *where_the_jitter_comes_from(loop)]))
     print("\ntried: the quantiser's describing function at the count rate (pred/sim jitter)")
     sets = [("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))]

@@ -74,23 +74,25 @@ counts) predicted/simulated is 0.92-1.25, highest for the first-order
 designs, whose ``T`` peaks most (``|T|^2`` up to 3.4 at 300-1000 rad/s).
 Where, measured (``benchmarks/noise_model.py --diagnose``: the simulated
 jitter power split by the count rate of the moment, over ``w_T``, the
-frequency of ``|T|``'s peak): the open-loop sawtooth overstates it 1.5-4
-times while the count rate is below ``w_T`` (it drives ``T``'s resonance,
-whose response detunes it) and understates it up to 7 times at 2-4 ``w_T``.
-There the quantiser's error has a mean that follows the direction of
-motion, +-0.1 to 0.2 count at 0.5-2 ``w_T`` (the ideal angle's sawtooth has
+frequency of ``|T|``'s peak): the open-loop sawtooth overstates it, up to
+4.6 times, while the count rate is below ``w_T`` (it drives ``T``'s
+resonance, whose response detunes it) and understates it, up to 7 times, at
+2-4 ``w_T``. At 0.5-2 ``w_T`` the quantiser's error has a mean that follows
+the direction of motion, +-0.08 to 0.3 count (the ideal angle's sawtooth has
 none): a slow square wave that ``T`` passes with gain 1. The two errors
 partly cancel, by an amount that depends on the design. A describing
 function of the quantiser at the count rate (per instant of the window, the
 loop's fundamental ``a = 2*T(w_c)*E_1(a)`` solved by Newton on the
 sawtooth of ``phi + Re(a*exp(2j*pi*phi))``, its harmonics and its mean,
-the bias, from the same) has that bias, and narrows predicted/simulated to
-0.91-1.13 on the paper's designs and 0.81-1.27 and 0.83-1.22 on the random
-axes of seeds 3 and 5 (the count-rate model: 0.92-1.25, 0.82-1.41,
-0.90-1.31), but it has no balance near ``w_T`` (up to 21 % of the window,
-where it falls back on the open-loop lines) and it is off by up to 27 %
-where it has one: not the 10 %/15 %, at 2-4 s of CPU per design, so it is
-not the prediction. Two self-consistent models were tried before and fail: the periodic error at
+the bias, from the same) narrows predicted/simulated to 0.91-1.13 on the
+paper's designs and 0.81-1.27 and 0.83-1.22 on the random axes of seeds 3
+and 5 (the count-rate model: 0.92-1.25, 0.82-1.41, 0.90-1.31), but not by
+being right: it has no balance near ``w_T`` (up to 21 % of the window, where
+it falls back on the open-loop lines) and per band it is as far off as the
+open-loop model (at 1-4 ``w_T`` the first-order optimum at 2000 counts has
+0.032 q^2 of jitter power, the lines and the bias carry 0.010): not the
+10 %/15 %, at 2-4 s of CPU per design, so it is not the prediction. Two
+self-consistent models were tried before and fail: the periodic error at
 constant speed by harmonic balance (``eps = saw(theta_ideal - T*eps)``,
 1024 points per count period) does not converge at any speed of the paper's
 scenario (a damped fixed-point iteration stalls at residuals of 0.1-0.7
