@@ -11,12 +11,13 @@ counts, and its simulated chatter.
 
 With ``--diagnose``, why the jitter prediction is coarser than the
 chatter's: for the paper's designs, the simulated jitter power split by the
-count rate of the moment (against the open-loop model, the sawtooth of the
-ideal run's angle filtered by the exact theta/eps, and the describing
-function below) and the mean of the quantiser's error by direction of
-motion; then a tried model, the quantiser's describing function at the
-count rate (``_balance``), against the simulator on the paper's designs and
-two seeded random sets.
+count rate of the moment over w_T, the frequency of |T|'s peak (against the
+open-loop model, the sawtooth of the ideal run's angle filtered by the
+exact theta/eps, and the describing function below), and the mean of the
+quantiser's error by direction of motion; the spectra of jitter, error and
+ideal sawtooth while the count rate is 1.5-3.5 w_T; then a tried model, the
+quantiser's describing function at the count rate (``_balance``), against
+the simulator on the paper's designs and two seeded random sets.
 
 Run:  .venv/bin/python benchmarks/noise_model.py [--quick | --diagnose]
 """
@@ -121,22 +122,32 @@ def _peak_frequency(loop) -> float:
     return float(w[np.argmax(np.abs(loop.response(w).noise))])
 
 
-def where_the_jitter_comes_from(loop) -> list[list[str]]:
-    """Rows: per band of the count rate, the window's share, jitter power (simulated, open-loop), error mean."""
+def _twins(loop):
+    """The paper's scenario quantised and with ideal sensing: the error, the ideal angle's sawtooth, the jitter.
+
+    Also the count rate over ``w_T`` and the velocity at every sample, and the chatter window (a slice).
+    """
     sc = PositionScenario().scenarios(loop)[0][1]
     _, runs = simulate([sc, dataclasses.replace(sc, quantise=False)], series=[0, 1])
     quantised, ideal = runs[0], runs[1]
     q, ts = loop.problem.implementation.quantum, loop.problem.implementation.ts
-    c0, c1 = sc.windows.chatter
     eps = quantised.theta_m - quantised.theta
     jitter = quantised.theta - ideal.theta
     check = _eps_to_theta(loop, eps)  # the loop is linear: the encoder's jitter is exactly theta/eps * eps
     if np.max(np.abs(check - jitter)) > 1e-9 * q + 1e-6 * np.max(np.abs(jitter)):
         raise RuntimeError("the encoder's jitter is not theta/eps * eps: the run saturated")
-    open_loop = _eps_to_theta(loop, np.floor(ideal.theta / q) * q - ideal.theta)  # the sawtooth of the ideal angle
-    window = slice(c0, c1)
-    v = -sc.reference.amplitude * sc.reference.omega * np.sin(sc.reference.omega * np.arange(c0, c1) * ts)
+    sawtooth = np.floor(ideal.theta / q) * q - ideal.theta
+    v = -sc.reference.amplitude * sc.reference.omega * np.sin(sc.reference.omega * np.arange(sc.steps) * ts)
     rate = 2 * np.pi * np.abs(v) / q / _peak_frequency(loop)
+    return sc, eps, sawtooth, jitter, rate, v, slice(*sc.windows.chatter)
+
+
+def where_the_jitter_comes_from(loop) -> list[list[str]]:
+    """Rows: per band of the count rate, the window's share, jitter power (simulated, open-loop), error mean."""
+    sc, eps, sawtooth, jitter, rate, v, window = _twins(loop)
+    q = loop.problem.implementation.quantum
+    open_loop = _eps_to_theta(loop, sawtooth)
+    eps, rate, v = eps[window], rate[window], v[window]
     sim, model = (x[window] - np.mean(x[window]) for x in (jitter, open_loop))
     df_rate, lines, slow, _ = _describing_function(sc)
     df_rate = df_rate / _peak_frequency(loop)
@@ -146,7 +157,7 @@ def where_the_jitter_comes_from(loop) -> list[list[str]]:
         band = (rate >= lo) & (rate < hi)
         if not band.any():
             continue
-        bias = [np.mean(eps[window][band & (np.sign(v) == s)]) / q + 0.5 for s in (1, -1)]
+        bias = [np.mean(eps[band & (np.sign(v) == s)]) / q + 0.5 for s in (1, -1)]
         rows.append(
             [
                 f"{lo:g}-{hi:g}",
@@ -157,6 +168,31 @@ def where_the_jitter_comes_from(loop) -> list[list[str]]:
                 f"{bias[0]:+.3f} {bias[1]:+.3f}",
             ]
         )
+    return rows
+
+
+def fast_segment_spectra(loop, block: int = 256) -> list[list[str]]:
+    """Rows: per band of frequency / ``w_T``, the shares of jitter, error and ideal sawtooth power.
+
+    Over the blocks of ``block`` samples in the window whose count rate stays within 1.5-3.5 ``w_T``
+    (Hann-windowed periodograms, each block's mean removed).
+    """
+    _, eps, sawtooth, jitter, rate, _, window = _twins(loop)
+    ts = loop.problem.implementation.ts
+    starts = range(window.start, window.stop - block + 1, block)
+    chosen = [k for k in starts if rate[k : k + block].min() > 1.5 and rate[k : k + block].max() < 3.5]
+    omega = 2 * np.pi * np.fft.rfftfreq(block, ts) / _peak_frequency(loop)
+    shares = []
+    for x in (jitter, eps, sawtooth):
+        power = np.zeros(omega.size)
+        for k in chosen:
+            y = x[k : k + block] - np.mean(x[k : k + block])
+            power += np.abs(np.fft.rfft(y * np.hanning(block))) ** 2
+        shares.append(power / np.sum(power))
+    rows = []
+    for lo, hi in ((0, 0.5), (0.5, 1.5), (1.5, 3.5), (3.5, np.inf)):
+        band = (omega >= lo) & (omega < hi)
+        rows.append([f"{lo:g}-{hi:g}", *(f"{p[band].sum():.3f}" for p in shares)])
     return rows
 
 
@@ -276,6 +312,9 @@ def diagnose() -> None:
             print(f"\npaper {counts}: {family} " + ",".join(f"{k}={v:g}" for k, v in params.items()))
             head = ["rate/w_T", "share", "sim", "open-loop", "describing fn", "bias v>0 v<0 [count]"]
             print(align([head, *where_the_jitter_comes_from(loop)]))
+    loop = Loop(Problem(), *PAPER_DESIGNS[0])
+    print("\nthe first-order optimum at 2000 counts, while the count rate is 1.5-3.5 w_T: where the power is")
+    print(align([["omega/w_T", "jitter", "error", "ideal sawtooth"], *fast_segment_spectra(loop)]))
     print("\ntried: the quantiser's describing function at the count rate (pred/sim jitter)")
     sets = [("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))]
     sets.append(("random axes, seed 5", _random_cases(seed=5)))

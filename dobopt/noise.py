@@ -80,7 +80,13 @@ resonance, whose response detunes it) and understates it, up to 7 times, at
 2-4 ``w_T``. At 0.5-2 ``w_T`` the quantiser's error has a mean that follows
 the direction of motion, +-0.08 to 0.3 count (the ideal angle's sawtooth has
 none): a slow square wave that ``T`` passes with gain 1. The two errors
-partly cancel, by an amount that depends on the design. A describing
+partly cancel, by an amount that depends on the design. And at 1.5-3.5
+``w_T`` (the first-order optimum, 2000 counts) 89 % of the jitter power lies
+at 0.5-1.5 ``w_T``, where the error has 18 % of its power and the ideal
+angle's sawtooth 0.5 %: the error feeds ``T``'s resonance at a count rate
+well above it. A reading the figures fit, not a model: the resonant jitter
+phase-modulates the sawtooth, whose sidebands ``w_c - k*w_T`` fall back
+into the peak. A describing
 function of the quantiser at the count rate (per instant of the window, the
 loop's fundamental ``a = 2*T(w_c)*E_1(a)`` solved by Newton on the
 sawtooth of ``phi + Re(a*exp(2j*pi*phi))``, its harmonics and its mean,
