@@ -146,16 +146,16 @@ _GRID_SEEDS = 32  # grid maxima polished (the largest; narrow peaks have their o
 _GRID_DEPTH_DB = 20.0  # ... within this of the grid's largest value
 
 
-def _db(maps, name: str) -> np.ndarray:
-    """One map in dB; NaN (0*inf at a pole) counts as -inf."""
+def _db(values: np.ndarray) -> np.ndarray:
+    """A map's values in dB; NaN (0*inf at a pole) counts as -inf."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        v = maps.db(name)
+        v = 20 * np.log10(np.abs(values))
     return np.where(np.isnan(v), -np.inf, v)
 
 
-def _response(loop, omega: np.ndarray):
+def _values(loop, omega: np.ndarray, *names: str) -> tuple[np.ndarray, ...]:
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return loop.response(omega)
+        return loop.map_values(omega, names)
 
 
 def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -163,7 +163,7 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
 
     Seed ``i`` is a maximum of map ``names[i]`` within ``[lo[i], hi[i]]``.
     The centre is one of the points, so no value gets worse. Every seed of
-    every map is polished in one response evaluation per round. Returns
+    every map is polished in one evaluation of the maps per round. Returns
     ``(omega, dB)`` per seed.
     """
     c = np.clip(centre, lo, hi)
@@ -173,9 +173,9 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
     groups = {n: np.flatnonzero(np.asarray(names) == n) for n in dict.fromkeys(names)}
 
     def values(w):
-        maps, out = _response(loop, w.ravel()), np.empty(w.shape)
-        for n, rows in groups.items():
-            out[rows] = _db(maps, n).reshape(w.shape)[rows]
+        out = np.empty(w.shape)
+        for rows, v in zip(groups.values(), _values(loop, w.ravel(), *groups), strict=True):
+            out[rows] = _db(v.reshape(w.shape)[rows])
         return out
 
     value = values(c[:, None])[:, 0]
@@ -189,13 +189,25 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
     return c, value
 
 
-def _seeds(loop, name: str, lo: float, hi: float, grid: np.ndarray, values: np.ndarray, poles: np.ndarray):
-    """``(centre, half-width)`` of the candidates for the maximum of one map (module docstring)."""
+def _seeds(loop, name: str, lo: float, hi: float, grid: np.ndarray, values: np.ndarray, poles: np.ndarray, memo: dict):
+    """``(centre, half-width)`` of the candidates for the maximum of one map (module docstring).
+
+    ``memo`` keeps what maps of one loop share (the characteristic
+    polynomial's square on the axis and its roots) across calls.
+    """
     num, den = loop.map_polys(name)
-    axis = loop.axis_polynomials(math.sqrt(max(lo, 1e-6 * hi) * hi))
-    a, b = axis.square(num), axis.square(den)
-    roots = axis.roots(a.deriv() * b - a * b.deriv(), lo, hi)
-    w_p, sigma = (np.concatenate(x) for x in zip(axis.poles(den), axis.place(poles), strict=True))
+    scale = math.sqrt(max(lo, 1e-6 * hi) * hi)
+    axis = loop.axis_polynomials(scale)
+
+    def shared(kind, p, make):
+        key = (kind, p.tobytes(), scale if kind == "square" and not loop.discrete else None)
+        if key not in memo:
+            memo[key] = make(p)
+        return memo[key]
+
+    a, b = axis.square(num), shared("square", den, axis.square)
+    roots = axis.roots(axis.stationary(a, b), lo, hi)
+    w_p, sigma = (np.concatenate(x) for x in zip(shared("poles", den, axis.poles), axis.place(poles), strict=True))
     keep = (w_p >= lo) & (w_p <= hi) & (sigma <= 1e-2 * w_p)
     interior = np.flatnonzero((values[1:-1] >= values[:-2]) & (values[1:-1] >= values[2:])) + 1
     interior = interior[values[interior] >= values.max() - _GRID_DEPTH_DB]
@@ -234,8 +246,8 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
         ``(frequency [rad/s], dB)`` per request, in order.
     """
     known = np.concatenate([loop.plant_poles, np.zeros(0) if poles is None else np.ravel(poles)])
-    names, centres, halves, los, his, best = [], [], [], [], [], []
-    for name, band, grid in requests:
+    grids, bands = [], []
+    for _, band, grid in requests:
         lo, hi = float(band[0]), float(band[1])
         if not (0.0 <= lo < hi and math.isfinite(hi)):
             raise ValueError(f"band: need 0 <= lo < hi < inf, got {tuple(band)!r}")
@@ -243,11 +255,17 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
             hi = min(hi, loop.problem.implementation.nyquist)
         floor = lo if lo > 0 else hi * 1e-12  # where an open band is evaluated
         grid = np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float)
-        grid = np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]]))
-        values = _db(_response(loop, grid), name)
+        grids.append(np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]])))
+        bands.append((lo, hi, floor))
+    union = np.unique(np.concatenate(grids))  # the grids overlap (evaluate's whole band holds the others)
+    wanted = list(dict.fromkeys(name for name, _, _ in requests))
+    maps = dict(zip(wanted, _values(loop, union, *wanted), strict=True))
+    names, centres, halves, los, his, best, memo = [], [], [], [], [], [], {}
+    for (name, _, _), grid, (lo, hi, floor) in zip(requests, grids, bands, strict=True):
+        values = _db(maps[name][np.searchsorted(union, grid)])
         i = int(np.argmax(values))
         best.append((float(grid[i]), float(values[i])))
-        centre, half = _seeds(loop, name, lo, hi, grid, values, known)
+        centre, half = _seeds(loop, name, lo, hi, grid, values, known, memo)
         names += [name] * centre.size
         centres.append(centre)
         halves.append(half)

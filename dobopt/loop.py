@@ -62,6 +62,7 @@ __all__ = [
     "Margins",
     "MAP_NAMES",
     "AxisPolynomials",
+    "horner",
 ]
 
 MAP_NAMES = ("disturbance", "noise", "torque_noise", "sensitivity", "complementary", "loop", "controller")
@@ -272,6 +273,12 @@ class AxisPolynomials:
         """``|P|^2`` on the axis."""
         return self.product(p, p)[0]
 
+    def stationary(self, a, b):
+        """``A'*B - A*B'``: its real roots are the stationary points of ``A/B`` on the axis."""
+        m = np.polynomial.chebyshev if self.discrete else np.polynomial.polynomial
+        der, mul, sub = (m.chebder, m.chebmul, m.chebsub) if self.discrete else (m.polyder, m.polymul, m.polysub)
+        return self.kind(sub(mul(der(a.coef), b.coef), mul(a.coef, der(b.coef))))
+
     def omega(self, v: np.ndarray) -> np.ndarray:
         """Frequencies [rad/s] of real values of the variable."""
         v = np.asarray(v, float)
@@ -291,7 +298,7 @@ class AxisPolynomials:
         c = np.trim_zeros(c / scale, "b")
         if c.size < 2:
             return np.zeros(0)
-        r = self.kind(c).roots()
+        r = np.polynomial.chebyshev.chebroots(c) if self.discrete else np.polynomial.polynomial.polyroots(c)
         if self.discrete:
             r = r[(np.abs(r.imag) <= slack) & (np.abs(r.real) <= 1.0 + slack)]
         else:
@@ -437,18 +444,45 @@ class _ClosedLoop:
         """Plant ``theta/u`` and ``theta/(-tau_l)`` as (num, den) in x."""
         return plant_polys(self.problem, self.discrete)
 
+    @cached_property
+    def _factors(self) -> np.ndarray:
+        """Rows ``n_p, d_p, n_d, d_d, n_k, d_k`` (ascending in x, zero-padded): what ``response`` evaluates."""
+        (n_p, d_p), (n_d, d_d) = self.plant_polys
+        polys = [np.asarray(c, float) for c in (n_p, d_p, n_d, d_d, *self.k_polys)]
+        out = np.zeros((len(polys), max(len(c) for c in polys)))
+        for row, c in zip(out, polys, strict=True):
+            row[: len(c)] = c
+        return out
+
     def response(self, omega) -> Maps:
         """All closed-loop maps at ``omega`` [rad/s]."""
+        return Maps(np.asarray(omega, float), *self.map_values(omega, MAP_NAMES))  # Maps' fields in this order
+
+    def map_values(self, omega, names: Sequence[str]) -> tuple[np.ndarray, ...]:
+        """Some maps of ``response`` at ``omega`` [rad/s], computing only what they need.
+
+        The same arithmetic as ``response`` (which is built on it), so the
+        same values bit for bit; the certification's zoom and bisection ask
+        for one map at a time. ``names`` are of ``MAP_NAMES``.
+        """
         x = self._x(omega)
-        pv = np.polynomial.polynomial.polyval
-        (n_p, d_p), (n_d, d_d) = self.plant_polys
+        dist = "disturbance" in names
+        rows = horner(self._factors if dist else self._factors[[0, 1, 4, 5]], x.ravel()).reshape((-1, *x.shape))
+        n_p, d_p, n_k, d_k = rows[[0, 1, 4, 5]] if dist else rows
         delay = x**self.problem.implementation.delay if self.discrete else 1.0
-        p = pv(x, n_p) / pv(x, d_p) * delay
-        pdist = pv(x, n_d) / pv(x, d_d)
-        k = pv(x, self.k_polys[0]) / pv(x, self.k_polys[1])
-        ell = p * k
-        s = 1.0 / (1.0 + ell)
-        return Maps(np.asarray(omega, float), -pdist * s, -ell * s, -k * s, s, ell * s, ell, k)
+        k = n_k / d_k
+        ell = n_p / d_p * delay * k
+        s = 1.0 / (1.0 + ell) if set(names) - {"loop", "controller"} else None
+        make = {
+            "disturbance": lambda: -(rows[2] / rows[3]) * s,
+            "noise": lambda: -ell * s,
+            "torque_noise": lambda: -k * s,
+            "sensitivity": lambda: s,
+            "complementary": lambda: ell * s,
+            "loop": lambda: ell,
+            "controller": lambda: k,
+        }
+        return tuple(make[n]() for n in names)
 
     @cached_property
     def plant_poles(self) -> np.ndarray:
@@ -473,18 +507,19 @@ class _ClosedLoop:
             raise ValueError(f"map {name!r}: one of {', '.join(MAP_NAMES)}")
         (n_p, d_p), (n_d, d_d) = self.plant_polys
         n_k, d_k = self.k_polys
+        if name == "controller":
+            return np.asarray(n_k, float), np.asarray(d_k, float)
         delay = [0.0] * self.problem.implementation.delay + [1.0] if self.discrete else [1.0]
         ell, ell_den = pmul(delay, pmul(n_p, n_k)), pmul(d_p, d_k)
+        if name == "loop":
+            return np.asarray(ell, float), np.asarray(ell_den, float)
         char = padd(ell_den, ell)
-        num, den = {
-            "disturbance": (pmul(n_d, ell_den), pmul(d_d, char)),
-            "noise": (ell, char),
-            "torque_noise": (pmul(n_k, d_p), char),
-            "sensitivity": (ell_den, char),
-            "complementary": (ell, char),
-            "loop": (ell, ell_den),
-            "controller": (n_k, d_k),
-        }[name]
+        if name == "disturbance":
+            num, den = pmul(n_d, ell_den), pmul(d_d, char)
+        elif name == "torque_noise":
+            num, den = pmul(n_k, d_p), char
+        else:
+            num, den = {"noise": ell, "sensitivity": ell_den, "complementary": ell}[name], char
         return np.asarray(num, float), np.asarray(den, float)
 
     def axis_polynomials(self, scale: float = 1.0) -> AxisPolynomials:
@@ -550,7 +585,10 @@ class _ClosedLoop:
         omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float)
         omega = np.union1d(omega, self.crossing_candidates(float(omega.min()), float(omega.max())))
 
-        resp = self.response(omega).loop
+        def loop_gain(w):
+            return self.map_values(w, ("loop",))[0]
+
+        resp = loop_gain(omega)
         # brackets of sign changes: kind 0 phase crossings (Im L), kind 1 gain crossings (|L| - 1)
         lo, hi, kind = [], [], []
         for k, f in enumerate((resp.imag, np.abs(resp) - 1.0)):
@@ -558,8 +596,8 @@ class _ClosedLoop:
             lo.append(omega[i])
             hi.append(omega[i + 1])
             kind.append(np.full(i.size, k))
-        w = _bisect_crossings(self.response, *(np.concatenate(x) for x in (lo, hi, kind)))
-        value = self.response(w).loop if w.size else np.zeros(0, complex)
+        w = _bisect_crossings(loop_gain, *(np.concatenate(x) for x in (lo, hi, kind)))
+        value = loop_gain(w) if w.size else np.zeros(0, complex)
         kind = np.concatenate(kind)
         phase = value[(kind == 0) & (value.real < 0)]
         gms = list(-20 * np.log10(np.abs(phase.real)))
@@ -722,7 +760,7 @@ class ControllerLoop(_ClosedLoop):
         return list(self.num), list(self.den)
 
 
-def _bisect_crossings(response, lo: np.ndarray, hi: np.ndarray, kind: np.ndarray) -> np.ndarray:
+def _bisect_crossings(loop_gain, lo: np.ndarray, hi: np.ndarray, kind: np.ndarray) -> np.ndarray:
     """Zeros of ``Im L`` (``kind`` 0) or ``|L| - 1`` (``kind`` 1) in brackets ``[lo, hi]`` with a sign change.
 
     Every bracket is cut into 16 per round, all in one response evaluation,
@@ -735,11 +773,29 @@ def _bisect_crossings(response, lo: np.ndarray, hi: np.ndarray, kind: np.ndarray
     ratio = float(np.max((hi - lo) / lo))
     for _ in range(max(int(math.ceil(math.log(max(ratio, 1.0) / 1e-15, 16.0))), 0)):
         w = lo[:, None] + (hi - lo)[:, None] * cuts
-        ell = response(w.ravel()).loop.reshape(w.shape)
+        ell = loop_gain(w.ravel()).reshape(w.shape)
         f = np.where(kind[:, None] == 0, ell.imag, np.abs(ell) - 1.0)
         j = np.argmax(np.sign(f[:, :-1]) * np.sign(f[:, 1:]) <= 0, axis=1)
         lo, hi = w[rows, j], w[rows, j + 1]
     return 0.5 * (lo + hi)
+
+
+def horner(coeffs: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``sum_k coeffs[i, k] * x**k`` for every row ``i`` (Horner, in place): shape ``(rows, *x.shape)``.
+
+    ``x`` is one array of points for every row (1-D) or a row of points per
+    row (2-D). Bit for bit the value of
+    ``numpy.polynomial.polynomial.polyval(x, coeffs[i])``, leading zeros
+    included, in one pass over all rows.
+    """
+    coeffs = np.asarray(coeffs, float)
+    x = np.asarray(x)
+    out = np.empty(np.broadcast_shapes((coeffs.shape[0], 1), x.shape), complex)
+    out[...] = coeffs[:, -1:]
+    for k in range(coeffs.shape[1] - 2, -1, -1):
+        out *= x
+        out += coeffs[:, k : k + 1]
+    return out
 
 
 def _to_tf(num: list, den: list, dt) -> control.TransferFunction:
