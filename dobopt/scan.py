@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .loop import char_poly, controller_polys, plant_polys
+from .loop import char_poly, controller_polys, horner, plant_polys
 from .memo import memoise
 from .model import Problem
 from .observers import Family
@@ -188,14 +188,6 @@ def _coefficients(polys: Sequence, n: int) -> np.ndarray:
     return np.stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in polys], axis=1)
 
 
-def _horner(coeffs: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``sum_k coeffs[i, k] * x[i, j]**k`` (Horner, per point i)."""
-    out = np.zeros(x.shape, dtype=complex)
-    for k in range(coeffs.shape[1] - 1, -1, -1):
-        out = out * x + coeffs[:, k : k + 1]
-    return out
-
-
 def _band_grids(spec: Spec, nyquist: float, points: int) -> dict[str, np.ndarray]:
     lo, hi = spec.disturbance_band
     nlo, nhi = spec.noise_band
@@ -227,15 +219,35 @@ def _margins(ell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _maps(band: str, channel: str, nk, dk, pe, pdist):
-    """|map|^2 of one band from the controller's and the plant's values at ``x``; and ``den``."""
-    den = dk + pe * nk
+    """``(|map|^2, pe*nk)`` of one band from the controller's and the plant's values at ``x``.
+
+    ``pe*nk`` is the loop gain's numerator over ``dk``: the margins reuse it.
+    """
+    pn = pe * nk
+    den = dk + pn
     if band == "disturbance":
         top = pdist * dk
     elif band == "noise":
-        top = pe * nk if channel == "position" else nk
+        top = pn if channel == "position" else nk
     else:
         top = dk
-    return _abs2(top) / _abs2(den)
+    return _abs2(top) / _abs2(den), pn
+
+
+def _largest_db(g2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the first index of the largest ``10*log10(g2)`` and that value [dB]; undefined or zero: ``inf``.
+
+    The logarithm is taken only near each row's largest value (it is
+    monotonic, and a value more than 1e-9 below the largest is more than
+    4e-9 dB below it): the same index and value as over the whole row.
+    """
+    with np.errstate(all="ignore"):
+        g2 = np.where(np.isfinite(g2) & (g2 > 0), g2, np.inf)  # where the dB would not be finite
+        near = g2 >= np.max(g2, axis=1, keepdims=True) * (1 - 1e-9)
+        db = np.full(g2.shape, -np.inf)
+        db[near] = 10 * np.log10(g2[near])
+    i = np.argmax(db, axis=1)
+    return i, db[np.arange(len(db)), i]
 
 
 def _abs2(z):
@@ -278,21 +290,18 @@ def _figures(problem: Problem, family: Family, spec: Spec, params: Mapping[str, 
         with np.errstate(all="ignore"):
             nk, dk = cn @ xk, cd @ xk
             pe = pv(x, n_p) / pv(x, d_p) * x**delay
-            g2 = _maps(band, spec.noise_channel, nk, dk, pe, pv(x, n_d) / pv(x, d_d))
+            g2, pn = _maps(band, spec.noise_channel, nk, dk, pe, pv(x, n_d) / pv(x, d_d))
             if band == "sensitivity" and margins:
-                ell = pe * nk / dk
+                ell = pn / dk
             # each point's pole frequencies inside the band
             wp = np.where((pole_w >= lo) & (pole_w <= hi), pole_w, lo)
             xp = np.exp(-1j * wp * ts)
-            nkp, dkp = _horner(cn, xp), _horner(cd, xp)
+            nkp, dkp = horner(cn, xp), horner(cd, xp)
             pep = pv(xp, n_p) / pv(xp, d_p) * xp**delay
-            g2p = _maps(band, spec.noise_channel, nkp, dkp, pep, pv(xp, n_d) / pv(xp, d_d))
-            g2 = np.concatenate([g2, g2p], axis=1)
-            db = 10 * np.log10(g2)
-        db = np.where(np.isfinite(db), db, np.inf)
-        i = np.argmax(db, axis=1)
+            g2p = _maps(band, spec.noise_channel, nkp, dkp, pep, pv(xp, n_d) / pv(xp, d_d))[0]
+            i, db = _largest_db(np.concatenate([g2, g2p], axis=1))
         omega = np.concatenate([np.broadcast_to(w, (n, len(w))), wp], axis=1)
-        out[band] = (db[rows, i], omega[rows, i])
+        out[band] = (db, omega[rows, i])
     gm, pm = _margins(ell) if margins else (np.full(n, np.inf), np.full(n, np.inf))
     return out, radius, gm, pm, _budgets(problem, (n_k, d_k), radius, n)
 
