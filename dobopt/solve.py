@@ -78,7 +78,7 @@ IPOPT_OPTIONS = {
     "ipopt.print_level": 0,
     "ipopt.sb": "yes",
     "print_time": False,
-    "ipopt.tol": 1e-9,
+    "ipopt.tol": 1e-7,  # 1e-9 spent the last third of the iterations on rounding noise (inf_du ~1e-10 in steps of 0.5)
     "ipopt.max_iter": 150,  # a well-posed solve takes 10-60; a start that needs more is in a poor basin
     "ipopt.mu_strategy": "monotone",  # on the corpus 15 % less CPU than "adaptive", fewer failed starts (Nlp.solve)
     "ipopt.warm_start_init_point": "yes",  # fewer iterations from scan starts
