@@ -6,7 +6,7 @@ On the default problem (``Problem()``, ``Spec(noise_bound_db=-20)``) this measur
    and CPU (the machine is shared: CPU time is the figure the load does not
    inflate), repeated in one process (the scan and the NLP's construction are
    cached on their inputs, ``dobopt.memo``) and cold (those caches cleared
-   first), and the first-order NLP split into build, start scan and IPOPT
+   first), and the first-order NLP split into build, start scan and local
    solves (all starts);
 2. the median wall time of ``dobopt design --noise-bound -20dB`` as a subprocess
    (interpreter start and imports included; the command runs with one BLAS
@@ -57,7 +57,7 @@ from dobopt.scan import _scan
 from dobopt.solve import Search
 from dobopt.spec import Spec
 
-TARGET_SOLVE_S = 0.050  # first-order IPOPT solves, all starts
+TARGET_SOLVE_S = 0.050  # first-order local solves (SQP, IPOPT where it fails), all starts
 TARGET_CLI_S = 3.0  # the whole `dobopt design` command
 TARGET_GAP_DB = 0.01  # to the locally refined grid optimum
 TARGET_SPEEDUP = 50.0  # over the 400x400 grid
@@ -280,7 +280,7 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         f"{len(coarse.sensitivity)} points): {len(runs)} starts, {len(accepted)} accepted "
         f"({', '.join(sorted({r.return_status for r in runs}))}), iterations {[r.iterations for r in runs]}"
     )
-    names = ("build (casadi + IPOPT)", "scan of the box and basins", "solve, all basins", "total")
+    names = ("build (casadi)", "scan of the box and basins", "solve, all basins (solvers built on first use)", "total")
     print(
         align([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
     )

@@ -1,4 +1,4 @@
-"""The design NLP of one observer family, in casadi, solved by IPOPT.
+"""The design NLP of one observer family, in casadi, solved by SQP (qpOASES) or IPOPT.
 
 Variables are the logarithms of the free parameters and an epigraph level t:
 
@@ -16,6 +16,9 @@ Frequency responses are sums of coefficients times unit-circle points
 ``z^-k`` (well scaled, no powers of w), split into real and imaginary parts;
 magnitudes are taken in dB. The plant enters as numbers, so any plant works.
 
+Each start is solved by an SQP method with a dense QP (qpOASES) and, where
+that does not succeed, by IPOPT (``Nlp.solve``).
+
 The grid frequencies and the plant's response there are parameters of the
 NLP, with spare slots in each band: refining the grid (adding the dense
 grid's worst frequencies) re-solves the same NLP instead of building a new one.
@@ -24,8 +27,12 @@ Unused slots have infinite bounds.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import dataclasses
 import math
+import os
+import sys
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -346,40 +353,59 @@ class Nlp:
                     out[b] = out[a]
         return out
 
-    def _solver(self, fallback: bool):
-        """IPOPT with the settings' options, or with the fallback options on top (built on first use).
+    def _solver(self, kind: str):
+        """The solver ``kind`` of this NLP, built on first use.
 
-        The solvers belong to the cached structure (``_built``, whose key holds
-        the settings): equal NLPs share them. The second solver of an NLP
-        takes the first's derivative functions (gradient, Jacobian, Hessian of
-        the Lagrangian: the same expressions), so only IPOPT's options differ.
+        ``"ipopt"``: IPOPT with the settings' options; ``"fallback"``: with
+        the fallback options on top; ``"sqp"``: casadi's ``sqpmethod`` with the
+        settings' ``sqp`` options (a dense QP per step). The solvers belong to
+        the cached structure (``_built``, whose key holds the settings): equal
+        NLPs share them. IPOPT's first solver builds the derivative functions
+        (gradient, Jacobian, Hessian of the Lagrangian), and every other solver
+        of the NLP takes them, so only the options differ.
         """
-        if fallback not in self._solvers:
-            options = {**self.settings.ipopt, **(self.settings.ipopt_fallback if fallback else {})}
-            for other in self._solvers.values():  # the same NLP: its derivatives (most of a build) serve both
-                options.update({o: other.get_function(f) for o, f in _DERIVATIVES.items() if other.has_function(f)})
-                break
-            self._solvers[fallback] = ca.nlpsol("dobopt", "ipopt", self._nlp, options)
-        return self._solvers[fallback]
+        if kind not in self._solvers:
+            options = {"sqp": self.settings.sqp, "ipopt": self.settings.ipopt}.get(kind)
+            if kind == "fallback":
+                options = {**self.settings.ipopt, **self.settings.ipopt_fallback}
+            options = dict(options)
+            if kind != "ipopt":  # the derivatives (most of a build) serve every solver of the NLP
+                first = self._solver("ipopt")
+                derivatives = {o: first.get_function(f) for o, f in _DERIVATIVES.items()}
+                options.update(_sqp_derivatives(**derivatives) if kind == "sqp" else derivatives)
+            plugin = "sqpmethod" if kind == "sqp" else "ipopt"
+            with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
+                self._solvers[kind] = ca.nlpsol(f"dobopt_{kind}", plugin, self._nlp, options)
+        return self._solvers[kind]
 
     def solve(self, start: Mapping[str, float]) -> RawSolution:
-        """One IPOPT run from ``start`` (free parameters, their units); again with the fallback options if it fails.
+        """One local solve from ``start`` (free parameters, their units): SQP, then IPOPT, then IPOPT's fallback.
 
-        The default options use the monotone barrier update, the fallback the
-        adaptive one. Monotone is the more robust (from a feasible start the
-        adaptive update can end in ``Infeasible_Problem_Detected`` or the
-        iteration limit) and, with the failed runs it saves, also the faster:
-        over the default problem and the 50 corpus problems, 297 s CPU
-        against 351 s, the same optima to 1e-5 dB and the same statuses
-        (``benchmarks/optima.py --write``, both orders run side by side).
+        The first solver that succeeds ends it; ``iterations`` counts every
+        try. **SQP** (``SolverSettings.sqp``: casadi's ``sqpmethod``, a dense
+        qpOASES QP per step) suits an NLP of 3-5 variables and ~150 rows: an
+        iteration is a few dozen microseconds of linear algebra, where IPOPT
+        spends ~1.5 ms on its sparse KKT system (MUMPS); on the default
+        problem the 2nd-order family's 22 local solves took 0.39 s CPU
+        against 1.03 s with IPOPT alone. Only its ``Solve_Succeeded`` counts;
+        anything else (typically ``Search_Direction_Becomes_Too_Small`` at its
+        first step, where the QP of an indefinite Hessian fails) hands the
+        start to IPOPT unchanged. IPOPT's default options use the monotone
+        barrier update, the fallback the adaptive one. Monotone is the more
+        robust (from a feasible start the adaptive update can end in
+        ``Infeasible_Problem_Detected`` or the iteration limit) and, with the
+        failed runs it saves, also the faster: over the default problem and the
+        50 corpus problems, 297 s CPU against 351 s, the same optima to 1e-5 dB
+        and the same statuses (``benchmarks/optima.py --write``, both orders
+        run side by side).
         """
         x0 = [math.log(start[p]) for p in self.free]
         t0 = float(self._objective_fn(x0, self._p)) + 1.0
+        kinds = ["sqp"] if self.settings.sqp else []
+        kinds += ["ipopt", "fallback"] if self.settings.ipopt_fallback else ["ipopt"]
         iterations, result = 0, None
-        for fallback in (False, True):
-            if fallback and not self.settings.ipopt_fallback:
-                break
-            solver = self._solver(fallback)
+        for kind in kinds:
+            solver = self._solver(kind)
             with self._lock:  # the solver may be shared (``_built``): its stats are those of the last call
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
@@ -387,10 +413,55 @@ class Nlp:
             z = np.asarray(out["x"]).ravel()
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
             status = stats["return_status"]
-            result = RawSolution(params, float(z[-1]), status, status in ACCEPTED, iterations)
+            success = status in ACCEPTED if kind != "sqp" else bool(stats.get("success")) and status == ACCEPTED[0]
+            result = RawSolution(params, float(z[-1]), status, success, iterations)
             if result.success:
                 break
         return result
+
+
+def _sqp_derivatives(grad_f: ca.Function, jac_g: ca.Function, hess_lag: ca.Function) -> dict:
+    """``sqpmethod``'s derivative options from IPOPT's functions: no second symbolic differentiation.
+
+    ``sqpmethod`` takes the gradient and the Jacobian in one function
+    (``jac_fg``) and the whole symmetric Hessian, IPOPT its upper triangle.
+    """
+    x, p = ca.MX.sym("x", grad_f.sparsity_in(0)), ca.MX.sym("p", grad_f.sparsity_in(1))
+    lam_f, lam_g = ca.MX.sym("lam_f", hess_lag.sparsity_in(2)), ca.MX.sym("lam_g", hess_lag.sparsity_in(3))
+    f, df = grad_f(x, p)
+    g, dg = jac_g(x, p)
+    upper = hess_lag(x, p, lam_f, lam_g)
+    full = upper + ca.triu(upper, False).T  # the strict upper triangle mirrored
+    return {
+        "jac_fg": ca.Function("nlp_jac_fg", [x, p], [f, df, g, dg], ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"]),
+        "hess_lag": ca.Function(
+            "nlp_hess_l", [x, p, lam_f, lam_g], [full], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
+        ),
+    }
+
+
+_libc = ctypes.CDLL(None)
+_QUIET = threading.Lock()
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Standard output to /dev/null for the block: file descriptor 1 (C's stdio) and ``sys.stdout`` (casadi
+    prints through Python's where Python has replaced it, as pytest does). Process-wide, like the file
+    descriptor: one block at a time (two threads' blocks interleaved would restore each other's /dev/null)."""
+    with _QUIET:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        try:
+            with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+                os.dup2(null.fileno(), 1)
+                try:
+                    yield
+                finally:
+                    _libc.fflush(None)  # what C's stdio buffered goes to /dev/null too
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 _BUILT = ("_blocks", "_objective_fn", "_nlp", "_solvers", "_lbx", "_ubx", "_budget_scale")

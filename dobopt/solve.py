@@ -84,6 +84,18 @@ IPOPT_OPTIONS = {
     "ipopt.warm_start_init_point": "yes",  # fewer iterations from scan starts
 }
 
+SQP_OPTIONS = {
+    "qpsol": "qpoases",
+    "qpsol_options": {"printLevel": "none", "sparse": False, "error_on_fail": False},
+    "max_iter": 50,
+    "print_time": False,
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "error_on_fail": False,
+    "show_eval_warnings": False,  # a step into NaN is a failed step (IPOPT, then), not a message on stderr
+}
+
 
 @dataclass(frozen=True)
 class SolverSettings:
@@ -128,6 +140,9 @@ class SolverSettings:
     ipopt_fallback : mapping
         Options on top of ``ipopt`` for a second run where the first fails
         (empty: none).
+    sqp : mapping
+        Options of casadi's ``nlpsol('sqpmethod')``, tried before IPOPT from
+        every start (empty: IPOPT alone; ``dobopt.optimize.Nlp.solve``).
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -144,6 +159,7 @@ class SolverSettings:
     refine_gap_db: float = 1e-3
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
+    sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
 
     def __post_init__(self):
         counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
@@ -166,6 +182,7 @@ class SolverSettings:
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
         object.__setattr__(self, "ipopt", dict(self.ipopt))
         object.__setattr__(self, "ipopt_fallback", dict(self.ipopt_fallback))
+        object.__setattr__(self, "sqp", dict(self.sqp))
 
     def points_per_axis(self, dimension: int) -> int:
         return self.scan_points.get(dimension, 8)

@@ -231,13 +231,69 @@ def test_backward_euler_and_delay_designs_are_certified():
 
 
 def test_a_failing_local_solver_still_returns_the_certified_scan_point(problem):
-    """IPOPT stopped after one iteration: the best certified point of the scan is returned, as feasible."""
+    """SQP and IPOPT stopped after one iteration: the best certified point of the scan is returned, as feasible."""
     ipopt = {**SolverSettings().ipopt, "ipopt.max_iter": 1}
+    sqp = {**SolverSettings().sqp, "max_iter": 1}
     spec = Spec(noise_bound_db=-20.0)
-    d = optimise(problem, "first-order", spec, settings=SolverSettings(ipopt=ipopt))
+    d = optimise(problem, "first-order", spec, settings=SolverSettings(ipopt=ipopt, sqp=sqp))
     assert d.status == Status.FEASIBLE and d.meets_spec
     assert "Maximum_Iterations_Exceeded" in d.message and d.stats.source == "scan point"
     # it is a certified design, and no better than the real optimum
     ev = evaluate(Loop(problem, "first-order", d.params), spec)
     assert ev.meets_spec and ev.disturbance_db == pytest.approx(d.evaluation.disturbance_db, abs=1e-9)
     assert ev.disturbance_db >= optimise(problem, "first-order", spec).evaluation.disturbance_db - AGREE_DB
+
+
+@pytest.mark.parametrize("family", ["first-order", "second-order", "velocity-based"])
+def test_an_sqp_optimum_is_one_for_ipopt_too(problem, family):
+    """The SQP step (``SolverSettings.sqp``) is tried before IPOPT: where it succeeds, IPOPT agrees.
+
+    From the scan's basins, every solution the SQP method accepts is a
+    local optimum of the same NLP for IPOPT (started there, it stays), and
+    from the best basin both solvers reach the same optimum.
+    """
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, family, spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    both = Nlp(problem, search.family, spec, grid, search.box)
+    ipopt = Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(sqp={}))
+    starts = search.scan.basins(spec, "disturbance", 6)
+    accepted = 0
+    for i in starts:
+        sqp = both.solve(search.scan.params(i))
+        assert sqp.success
+        again = ipopt.solve(sqp.params)
+        assert again.success and again.objective == pytest.approx(sqp.objective, abs=1e-5), (i, sqp, again)
+        for p in both.free:
+            assert again.params[p] == pytest.approx(sqp.params[p], rel=1e-4)
+        accepted += sqp.iterations < ipopt.settings.sqp.get("max_iter", 50)
+    assert accepted  # not every start fell through to IPOPT
+    first, alone = both.solve(search.scan.params(starts[0])), ipopt.solve(search.scan.params(starts[0]))
+    assert first.objective == pytest.approx(alone.objective, abs=1e-5)
+
+
+def test_a_failing_sqp_step_leaves_ipopt_s_result(problem):
+    """SQP stopped after one iteration: IPOPT takes over, and the search's result is IPOPT's alone."""
+    from dobopt.solve import SQP_OPTIONS
+
+    spec = Spec(noise_bound_db=-20.0)
+    cut = optimise(problem, "second-order", spec, settings=SolverSettings(sqp={**SQP_OPTIONS, "max_iter": 1}))
+    alone = optimise(problem, "second-order", spec, settings=SolverSettings(sqp={}))
+    assert cut.status == alone.status == Status.OPTIMAL
+    assert cut.evaluation.disturbance_db == pytest.approx(alone.evaluation.disturbance_db, abs=1e-6)
+
+
+def test_building_the_sqp_solver_prints_nothing(problem, capfd):
+    """qpOASES prints its licence on file descriptor 1 whenever a solver is made; dobopt's output stays clean."""
+    from dobopt.solve import SQP_OPTIONS
+
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    settings = SolverSettings(sqp={**SQP_OPTIONS, "max_iter": 49})  # a structure no other test has built
+    search = Search(problem, "first-order", spec, settings=settings)
+    nlp = Nlp(
+        problem, search.family, spec, default_grid(spec, problem.implementation.nyquist), search.box, settings=settings
+    )
+    capfd.readouterr()
+    assert nlp.solve(search.scan.params(search.scan.basins(spec, "disturbance", 1)[0])).success
+    out = capfd.readouterr()
+    assert out.out == "" and "qpOASES" not in out.err
