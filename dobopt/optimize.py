@@ -358,25 +358,33 @@ class Nlp:
 
         ``"ipopt"``: IPOPT with the settings' options; ``"fallback"``: with
         the fallback options on top; ``"sqp"``: casadi's ``sqpmethod`` with the
-        settings' ``sqp`` options (a dense QP per step). The solvers belong to
-        the cached structure (``_built``, whose key holds the settings): equal
-        NLPs share them. IPOPT's first solver builds the derivative functions
-        (gradient, Jacobian, Hessian of the Lagrangian), and every other solver
-        of the NLP takes them, so only the options differ.
+        settings' ``sqp`` options (a dense QP per step). IPOPT's solvers belong
+        to the cached structure (``_built``, whose key holds the settings):
+        equal NLPs share them. The SQP solver belongs to this ``Nlp`` alone
+        (52 ms to build): it keeps state from call to call (qpOASES hot-starts
+        its QPs), and the same start solved after others ends 1e-15 away, so
+        a shared solver's results would depend on what other searches of the
+        process solved before (two runs of a report must give the same bytes). IPOPT's first solver builds
+        the derivative functions (gradient, Jacobian, Hessian of the
+        Lagrangian), and every other solver takes them, so only the options
+        differ.
         """
-        if kind not in self._solvers:
-            options = {"sqp": self.settings.sqp, "ipopt": self.settings.ipopt}.get(kind)
-            if kind == "fallback":
-                options = {**self.settings.ipopt, **self.settings.ipopt_fallback}
-            options = dict(options)
+        own = self.__dict__.setdefault("_own", {})
+        solvers = own.setdefault(id(self._nlp), (self._nlp, {}))[1] if kind == "sqp" else self._solvers
+        if kind not in solvers:
+            options = {
+                "ipopt": dict(self.settings.ipopt),
+                "fallback": {**self.settings.ipopt, **self.settings.ipopt_fallback},
+                "sqp": dict(self.settings.sqp),
+            }[kind]
             if kind != "ipopt":  # the derivatives (most of a build) serve every solver of the NLP
                 first = self._solver("ipopt")
                 derivatives = {o: first.get_function(f) for o, f in _DERIVATIVES.items()}
                 options.update(_sqp_derivatives(**derivatives) if kind == "sqp" else derivatives)
             plugin = "sqpmethod" if kind == "sqp" else "ipopt"
             with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
-                self._solvers[kind] = ca.nlpsol(f"dobopt_{kind}", plugin, self._nlp, options)
-        return self._solvers[kind]
+                solvers[kind] = ca.nlpsol(f"dobopt_{kind}", plugin, self._nlp, options)
+        return solvers[kind]
 
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One local solve from ``start`` (free parameters, their units): SQP, then IPOPT, then IPOPT's fallback.

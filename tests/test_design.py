@@ -297,3 +297,18 @@ def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     assert nlp.solve(search.scan.params(search.scan.basins(spec, "disturbance", 1)[0])).success
     out = capfd.readouterr()
     assert out.out == "" and "qpOASES" not in out.err
+
+
+def test_a_local_solve_does_not_depend_on_other_searches_in_the_process(problem):
+    """Two NLPs of one structure share IPOPT's solvers but not the SQP solver, which keeps state between calls:
+    a start gives the same bits whatever another NLP of the structure solved before."""
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, "second-order", spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    starts = [search.scan.params(i) for i in search.scan.basins(spec, "disturbance", 6)]
+    first = Nlp(problem, search.family, spec, grid, search.box).solve(starts[0])
+    other = Nlp(problem, search.family, spec, grid, search.box)
+    for start in starts[1:]:
+        other.solve(start)
+    again = Nlp(problem, search.family, spec, grid, search.box).solve(starts[0])
+    assert (again.params, again.objective, again.iterations) == (first.params, first.objective, first.iterations)
