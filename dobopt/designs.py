@@ -37,7 +37,7 @@ from .observers import (
 )
 from .result import Design
 from .robust import RobustSet, j_ratio_interval
-from .solve import Search, Solution, SolverSettings, Status, evaluate_worst, share_nested
+from .solve import SEARCH_MODULES, Search, Solution, SolverSettings, Status, evaluate_worst, share_nested
 from .spec import Spec
 
 __all__ = [
@@ -144,7 +144,7 @@ def _nested(
         return beside()
 
     jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
-    parts = parallel.run([*jobs, solve_beside] if beside is not None else jobs, workers, stage)
+    parts = parallel.run([*jobs, solve_beside] if beside is not None else jobs, workers, stage, SEARCH_MODULES)
     other = parts.pop() if beside is not None else None
     found = share_nested({n: sol for part in parts for n, sol in part.items()}, settings.agree_db)
     return [_from_solution(found[n], n, n, "optimal", problem) for n in names], other

@@ -25,6 +25,7 @@ split their families into jobs (``dobopt.observers.nesting_groups``).
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import os
 import queue
@@ -77,7 +78,12 @@ def _child(job: Callable, i: int, messages) -> None:
         messages.put(("error", i, RuntimeError(f"job {i}: {type(exc).__name__}: {exc}")))
 
 
-def run(jobs: Sequence[Callable[[Callable], T]], workers: int = 1, tick: Callable = lambda *values: None) -> list[T]:
+def run(
+    jobs: Sequence[Callable[[Callable], T]],
+    workers: int = 1,
+    tick: Callable = lambda *values: None,
+    preload: Sequence[str] = (),
+) -> list[T]:
     """Every ``job(tick)``, in up to ``workers`` forked processes; the results in job order.
 
     Parameters
@@ -90,6 +96,9 @@ def run(jobs: Sequence[Callable[[Callable], T]], workers: int = 1, tick: Callabl
         Most processes at once (1: every job here, in order).
     tick : callable
         Called here, in this process, for every ``tick(*values)`` of any job.
+    preload : sequence of str
+        Modules to import here before forking: what every job would
+        otherwise import on its own (casadi, scipy), once instead of in each.
 
     Returns
     -------
@@ -101,6 +110,8 @@ def run(jobs: Sequence[Callable[[Callable], T]], workers: int = 1, tick: Callabl
     n = min(len(jobs), check_int("workers", workers, 1, MAX_WORKERS))
     if n <= 1 or not _can_fork():
         return [job(tick) for job in jobs]
+    for module in preload:
+        importlib.import_module(module)
     context = multiprocessing.get_context("fork")
     messages = context.Queue()
     waiting, running, results = list(range(len(jobs))), {}, {}

@@ -51,6 +51,7 @@ from .scan import Scan, scan_box
 from .spec import Spec
 
 __all__ = [
+    "SEARCH_MODULES",
     "Status",
     "SolverSettings",
     "SolverStats",
@@ -73,6 +74,9 @@ class Status(StrEnum):
     SOLVER_FAILURE = "solver-failure"  # no certified design, yet the box may hold one
     FIXED = "fixed"  # a given design, only evaluated
 
+
+# What a search imports on first use (``import dobopt`` stays light): imported once before workers are forked.
+SEARCH_MODULES = ("dobopt.optimize", "scipy.linalg")
 
 IPOPT_OPTIONS = {
     "ipopt.print_level": 0,

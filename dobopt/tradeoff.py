@@ -38,7 +38,7 @@ from .loop import Loop
 from .model import Problem
 from .observers import FAMILIES, Family, contained_families, get_family, nesting_groups
 from .output import json_safe
-from .solve import Search, Solution, SolverSettings, Status, share_nested
+from .solve import SEARCH_MODULES, Search, Solution, SolverSettings, Status, share_nested
 from .spec import Spec, parse_db, parse_torque
 
 __all__ = [
@@ -579,7 +579,8 @@ def tradeoff(
         return solved
 
     jobs = [functools.partial(sweep_group, group) for group in nesting_groups(names)]
-    solved = {name: points for part in parallel.run(jobs, workers, tick) for name, points in part.items()}
+    parts = parallel.run(jobs, workers, tick, SEARCH_MODULES)
+    solved = {name: points for part in parts for name, points in part.items()}
     agree = (settings or SolverSettings()).agree_db
     for i in range(len(bounds)):
         shared = share_nested({n: solved[n][i] for n in names}, agree)
