@@ -89,8 +89,9 @@ def test_a_worker_that_dies_is_an_error_not_a_hang():
 
 
 def test_an_interrupt_stops_every_worker_at_once():
-    code = (
-        "import multiprocessing, os, time\nfrom dobopt import parallel\n"
+    code = (  # Ctrl-C's own handler: a shell's background job (a CI script's) starts with SIGINT ignored
+        "import multiprocessing, os, signal, time\nfrom dobopt import parallel\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "print('ready', flush=True)\n"
         "try:\n    parallel.run([lambda tick: time.sleep(60)] * 4, 2)\n"
         "except KeyboardInterrupt:\n    print('interrupted', len(multiprocessing.active_children()), flush=True)\n"
