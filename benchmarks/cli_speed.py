@@ -35,7 +35,7 @@ COMMANDS = (
     ("design --noise-bound -20dB", ["design", "--noise-bound", "-20dB"], 1.0),
     ("tradeoff --noise-bounds -40dB:0dB:2dB", ["tradeoff", "--noise-bounds", "-40dB:0dB:2dB"], 3.0),
     ("report --noise-bound -20dB", ["report", "--noise-bound", "-20dB", "--out", "{tmp}/report"], 4.0),
-    ("bound", ["bound"], None),  # issue 13 gives 5 s now and no target
+    ("bound --noise-bound -20dB", ["bound", "--noise-bound", "-20dB"], None),  # issue 13 gives 5 s now and no target
 )
 
 
