@@ -368,14 +368,14 @@ def design(
         started before it, of ``total``): ``"family NAME"`` for each family and
         ``"reference"``, in the order they start (side by side with
         ``workers`` > 1), then ``"baselines"``, ``"rounding"``, ``"simulation"``.
+    digits : int, optional
+        Report each design at this many significant digits where that keeps
+        its figures (``rounded``), before the simulation; default: as found.
     workers : int
         Processes for the independent searches (``dobopt.parallel``): the
         groups of nested families and the reference. The same results as with
         one, in less wall time on several cores. Default 1; the command line
         uses every core.
-    digits : int, optional
-        Report each design at this many significant digits where that keeps
-        its figures (``rounded``), before the simulation; default: as found.
 
     Returns
     -------

@@ -326,3 +326,32 @@ def test_closed_loop_poles_are_python_controls_interconnection(discrete):
             scale = max(1.0, float(np.max(np.abs(theirs))))
             for p in mine:
                 assert np.min(np.abs(theirs - p)) <= 1e-9 * scale, (cp.label, family)
+
+
+def test_horner_is_numpys_polyval_bit_for_bit():
+    """``loop.horner``, the one pass behind ``response`` and the scan, against numpy's own evaluation."""
+    from dobopt.loop import horner
+
+    rng = np.random.default_rng(7)
+    coeffs = rng.normal(size=(6, 9)) * 10.0 ** rng.integers(-6, 6, size=(6, 9))
+    coeffs[2, 5:] = 0.0  # a shorter polynomial, zero-padded as the loop's factors are
+    x = np.exp(-1j * rng.uniform(0, np.pi, 257))
+    got = horner(coeffs, x)
+    for row, c in zip(got, coeffs, strict=True):
+        np.testing.assert_array_equal(row, np.polynomial.polynomial.polyval(x, c))
+    grid = np.exp(-1j * rng.uniform(0, np.pi, (6, 33)))  # a row of points per polynomial
+    for row, c, xs in zip(horner(coeffs, grid), coeffs, grid, strict=True):
+        np.testing.assert_array_equal(row, np.polynomial.polynomial.polyval(xs, c))
+
+
+@pytest.mark.parametrize("discrete", [True, False])
+def test_some_maps_are_the_same_bits_as_all_maps(discrete):
+    """``map_values`` (what certification asks for, one map at a time) is ``response``'s arithmetic."""
+    from dobopt.loop import MAP_NAMES
+
+    loop = Loop(Problem(), "second-order", {"g_v": 338.2, "k1": 824800.0, "k2": 683.9}, discrete=discrete)
+    omega = np.geomspace(1.0, 15000.0, 301)
+    maps = loop.response(omega)
+    for name in MAP_NAMES:
+        (alone,) = loop.map_values(omega, (name,))
+        np.testing.assert_array_equal(alone, getattr(maps, name), err_msg=name)
