@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 from . import parallel
 from .checks import check_int, check_type
+from .loop import Loop
 from .model import Implementation, Nominal, Outer, Plant, Problem, TwoInertiaPlant
 from .observers import (
     FAMILIES,
@@ -316,6 +317,20 @@ def is_paper_problem(problem: Problem) -> bool:
     )
 
 
+def _ready_to_simulate(problem: Problem) -> None:
+    """Import numba and load the compiled kernel a simulation of ``problem`` runs (``parallel.standby``)."""
+    from .simulate import Scenario, simulate
+
+    loop = Loop(problem, "first-order", {"g_v": 1.0, "g_dis": 1.0})
+    simulate([Scenario(loop, 2), Scenario(loop, 2, quantise=False)])
+
+
+def _validated(designs: list, validation) -> tuple[tuple, tuple]:
+    """``validate`` and ``noise_predictions`` of ``designs`` in ``validation``."""
+    designs = validate(designs, validation)
+    return designs, noise_predictions(designs, validation)
+
+
 def design(
     problem: Problem | None = None,
     spec: Spec | None = None,
@@ -417,36 +432,44 @@ def design(
         if progress is not None:
             progress(what, next(started), total)
 
-    beside = None
-    if reference:  # independent of the families: solved beside them
-        beside = functools.partial(
-            optimise, problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND, robust=robust, settings=settings
-        )
-    designs, reference_design = _nested(problem, spec, names, robust, settings, workers, stage, beside)
-    if include_baselines:
-        stage("baselines")
-        first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
-        for b in baselines():
-            if b.free:
-                if first is None:
-                    continue
-                fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
-                designs.append(
-                    optimise(problem, b.family, spec, fixed, b.name, "baseline", robust, settings=settings)
-                )
-            else:
-                plants = robust.members(problem) if robust is not None else ()
-                designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
-    noise = ()
-    if reference:
-        designs.append(reference_design)
-    if digits is not None:
-        stage("rounding")
-        designs = list(rounded(DesignReport(problem, spec, tuple(designs), None, robust), digits).designs)
-    if validation is not None:
-        stage("simulation")
-        designs = validate(designs, validation)
-        noise = noise_predictions(designs, validation)
+    ready = functools.partial(_ready_to_simulate, problem) if validation is not None and workers > 1 else None
+    with parallel.standby(ready) as later:  # numba gets ready in a child while the families are solved
+        beside = None
+        if reference:  # independent of the families: solved beside them
+            beside = functools.partial(
+                optimise,
+                problem,
+                PD_ONLY,
+                spec,
+                name=PD_ONLY.name,
+                kind=REFERENCE_KIND,
+                robust=robust,
+                settings=settings,
+            )
+        designs, reference_design = _nested(problem, spec, names, robust, settings, workers, stage, beside)
+        if include_baselines:
+            stage("baselines")
+            first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
+            for b in baselines():
+                if b.free:
+                    if first is None:
+                        continue
+                    fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
+                    designs.append(
+                        optimise(problem, b.family, spec, fixed, b.name, "baseline", robust, settings=settings)
+                    )
+                else:
+                    plants = robust.members(problem) if robust is not None else ()
+                    designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
+        if reference:
+            designs.append(reference_design)
+        if digits is not None:
+            stage("rounding")
+            designs = list(rounded(DesignReport(problem, spec, tuple(designs), None, robust), digits).designs)
+        noise = ()
+        if validation is not None:
+            stage("simulation")
+            designs, noise = later(_validated, designs, validation)
     interval = None
     report = DesignReport(problem, spec, tuple(designs), validation, robust, noise=noise)
     if robustness is None:

@@ -19,12 +19,18 @@ The children ignore Ctrl-C: an interrupt, an error in a job or a dead child
 stops every child at once and is raised here (``WorkerDied`` for a child that
 ended without a result, e.g. killed for memory).
 
+A **standby** (``standby(prepare)``) is one child forked now that runs
+``prepare()`` (an import, a compiled kernel loaded) while this process does
+other work, then one call this process hands it later: what the call would
+spend getting ready overlaps the work before it.
+
 Nothing here knows about designs; ``dobopt.designs`` and ``dobopt.tradeoff``
 split their families into jobs (``dobopt.observers.nesting_groups``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import multiprocessing
 import os
@@ -32,12 +38,12 @@ import queue
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import TypeVar
 
 from .checks import check_int
 
-__all__ = ["MAX_WORKERS", "WorkerDied", "cores", "run"]
+__all__ = ["MAX_WORKERS", "WorkerDied", "cores", "run", "standby"]
 
 T = TypeVar("T")
 MAX_WORKERS = 256
@@ -46,6 +52,11 @@ _POLL_S = 0.05  # how often the parent looks at its children while it waits for 
 
 class WorkerDied(RuntimeError):
     """A worker process ended without a result (killed, out of memory)."""
+
+
+def _died(exitcode: int) -> WorkerDied:
+    how = f"signal {-exitcode}" if exitcode < 0 else f"exit status {exitcode}"
+    return WorkerDied(f"a worker process died ({how}): killed, or out of memory?")
 
 
 def cores() -> int:
@@ -126,9 +137,7 @@ def run(
             except queue.Empty:
                 dead = [i for i, p in running.items() if p.exitcode is not None]
                 if dead and messages.empty():  # a child that ended has flushed its messages: none left means no result
-                    code = running[dead[0]].exitcode
-                    how = f"signal {-code}" if code < 0 else f"exit status {code}"
-                    raise WorkerDied(f"a worker process died ({how}): killed, or out of memory?") from None
+                    raise _died(running[dead[0]].exitcode) from None
                 continue
             if kind == "tick":
                 tick(*rest[0])
@@ -145,3 +154,69 @@ def run(
         for p in running.values():
             p.join()
         messages.close()
+
+
+def _standby(prepare: Callable[[], None], conn) -> None:
+    """The standby child: ``prepare()``, then the one call the parent sends, its result or error sent back."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        prepare()
+        fn, args = conn.recv()
+        result = ("done", fn(*args))
+    except EOFError:  # the parent did not need the call
+        return
+    except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
+        result = ("error", exc)
+    try:
+        conn.send(result)
+    except Exception as exc:  # noqa: BLE001  (a result or error that does not pickle)
+        conn.send(("error", RuntimeError(f"standby: {type(exc).__name__}: {exc}")))
+
+
+@contextlib.contextmanager
+def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
+    """A child forked now, getting ready with ``prepare()``; yields ``call(fn, *args)``, which runs there.
+
+    ``call`` sends ``fn`` and ``args`` (pickled: ``fn`` a module-level
+    function) to the child, which has run ``prepare()`` meanwhile, and
+    returns ``fn(*args)`` from it; its error is raised here, a dead child is
+    ``WorkerDied``. ``call`` may be used once. Without ``prepare``, or where a
+    fork is unsafe (see the module's notes), ``call`` runs ``fn`` here. On
+    leaving the block the child is stopped if it is still running (an
+    interrupt, an error, no call made).
+    """
+    if prepare is None or not _can_fork():
+        yield lambda fn, *args: fn(*args)
+        return
+    context = multiprocessing.get_context("fork")
+    mine, theirs = context.Pipe()  # a pipe, not a queue: no feeder thread here, so later forks stay safe
+    child = context.Process(target=_standby, args=(prepare, theirs), daemon=True)
+    child.start()
+    theirs.close()
+
+    def call(fn: Callable[..., T], *args) -> T:
+        try:
+            mine.send((fn, args))
+        except OSError:  # the child is gone and its end of the pipe with it
+            child.join()
+            raise _died(child.exitcode) from None
+        while not mine.poll(_POLL_S):
+            if child.exitcode is not None and not mine.poll():
+                raise _died(child.exitcode)
+        try:
+            kind, value = mine.recv()
+        except (EOFError, OSError):  # the child ended without an answer
+            child.join()
+            raise _died(child.exitcode) from None
+        if kind == "error":
+            raise value
+        return value
+
+    try:
+        yield call
+    finally:
+        mine.close()  # an idle child sees the end of the pipe and returns
+        child.join(timeout=_POLL_S)
+        if child.exitcode is None:
+            child.terminate()
+            child.join()

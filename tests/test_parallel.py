@@ -145,6 +145,72 @@ def test_design_in_two_processes_is_the_design_in_one():
     assert labels.index("family conventional") < labels.index("family first-order")
 
 
+def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there():
+    out = _fresh(
+        """
+        import time
+        def prepare():
+            time.sleep(0.5)
+            os.environ["READY"] = str(os.getpid())  # in the child: the parent's environment stays as it was
+        clock = time.perf_counter()
+        with parallel.standby(prepare) as call:
+            started = time.perf_counter() - clock  # the fork does not wait for prepare()
+            pid = call(os.getpid)
+        out = {"me": os.getpid(), "pid": pid, "started": started, "here": os.environ.get("READY")}
+        """
+    )
+    assert out["pid"] != out["me"] and out["here"] is None
+    assert out["started"] < 0.4
+
+
+def test_a_standby_raises_its_error_here_and_a_dead_one_is_worker_died():
+    out = _fresh(
+        """
+        import signal, multiprocessing
+        out = []
+        with parallel.standby(lambda: None) as call:
+            try:
+                call(int, "sixty")
+            except ValueError as exc:
+                out.append(str(exc))
+        with parallel.standby(lambda: os.kill(os.getpid(), signal.SIGKILL)) as call:
+            try:
+                call(os.getpid)
+            except parallel.WorkerDied as exc:
+                out.append(str(exc))
+        with parallel.standby(lambda: __import__("time").sleep(60)):
+            pass  # no call made: the child is stopped on leaving
+        out.append(len(multiprocessing.active_children()))
+        """
+    )
+    died = "a worker process died (signal 9): killed, or out of memory?"
+    assert out == ["invalid literal for int() with base 10: 'sixty'", died, 0]
+
+
+def test_a_standby_without_preparation_or_fork_runs_here(monkeypatch):
+    with parallel.standby(None) as call:
+        assert call(os.getpid) == os.getpid()
+    monkeypatch.setattr(parallel.threading, "active_count", lambda: 2)
+    with parallel.standby(lambda: None) as call:
+        assert call(os.getpid) == os.getpid()
+
+
+def test_design_simulated_beside_is_the_design_simulated_here():
+    """With workers, numba gets ready in a standby child and simulates there; this process never loads it."""
+    code = """
+        import sys
+        from dobopt.scenarios import PositionScenario
+        r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["conventional"],
+                          include_baselines=False, validation=PositionScenario(), workers=WORKERS)
+        d = r.designs[0]
+        out = {"sim": d.simulation.to_dict() if hasattr(d.simulation, "to_dict") else repr(d.simulation),
+               "noise": repr(r.noise), "numba here": "numba" in sys.modules}
+        """
+    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
+    assert two["numba here"] is False and one["numba here"] is True
+    assert two["sim"] == one["sim"] and two["noise"] == one["noise"]
+
+
 def test_tradeoff_in_two_processes_is_the_tradeoff_in_one():
     two = _fresh(
         f"""
