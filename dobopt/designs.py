@@ -25,7 +25,6 @@ from typing import Any, NamedTuple
 
 from . import parallel
 from .checks import check_int, check_type
-from .loop import Loop
 from .model import Implementation, Nominal, Outer, Plant, Problem, TwoInertiaPlant
 from .observers import (
     FAMILIES,
@@ -317,14 +316,6 @@ def is_paper_problem(problem: Problem) -> bool:
     )
 
 
-def _ready_to_simulate(problem: Problem) -> None:
-    """Import numba and load the compiled kernel a simulation of ``problem`` runs (``parallel.standby``)."""
-    from .simulate import Scenario, simulate
-
-    loop = Loop(problem, "first-order", {"g_v": 1.0, "g_dis": 1.0})
-    simulate([Scenario(loop, 2), Scenario(loop, 2, quantise=False)])
-
-
 def _validated(designs: list, validation) -> tuple[tuple, tuple]:
     """``validate`` and ``noise_predictions`` of ``designs`` in ``validation``."""
     designs = validate(designs, validation)
@@ -432,7 +423,9 @@ def design(
         if progress is not None:
             progress(what, next(started), total)
 
-    ready = functools.partial(_ready_to_simulate, problem) if validation is not None and workers > 1 else None
+    from .simulate import prepare
+
+    ready = functools.partial(prepare, problem) if validation is not None and workers > 1 else None
     with parallel.standby(ready) as later:  # numba gets ready in a child while the families are solved
         beside = None
         if reference:  # independent of the families: solved beside them

@@ -29,6 +29,7 @@ in only when complete; a failed run leaves an existing report as it was.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import html
 import json
 import math
@@ -41,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import parallel
 from .checks import MAX_FIR, check_int, check_type
 from .designs import PARAM_DIGITS, DesignReport, design
 from .figures import (
@@ -366,19 +368,24 @@ def build_report(
         kind = pf.scenarios.position
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
-    if designs is not None:
-        report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")
-    else:
-        report = design(
-            pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
-            progress=design_progress, digits=PARAM_DIGITS, settings=settings, workers=workers,
+    # The simulation after the sweep, in a standby child that loads numba meanwhile: a simulation here would start
+    # numba's thread pool, after which no worker process may be forked (dobopt.parallel).
+    from .simulate import prepare
+
+    ready = functools.partial(prepare, pf.problem) if workers > 1 else None
+    with parallel.standby(ready) as later:
+        if designs is not None:
+            report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")
+        else:
+            report = design(
+                pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
+                progress=design_progress, digits=PARAM_DIGITS, settings=settings, workers=workers,
+            )  # fmt: skip
+        curve = tradeoff(
+            pf.problem, spec, bounds_db, families,
+            progress=progress, limit_n=limit_n, settings=settings, workers=workers,
         )  # fmt: skip
-    # The sweep before the simulation: a simulation starts numba's thread pool, after which no worker process may be
-    # forked (dobopt.parallel), so the sweep would run its families one after another.
-    curve = tradeoff(
-        pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings, workers=workers
-    )
-    report, sim = _simulate(report, kind, quantise)
+        report, sim = later(_simulate, report, kind, quantise)
     return ReportData(pf.source, pf, report, curve, _bode(report), sim)
 
 

@@ -42,6 +42,7 @@ __all__ = [
     "plant_matrices",
     "tdf2",
     "simulate",
+    "prepare",
     "DIVERGENCE_RAD",
     "MAX_STEPS",
     "duration_steps",
@@ -409,6 +410,16 @@ def simulate(
     t = np.arange(steps) * ts if wanted else None  # memory grows with the steps only for a series
     out = {i: Series(t, *buf[row]) for row, i in enumerate(wanted)}
     return results, out
+
+
+def prepare(problem) -> None:
+    """Import numba and load the compiled kernel a simulation of ``problem`` runs: its first run's fixed cost.
+
+    ~1 s (the import and the kernel's cached machine code), whatever the
+    scenario; ``dobopt.parallel.standby`` pays it in a child beside other work.
+    """
+    loop = Loop(problem, "first-order", {"g_v": 1.0, "g_dis": 1.0})
+    simulate([Scenario(loop, 2), Scenario(loop, 2, quantise=False)])
 
 
 def _with_twins(

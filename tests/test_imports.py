@@ -57,13 +57,16 @@ def test_public_names_resolve_lazily_and_completely():
 
 
 def test_design_command_loads_only_what_it_needs():
-    """A whole first-order design with its simulation: no python-control, cvxpy, plotting or dask."""
+    """A whole first-order design with its simulation: no python-control, cvxpy, plotting or dask.
+
+    One worker, so that the simulation runs in this process too (with more, it runs in a standby child).
+    """
     code = f"""
 import contextlib, io, json, sys
 from dobopt.cli import main
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
-    code = main(["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines"])
+    code = main(["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--workers", "1"])
 names = {NOT_FOR_DESIGN!r}
 loaded = {_PACKAGES}
 simulated = "numba" in sys.modules
