@@ -139,6 +139,11 @@ class SolverSettings:
         exceed the NLP's by this for ``optimal``.
     refine_gap_db : float
         Certified figure within this of the NLP's: stop refining [dB].
+    same_point : float
+        Local solves that end with every log-parameter within this of each
+        other ended at one point: only the first, in the NLP's objective
+        order, is certified and refined (the others would repeat its
+        refinement from their own grids to the same design).
     ipopt : mapping
         Options passed to casadi's ``nlpsol('ipopt')``.
     ipopt_fallback : mapping
@@ -161,6 +166,7 @@ class SolverSettings:
     rounds: int = 12
     agree_db: float = 0.01
     refine_gap_db: float = 1e-3
+    same_point: float = 1e-6
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
@@ -180,7 +186,7 @@ class SolverSettings:
         grid = self.nlp_grid
         if len(grid) != 3 or any(isinstance(n, bool) or not isinstance(n, int) or n < 2 for n in grid):
             raise ValueError(f"settings.nlp_grid = {self.nlp_grid!r}: give three integers >= 2")
-        for name in ("agree_db", "refine_gap_db", "near_db"):
+        for name in ("agree_db", "refine_gap_db", "near_db", "same_point"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < math.inf):
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed (0, inf)")
@@ -527,11 +533,16 @@ class Search:
         # With margin limits the starts' solves impose them through the sensitivity circle (sufficient); each is
         # then polished with the margins imposed exactly, at its own crossovers (Nlp.exact_margins).
         margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
+        refined: list[np.ndarray] = []  # the log-parameters of the runs certified and refined so far
         for k_run in accepted:
             run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
             if run.objective > incumbent + s.agree_db and not margins:
                 break
+            point = np.log([run.params[p] for p in nlp.free])
+            if any(np.max(np.abs(point - other)) <= s.same_point for other in refined):
+                continue  # a run that ended where an earlier one did: its refinement would repeat that one's
+            refined.append(point)
             last = {}
 
             def solve_on(grid, run=run, last=last):
