@@ -42,6 +42,7 @@ if TYPE_CHECKING:  # annotations only: report imports this module
 
 __all__ = [
     "DPI",
+    "FIGURE_MODULES",
     "OUTLIER_FACTOR",
     "figure_style",
     "save_png",
@@ -58,6 +59,8 @@ __all__ = [
 ]
 
 DPI = 100
+# What drawing imports: loaded once before figures are drawn in forked processes (``dobopt.parallel.run``'s preload)
+FIGURE_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.lines", "matplotlib.ticker")
 OUTLIER_FACTOR = 4.0  # a peak error above this times the median of the designs meeting the spec is drawn apart
 _LEGEND = {"fontsize": 7, "framealpha": 0.9}
 

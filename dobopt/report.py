@@ -46,6 +46,7 @@ from . import parallel
 from .checks import MAX_FIR, check_int, check_type
 from .designs import PARAM_DIGITS, DesignReport, design
 from .figures import (
+    FIGURE_MODULES,
     OUTLIER_FACTOR,
     draw_bode,
     draw_sensitivity,
@@ -624,14 +625,22 @@ def render_markdown(data: ReportData) -> str:
     return "\n".join(out) + "\n"
 
 
-def render_report(data: ReportData, directory: str | os.PathLike) -> list[str]:
-    """Write every file of the report into an existing directory (not atomic); returns their names."""
+def render_report(data: ReportData, directory: str | os.PathLike, workers: int = 1) -> list[str]:
+    """Write every file of the report into an existing directory (not atomic); returns their names.
+
+    The figures are drawn side by side in up to ``workers`` processes
+    (``dobopt.parallel``; the same bytes as one after another).
+    """
     d = Path(directory)
+    figures = [
+        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),  # the longest first
+        functools.partial(draw_bode, data.bode, d / "bode.png"),
+        functools.partial(draw_tradeoff, data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db,
+                          d / "tradeoff.png"),
+        functools.partial(draw_sensitivity, data.bode, d / "sensitivity.png"),
+    ]  # fmt: skip
     with figure_style():
-        draw_bode(data.bode, d / "bode.png")
-        draw_sensitivity(data.bode, d / "sensitivity.png")
-        draw_tradeoff(data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db, d / "tradeoff.png")
-        draw_simulation(data.simulation, d / "simulation.png")
+        parallel.run([lambda tick, draw=draw: draw() for draw in figures], workers, preload=FIGURE_MODULES)
     (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
@@ -745,5 +754,5 @@ def write_report(
     """
     _check_out_dir(out_dir, "--out")  # refuse before the work, not after
     data = build_report(problem_file, spec, **options)
-    write_directory_atomic(out_dir, lambda d: render_report(data, d))
+    write_directory_atomic(out_dir, lambda d: render_report(data, d, options.get("workers", 1)))
     return data

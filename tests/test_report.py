@@ -120,9 +120,10 @@ def test_two_runs_give_byte_identical_files(written, tmp_path):
     code = (
         "import sys; from dobopt import Spec; from dobopt.report import write_report; "
         f"write_report(sys.argv[1], None, Spec(noise_bound_db=-20.0), families={OPTIONS['families']!r}, "
-        f"bounds_db={OPTIONS['bounds_db']!r})"
+        f"bounds_db={OPTIONS['bounds_db']!r}, workers=2)"
     )
-    env = {**os.environ, "PYTHONHASHSEED": "12345"}  # another process, another string-hash salt
+    # another process, another string-hash salt; searches, simulation and figures in worker processes
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
     subprocess.run([sys.executable, "-c", code, str(again)], check=True, env=env, cwd=tmp_path)
     first, second = _snapshot(out), _snapshot(again)
     assert first.keys() == second.keys()
