@@ -145,22 +145,29 @@ def test_design_in_two_processes_is_the_design_in_one():
     assert labels.index("family conventional") < labels.index("family first-order")
 
 
-def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there():
+def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there(tmp_path):
+    go = tmp_path / "go"
     out = _fresh(
-        """
+        f"""
         import time
-        def prepare():
-            time.sleep(0.5)
-            os.environ["READY"] = str(os.getpid())  # in the child: the parent's environment stays as it was
-        clock = time.perf_counter()
+        def prepare():  # waits for the parent: a standby that waited for prepare() would time out here
+            for _ in range(600):
+                if os.path.exists({str(go)!r}):
+                    break
+                time.sleep(0.05)
+            else:
+                raise TimeoutError("the parent waited for prepare()")
+            os.environ["READY"] = "yes"  # in the child: the parent's environment stays as it was
+        def ready():
+            return os.environ.get("READY"), os.getpid()
         with parallel.standby(prepare) as call:
-            started = time.perf_counter() - clock  # the fork does not wait for prepare()
-            pid = call(os.getpid)
-        out = {"me": os.getpid(), "pid": pid, "started": started, "here": os.environ.get("READY")}
+            open({str(go)!r}, "w").close()
+            there, pid = call(ready)
+        out = {{"me": os.getpid(), "pid": pid, "there": there, "here": os.environ.get("READY")}}
         """
     )
-    assert out["pid"] != out["me"] and out["here"] is None
-    assert out["started"] < 0.4
+    assert out["pid"] != out["me"]
+    assert out["there"] == "yes" and out["here"] is None
 
 
 def test_a_standby_raises_its_error_here_and_a_dead_one_is_worker_died():
