@@ -114,7 +114,8 @@ def _nested(
     workers: int = 1,
     stage: Callable[[str], None] = lambda what: None,
     beside: Callable[[], Design] | None = None,
-) -> tuple[list[Design], Design | None]:
+    after: Mapping[str, Callable[[Solution], list[Design]]] | None = None,
+) -> tuple[list[Design], Design | None, list[Design]]:
     """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
 
     A contained family (``conventional`` in ``first-order``) is solved first
@@ -122,14 +123,22 @@ def _nested(
     of nested families are independent jobs (``dobopt.parallel``, up to
     ``workers`` processes), and so is ``beside()`` (the reference design,
     stage ``"reference"``); ``stage`` is called as each family (and the
-    reference) starts. Returns the families' designs and ``beside``'s.
+    reference) starts. ``after[name](solution)``, designs that depend on
+    family ``name``'s optimum (the paper's velocity-based baseline on the
+    first-order optimum's cut-offs), runs in that family's job once it is
+    solved; ``name`` must be contained in no other family (its solution is
+    then final: ``share_nested`` changes only contained families'). Returns
+    the families' designs, ``beside``'s and ``after``'s.
     """
     plants = robust.members(problem) if robust is not None else ()
     settings = settings or SolverSettings()
 
-    def solve_group(group: list[str], tick: Callable[[str], None]) -> dict[str, Solution]:
+    after = after or {}
+
+    def solve_group(group: list[str], tick: Callable[[str], None]) -> tuple[dict[str, Solution], list[Design]]:
         found: dict[str, Solution] = {}
         searches: dict[str, Search] = {}
+        then: list[Design] = []
         for name in group:
             tick(f"family {name}")
             inner = [m for m in contained_families(get_family(name), group) if m in found]
@@ -137,7 +146,9 @@ def _nested(
             searches[name] = search = Search(problem, name, spec, None, plants, settings)
             any(search.share_scan(searches[m]) for m in inner)
             found[name] = search.solve(known=known)
-        return found
+            if name in after:
+                then += after[name](found[name])
+        return found, then
 
     def solve_beside(tick: Callable[[str], None]) -> Design:
         tick("reference")
@@ -146,8 +157,9 @@ def _nested(
     jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
     parts = parallel.run([*jobs, solve_beside] if beside is not None else jobs, workers, stage, SEARCH_MODULES)
     other = parts.pop() if beside is not None else None
-    found = share_nested({n: sol for part in parts for n, sol in part.items()}, settings.agree_db)
-    return [_from_solution(found[n], n, n, "optimal", problem) for n in names], other
+    found = share_nested({n: sol for part, _ in parts for n, sol in part.items()}, settings.agree_db)
+    designs = [_from_solution(found[n], n, n, "optimal", problem) for n in names]
+    return designs, other, [d for _, then in parts for d in then]
 
 
 def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec, plants: tuple = ()) -> Design:
@@ -439,21 +451,27 @@ def design(
                 robust=robust,
                 settings=settings,
             )
-        designs, reference_design = _nested(problem, spec, names, robust, settings, workers, stage, beside)
+
+        def on_first_order(first: Solution) -> list[Design]:  # the baselines set from the first-order optimum
+            if first.evaluation is None or not first.evaluation.meets_spec:
+                return []
+            return [
+                optimise(problem, b.family, spec, {**b.params, **{mine: first.params[theirs] for mine, theirs in
+                         b.from_optimum}}, b.name, "baseline", robust, settings=settings)
+                for b in baselines() if b.free
+            ]  # fmt: skip
+
+        after = {"first-order": on_first_order} if include_baselines else {}
+        designs, reference_design, free = _nested(problem, spec, names, robust, settings, workers, stage, beside, after)
         if include_baselines:
             stage("baselines")
-            first = next((d for d in designs if d.family == "first-order" and d.meets_spec), None)
+            free_by_name = {d.name: d for d in free}
+            plants = robust.members(problem) if robust is not None else ()
             for b in baselines():
-                if b.free:
-                    if first is None:
-                        continue
-                    fixed = {**b.params, **{mine: first.params[theirs] for mine, theirs in b.from_optimum}}
-                    designs.append(
-                        optimise(problem, b.family, spec, fixed, b.name, "baseline", robust, settings=settings)
-                    )
-                else:
-                    plants = robust.members(problem) if robust is not None else ()
+                if not b.free:
                     designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
+                elif b.name in free_by_name:
+                    designs.append(free_by_name[b.name])
         if reference:
             designs.append(reference_design)
         if digits is not None:
