@@ -385,15 +385,19 @@ def design(
         ``progress(what, done, total)`` as each stage starts (``done`` stages
         started before it, of ``total``): ``"family NAME"`` for each family and
         ``"reference"``, in the order they start (side by side with
-        ``workers`` > 1), then ``"baselines"``, ``"rounding"``, ``"simulation"``.
+        ``workers`` > 1), then ``"baselines"`` (the fixed ones: the paper's
+        velocity-based baseline, set from the first-order optimum, is solved
+        in that family's stage), ``"rounding"``, ``"simulation"``.
     digits : int, optional
         Report each design at this many significant digits where that keeps
         its figures (``rounded``), before the simulation; default: as found.
     workers : int
         Processes for the independent searches (``dobopt.parallel``): the
-        groups of nested families and the reference. The same results as with
-        one, in less wall time on several cores. Default 1; the command line
-        uses every core.
+        groups of nested families and the reference; with ``validation``,
+        one more process loads numba meanwhile and runs the simulation
+        (``dobopt.parallel.standby``). The same results as with one, in less
+        wall time on several cores. Default 1; the command line uses every
+        core.
 
     Returns
     -------

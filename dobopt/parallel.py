@@ -34,6 +34,7 @@ import contextlib
 import importlib
 import multiprocessing
 import os
+import pickle
 import queue
 import signal
 import sys
@@ -156,21 +157,36 @@ def run(
         messages.close()
 
 
-def _standby(prepare: Callable[[], None], conn) -> None:
-    """The standby child: ``prepare()``, then the one call the parent sends, its result or error sent back."""
+def _standby(prepare: Callable[[], None], conn, other_end, parent: int) -> None:
+    """The standby child: ``prepare()``, then the one call the parent sends, its result or error sent back.
+
+    ``prepare`` is only a warm-up: if it fails, the call still runs (and meets
+    the same failure, if any, as it would in the parent). The child ends when
+    the parent closes the pipe or is gone (killed without its cleanup).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    other_end.close()  # the parent's end: held here too, it would hide the parent's closing it
     try:
         prepare()
+    except Exception:  # noqa: BLE001, S110  (a failed warm-up leaves the call to fail or not by itself)
+        pass
+    try:
+        while not conn.poll(10 * _POLL_S):
+            if os.getppid() != parent:  # the parent was killed: nobody will call
+                return
         fn, args = conn.recv()
-        result = ("done", fn(*args))
-    except EOFError:  # the parent did not need the call
+    except (EOFError, OSError):  # the parent closed the pipe: it did not need the call
         return
+    try:
+        result = ("done", fn(*args))
     except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
         result = ("error", exc)
     try:
-        conn.send(result)
-    except Exception as exc:  # noqa: BLE001  (a result or error that does not pickle)
-        conn.send(("error", RuntimeError(f"standby: {type(exc).__name__}: {exc}")))
+        pickle.loads(pickle.dumps(result))  # what the parent could not rebuild would be a confusing error there
+    except Exception as exc:  # noqa: BLE001
+        what = f"{type(result[1]).__name__}: {result[1]}" if result[0] == "error" else f"{type(exc).__name__}: {exc}"
+        result = ("error", RuntimeError(f"standby: {what}"))
+    conn.send(result)
 
 
 @contextlib.contextmanager
@@ -178,23 +194,30 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
     """A child forked now, getting ready with ``prepare()``; yields ``call(fn, *args)``, which runs there.
 
     ``call`` sends ``fn`` and ``args`` (pickled: ``fn`` a module-level
-    function) to the child, which has run ``prepare()`` meanwhile, and
-    returns ``fn(*args)`` from it; its error is raised here, a dead child is
-    ``WorkerDied``. ``call`` may be used once. Without ``prepare``, or where a
-    fork is unsafe (see the module's notes), ``call`` runs ``fn`` here. On
-    leaving the block the child is stopped if it is still running (an
-    interrupt, an error, no call made).
+    function) to the child, which has run ``prepare()`` meanwhile (a warm-up:
+    its failure is ignored), and returns ``fn(*args)`` from it; its error is
+    raised here. ``call`` may be used once. Without ``prepare``, where a fork
+    is unsafe (see the module's notes), or if the child is already gone when
+    ``call`` is made, ``fn`` runs here; a child that dies during the call is
+    ``WorkerDied``. On leaving the block the child ends (it is stopped if it
+    is still running: an interrupt, an error).
     """
     if prepare is None or not _can_fork():
         yield lambda fn, *args: fn(*args)
         return
     context = multiprocessing.get_context("fork")
     mine, theirs = context.Pipe()  # a pipe, not a queue: no feeder thread here, so later forks stay safe
-    child = context.Process(target=_standby, args=(prepare, theirs), daemon=True)
+    child = context.Process(target=_standby, args=(prepare, theirs, mine, os.getpid()), daemon=True)
     child.start()
     theirs.close()
+    used = []
 
     def call(fn: Callable[..., T], *args) -> T:
+        if used:
+            raise RuntimeError("standby: call may be used once")
+        used.append(fn)
+        if child.exitcode is not None:  # gone before it was needed (killed): nothing forks after this, run here
+            return fn(*args)
         try:
             mine.send((fn, args))
         except OSError:  # the child is gone and its end of the pipe with it
@@ -214,9 +237,12 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
 
     try:
         yield call
+    except BaseException:  # an interrupt or an error: stop the child now
+        child.terminate()
+        raise
     finally:
         mine.close()  # an idle child sees the end of the pipe and returns
-        child.join(timeout=_POLL_S)
+        child.join(timeout=20 * _POLL_S)
         if child.exitcode is None:
             child.terminate()
             child.join()

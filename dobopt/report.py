@@ -356,7 +356,10 @@ def build_report(
     settings : SolverSettings, optional
         The search's settings (``dobopt.solve.SolverSettings``) of the designs and the trade-off.
     workers : int
-        Processes for their independent searches (``dobopt.parallel``); default 1.
+        Processes for their independent searches (``dobopt.parallel``), with
+        one more that loads numba meanwhile and runs the simulation
+        (``dobopt.parallel.standby``); default 1. ``write_report`` draws the
+        figures in as many.
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")

@@ -141,9 +141,10 @@ class SolverSettings:
         Certified figure within this of the NLP's: stop refining [dB].
     same_point : float
         Local solves that end with every log-parameter within this of each
-        other ended at one point: only the first, in the NLP's objective
-        order, is certified and refined (the others would repeat its
-        refinement from their own grids to the same design).
+        other ended at one point: once one of them, in the NLP's objective
+        order, has been refined until certified, the others are not (they
+        would repeat its refinement, from their own grids, to the same
+        design within the refinement's tolerance).
     ipopt : mapping
         Options passed to casadi's ``nlpsol('ipopt')``.
     ipopt_fallback : mapping
@@ -533,7 +534,7 @@ class Search:
         # With margin limits the starts' solves impose them through the sensitivity circle (sufficient); each is
         # then polished with the margins imposed exactly, at its own crossovers (Nlp.exact_margins).
         margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
-        refined: list[np.ndarray] = []  # the log-parameters of the runs certified and refined so far
+        refined: list[np.ndarray] = []  # the log-parameters of the runs whose refinement ended certified
         for k_run in accepted:
             run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
@@ -542,7 +543,6 @@ class Search:
             point = np.log([run.params[p] for p in nlp.free])
             if any(np.max(np.abs(point - other)) <= s.same_point for other in refined):
                 continue  # a run that ended where an earlier one did: its refinement would repeat that one's
-            refined.append(point)
             last = {}
 
             def solve_on(grid, run=run, last=last):
@@ -580,10 +580,12 @@ class Search:
                 return done, _worst_at(ev)
 
             try:
-                _, _, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
+                _, done, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
             finally:
                 nlp.exact_margins = False
             rounds_used += k
+            if done:
+                refined.append(point)
 
         # No certified design from any start, or none as good as the best scan point: certify the best scan points
         # (the scan may be right where IPOPT is not; with margin limits the local solves start from the circle and

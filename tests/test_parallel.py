@@ -8,6 +8,7 @@ import sys
 import textwrap
 import time
 import types
+from pathlib import Path
 
 import pytest
 
@@ -173,25 +174,75 @@ def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there(tmp_pat
 def test_a_standby_raises_its_error_here_and_a_dead_one_is_worker_died():
     out = _fresh(
         """
-        import signal, multiprocessing
+        import multiprocessing, signal
+        fork = multiprocessing.get_context("fork")
+        made, process = [], fork.Process
+        fork.Process = lambda *a, **k: made.append(process(*a, **k)) or made[-1]
+        class Odd(Exception):  # pickles, but cannot be rebuilt from its pickle
+            def __init__(self, a, b):
+                super().__init__(f"{a} {b}")
+        def odd():
+            raise Odd("no", "rebuild")
         out = []
         with parallel.standby(lambda: None) as call:
             try:
                 call(int, "sixty")
             except ValueError as exc:
                 out.append(str(exc))
-        with parallel.standby(lambda: os.kill(os.getpid(), signal.SIGKILL)) as call:
             try:
                 call(os.getpid)
-            except parallel.WorkerDied as exc:
+            except RuntimeError as exc:
                 out.append(str(exc))
-        with parallel.standby(lambda: __import__("time").sleep(60)):
-            pass  # no call made: the child is stopped on leaving
+        with parallel.standby(lambda: None) as call:
+            try:
+                call(odd)
+            except RuntimeError as exc:
+                out.append(str(exc))
+        with parallel.standby(lambda: 1 / 0) as call:  # a failed warm-up: the call still runs there
+            out.append(call(os.getpid) != os.getpid())
+        with parallel.standby(lambda: os.kill(os.getpid(), signal.SIGKILL)) as call:
+            made[-1].join()  # gone before the call: it runs here
+            out.append(call(os.getpid) == os.getpid())
+        with parallel.standby(lambda: None):
+            pass  # no call: the child sees the pipe close and ends by itself
+        out.append([p.exitcode for p in made])
         out.append(len(multiprocessing.active_children()))
         """
     )
-    died = "a worker process died (signal 9): killed, or out of memory?"
-    assert out == ["invalid literal for int() with base 10: 'sixty'", died, 0]
+    assert out == [
+        "invalid literal for int() with base 10: 'sixty'",
+        "standby: call may be used once",
+        "standby: Odd: no rebuild",
+        True,
+        True,
+        [0, 0, 0, -9, 0],
+        0,
+    ]
+
+
+def test_a_standby_whose_parent_is_killed_ends_by_itself(tmp_path):
+    pid_file = tmp_path / "child"
+    code = (
+        "import os, time\nfrom dobopt import parallel\n"
+        f"prepare = lambda: open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+        "with parallel.standby(prepare):\n    time.sleep(600)\n"
+    )
+    parent = subprocess.Popen([sys.executable, "-c", code])
+    for _ in range(600):  # a guard against a hang, not a measured time
+        if pid_file.exists() and pid_file.read_text():
+            break
+        time.sleep(0.05)
+    child = int(pid_file.read_text())
+    parent.kill()
+    parent.wait()
+    for _ in range(600):
+        stat = Path(f"/proc/{child}/stat")
+        if not stat.exists() or stat.read_text().split(") ")[-1].startswith("Z"):  # gone, or a zombie: ended
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the standby child outlived its killed parent")
 
 
 def test_a_standby_without_preparation_or_fork_runs_here(monkeypatch):
