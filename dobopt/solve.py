@@ -421,11 +421,15 @@ class Search:
         objective : str
             ``"disturbance"`` (the design problem) or ``"noise"`` (the
             tightest noise bound under the other limits).
-        known : iterable of (label, params) or (label, params, evaluation)
+        known : iterable of (label, params), (label, params, evaluation) or (label, params, evaluation, local)
             Designs the caller knows (a tighter bound's optimum, a nested
             family's): certified here (or their evaluation, from a spec that
             differs at most in the noise bound, judged again), kept if
-            better, and starts.
+            better, and starts. ``local`` true: a certified local optimum of
+            this search at this very spec (the trade-off's second pass down
+            the bounds gives the bound's own optimum): a candidate that
+            counts as a local optimum, not solved again, and a start that
+            ends at it is not refined again (``SolverSettings.same_point``).
         starts : iterable of params
             Extra starts (a looser bound's optimum), not candidates themselves.
         basins : bool
@@ -506,7 +510,8 @@ class Search:
                 continue
             ev = judge(given[0], spec) if given and given[0] is not None else self.evaluate(params, spec)
             if self._meets(ev, objective):
-                found.append(_Found(params, ev, self._value(ev, objective), label, False))
+                local = len(given) > 1 and bool(given[1])
+                found.append(_Found(params, ev, self._value(ev, objective), label, local))
 
         # Starts: the known designs first, then a looser neighbour's, then each basin's best point. Each start is
         # solved and refined on its own grid: the default grid, the seeds' worst frequencies and its own. What one
@@ -516,7 +521,7 @@ class Search:
         if seeds:
             hints = [_worst_at(scan, i) for i in seeds]
             base = base.refined(**{b: np.concatenate([h[b] for h in hints]) for b in hints[0]})
-        starts = [(f.params, _worst_at(f.evaluation)) for f in found]
+        starts = [(f.params, _worst_at(f.evaluation)) for f in found if not f.local]
         starts += [(dict(p), None) for p in extra_starts if self.in_box(p)]
         starts += [(scan.params(i, self.fixed), _worst_at(scan, i)) for i in scan_starts]
         grids = [base.refined(**hint) if hint else base for _, hint in starts]
@@ -534,13 +539,15 @@ class Search:
         # With margin limits the starts' solves impose them through the sensitivity circle (sufficient); each is
         # then polished with the margins imposed exactly, at its own crossovers (Nlp.exact_margins).
         margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
-        refined: list[np.ndarray] = []  # the log-parameters of the runs whose refinement ended certified
+        # the log-parameters of the runs whose refinement ended certified, and of the local optima known
+        free = [p for p in self.family.params if p not in self.fixed]
+        refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
         for k_run in accepted:
             run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
             if run.objective > incumbent + s.agree_db and not margins:
                 break
-            point = np.log([run.params[p] for p in nlp.free])
+            point = np.log([run.params[p] for p in free])
             if any(np.max(np.abs(point - other)) <= s.same_point for other in refined):
                 continue  # a run that ended where an earlier one did: its refinement would repeat that one's
             last = {}

@@ -391,7 +391,8 @@ def _sweep(
             continue
         if here.status not in (Status.OPTIMAL, Status.FEASIBLE):
             continue
-        known = [(here.stats.source if here.stats else "", here.params, here.evaluation)]
+        local = here.status == Status.OPTIMAL and here.stats is not None and here.stats.source == "local solve"
+        known = [(here.stats.source if here.stats else "", here.params, here.evaluation, local)]
         again = search.solve(specs[i], known=known, starts=[looser.params], basins=False)
         if again.evaluation is not None and again.evaluation.disturbance_db < here.evaluation.disturbance_db:
             source = f"from {_bound_text(float(bounds[i + 1]), swept)} (downwards)"
