@@ -91,7 +91,9 @@ IPOPT_OPTIONS = {
 SQP_OPTIONS = {
     "qpsol": "qpoases",
     "qpsol_options": {"printLevel": "none", "sparse": False, "error_on_fail": False},
-    "max_iter": 50,
+    "max_iter": 20,  # a solve takes 2-12 iterations; one past 20 is stalled (every line search failing): IPOPT's
+    "max_iter_ls": 10,  # casadi's 3 backtracks of 0.8 took half steps the merit function refused: starts diverged
+    "beta": 0.5,
     "print_time": False,
     "print_header": False,
     "print_iteration": False,
