@@ -17,7 +17,8 @@ Frequency responses are sums of coefficients times unit-circle points
 magnitudes are taken in dB. The plant enters as numbers, so any plant works.
 
 Each start is solved by an SQP method with a dense QP (qpOASES) and, where
-that does not succeed, by IPOPT (``Nlp.solve``).
+that does not succeed, by IPOPT (``Nlp.solve``); both take the derivative
+functions made once per NLP structure (``_derivatives``).
 
 The grid frequencies and the plant's response there are parameters of the
 NLP, with spare slots in each band: refining the grid (adding the dense
@@ -57,7 +58,7 @@ SPARE = 24  # free grid slots per band: the starts' worst frequencies and refine
 BANDS = ("disturbance", "noise", "sensitivity")
 CROSSOVERS = ("phase_crossover", "gain_crossover")  # |1+L| >= r there is the gain / phase margin exactly
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
-_DERIVATIVES = {"grad_f": "nlp_grad_f", "jac_g": "nlp_jac_g", "hess_lag": "nlp_hess_l"}  # nlpsol option: function
+_LEAN = {"calc_lam_p": False, "no_nlp_grad": True}  # only x of a solution is read: no nlp_grad (most of an SQP build)
 
 @dataclass(frozen=True)
 class Grid:
@@ -171,7 +172,7 @@ class Nlp:
         return (self.problem, *extra)
 
     def _use_built(self) -> None:
-        """The casadi functions and IPOPT solvers of this structure: built once per process (``_built``)."""
+        """The casadi functions, derivatives and IPOPT solvers of this structure: built once per process (``_built``)."""
         spec = dataclasses.replace(self.spec, noise_bound_db=0.0)  # the bound enters the constraint bounds alone
         structure = (self.problem, self.family, spec, dict(self.bounds), dict(self.fixed), self.objective)
         self.__dict__.update(_built(*structure, tuple(self.plants), self.settings, dict(self.capacity)))
@@ -237,7 +238,9 @@ class Nlp:
 
         obj = ca.mmax(ca.vertcat(*objectives))
         self._objective_fn = ca.Function("obj", [x, p], [obj])
-        self._nlp = {"x": ca.vertcat(x, t), "p": p, "f": t, "g": g}
+        self._nlp = ca.Function("nlp", [ca.vertcat(x, t), p], [t, g], ["x", "p"], ["f", "g"])
+        self._derivatives = _derivatives(self._nlp)
+        self._sqp_derivatives = _sqp_derivatives(self._nlp, **self._derivatives)
         self._solvers = {}
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
@@ -354,51 +357,44 @@ class Nlp:
         return out
 
     def _solver(self, kind: str):
-        """The solver ``kind`` of this NLP, built on first use.
+        """The solver ``kind`` of this NLP, given the structure's derivative functions (``_derivatives``).
 
         ``"ipopt"``: IPOPT with the settings' options; ``"fallback"``: with
-        the fallback options on top; ``"sqp"``: casadi's ``sqpmethod`` with the
-        settings' ``sqp`` options (a dense QP per step). IPOPT's solvers belong
-        to the cached structure (``_built``, whose key holds the settings):
-        equal NLPs share them. The SQP solver belongs to this ``Nlp`` alone
-        (52 ms to build): it keeps state from call to call (qpOASES hot-starts
-        its QPs), and the same start solved after others ends 1e-15 away, so
-        a shared solver's results would depend on what other searches of the
-        process solved before (two runs of a report must give the same bytes). IPOPT's first solver builds
-        the derivative functions (gradient, Jacobian, Hessian of the
-        Lagrangian), and every other solver takes them, so only the options
-        differ.
+        the fallback options on top; both built on first use and shared by
+        the cached structure (``_built``, whose key holds the settings): a
+        search whose starts all succeed by SQP builds no IPOPT. ``"sqp"``:
+        casadi's ``sqpmethod`` with the settings' ``sqp`` options (a dense QP
+        per step), a new one for every call (0.5 ms): qpOASES hot-starts each QP
+        from the last QP the solver solved, also across calls, and once a QP
+        has failed every later hot start fails (``Search_Direction_Becomes_Too_Small``
+        at the first iteration, on every start after it), so a solver kept from
+        call to call made a start's result depend on the starts solved before it.
         """
-        own = self.__dict__.setdefault("_own", {})
-        solvers = own.setdefault(id(self._nlp), (self._nlp, {}))[1] if kind == "sqp" else self._solvers
-        if kind not in solvers:
-            options = {
-                "ipopt": dict(self.settings.ipopt),
-                "fallback": {**self.settings.ipopt, **self.settings.ipopt_fallback},
-                "sqp": dict(self.settings.sqp),
-            }[kind]
-            if kind != "ipopt":  # the derivatives (most of a build) serve every solver of the NLP
-                first = self._solver("ipopt")
-                derivatives = {o: first.get_function(f) for o, f in _DERIVATIVES.items()}
-                options.update(_sqp_derivatives(**derivatives) if kind == "sqp" else derivatives)
+        options = {"sqp": self.settings.sqp, "ipopt": self.settings.ipopt}.get(kind)
+        if kind == "fallback":
+            options = {**self.settings.ipopt, **self.settings.ipopt_fallback}
+        if kind != "sqp" and kind in self._solvers:
+            return self._solvers[kind]
+        functions = dict(self._sqp_derivatives if kind == "sqp" else self._derivatives)
+        nlp = functions.pop("nlp", self._nlp)
+        with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
             plugin = "sqpmethod" if kind == "sqp" else "ipopt"
-            with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
-                solvers[kind] = ca.nlpsol(f"dobopt_{kind}", plugin, self._nlp, options)
-        return solvers[kind]
+            solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options, **functions})
+        if kind != "sqp":
+            self._solvers[kind] = solver
+        return solver
 
     def solve(self, start: Mapping[str, float]) -> RawSolution:
         """One local solve from ``start`` (free parameters, their units): SQP, then IPOPT, then IPOPT's fallback.
 
         The first solver that succeeds ends it; ``iterations`` counts every
         try. **SQP** (``SolverSettings.sqp``: casadi's ``sqpmethod``, a dense
-        qpOASES QP per step) suits an NLP of 3-5 variables and ~150 rows: an
-        iteration is a few dozen microseconds of linear algebra, where IPOPT
-        spends ~1.5 ms on its sparse KKT system (MUMPS); on the default
-        problem the 2nd-order family's 22 local solves took 0.39 s CPU
-        against 1.03 s with IPOPT alone. Only its ``Solve_Succeeded`` counts;
-        anything else (typically ``Search_Direction_Becomes_Too_Small`` at its
-        first step, where the QP of an indefinite Hessian fails) hands the
-        start to IPOPT unchanged. IPOPT's default options use the monotone
+        qpOASES QP per step, a new solver for every start) suits an NLP of
+        3-5 variables and ~200 rows: an iteration is ~1 ms, half of it the
+        Hessian's evaluation, where IPOPT adds ~1.5 ms of its sparse KKT
+        system (MUMPS). Only its ``Solve_Succeeded`` counts; anything else
+        (a start whose line searches all fail, stopped at ``max_iter``) hands
+        the start to IPOPT unchanged. IPOPT's default options use the monotone
         barrier update, the fallback the adaptive one. Monotone is the more
         robust (from a feasible start the adaptive update can end in
         ``Infeasible_Problem_Detected`` or the iteration limit) and, with the
@@ -428,11 +424,29 @@ class Nlp:
         return result
 
 
-def _sqp_derivatives(grad_f: ca.Function, jac_g: ca.Function, hess_lag: ca.Function) -> dict:
-    """``sqpmethod``'s derivative options from IPOPT's functions: no second symbolic differentiation.
+def _derivatives(nlp: ca.Function) -> dict:
+    """IPOPT's derivative options (gradient, constraint Jacobian, upper triangle of the Lagrangian's Hessian).
+
+    Made from the NLP function as IPOPT's own ``nlpsol`` makes them (most of
+    its build, 0.1-0.2 s), once per structure: every solver of the NLP takes
+    them, and IPOPT is built (5 ms then) only where a start needs it.
+    """
+    gamma = {"gamma": ["f", "g"]}
+    return {
+        "grad_f": nlp.factory("nlp_grad_f", ["x", "p"], ["f", "grad:f:x"]),
+        "jac_g": nlp.factory("nlp_jac_g", ["x", "p"], ["g", "jac:g:x"]),
+        "hess_lag": nlp.factory("nlp_hess_l", ["x", "p", "lam:f", "lam:g"], ["triu:hess:gamma:x:x"], gamma),
+    }
+
+
+def _sqp_derivatives(nlp: ca.Function, grad_f: ca.Function, jac_g: ca.Function, hess_lag: ca.Function) -> dict:
+    """``sqpmethod``'s NLP and derivative options from IPOPT's functions: no second symbolic differentiation.
 
     ``sqpmethod`` takes the gradient and the Jacobian in one function
     (``jac_fg``) and the whole symmetric Hessian, IPOPT its upper triangle.
+    The NLP is given as calls of ``nlp`` on MX symbols: from the SX function
+    itself ``sqpmethod`` would rebuild the objective and constraints'
+    expressions (2.7 ms a solver, 0.5 ms so).
     """
     x, p = ca.MX.sym("x", grad_f.sparsity_in(0)), ca.MX.sym("p", grad_f.sparsity_in(1))
     lam_f, lam_g = ca.MX.sym("lam_f", hess_lag.sparsity_in(2)), ca.MX.sym("lam_g", hess_lag.sparsity_in(3))
@@ -440,7 +454,9 @@ def _sqp_derivatives(grad_f: ca.Function, jac_g: ca.Function, hess_lag: ca.Funct
     g, dg = jac_g(x, p)
     upper = hess_lag(x, p, lam_f, lam_g)
     full = upper + ca.triu(upper, False).T  # the strict upper triangle mirrored
+    objective, constraints = nlp(x, p)
     return {
+        "nlp": {"x": x, "p": p, "f": objective, "g": constraints},
         "jac_fg": ca.Function("nlp_jac_fg", [x, p], [f, df, g, dg], ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"]),
         "hess_lag": ca.Function(
             "nlp_hess_l", [x, p, lam_f, lam_g], [full], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
@@ -472,15 +488,17 @@ def _quiet_stdout():
             os.close(saved)
 
 
-_BUILT = ("_blocks", "_objective_fn", "_nlp", "_solvers", "_lbx", "_ubx", "_budget_scale")
+_BUILT = (
+    "_blocks", "_objective_fn", "_nlp", "_derivatives", "_sqp_derivatives", "_solvers", "_lbx", "_ubx", "_budget_scale"
+)
 
 
 @memoise(maxsize=32)
 def _built(problem, family, spec, bounds, fixed, objective, plants, settings, capacity) -> dict:
     """``Nlp._build``'s products for one structure, shared by every equal NLP.
 
-    Building the casadi expressions (~0.1 s) and IPOPT's derivatives
-    (``nlpsol``, ~0.4 s) is most of a cold solve; they depend on the problem,
+    Building the casadi expressions (~0.1 s) and the derivative functions
+    (``_derivatives``, 0.06-0.1 s) is most of a cold solve; they depend on the problem,
     the family, the spec but for its dB noise bound (its budgets scale the
     constraints, so they are part of the structure), the box, the fixed
     parameters, the objective, the robust set, the settings and the grid's slot

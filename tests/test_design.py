@@ -299,9 +299,34 @@ def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     assert out.out == "" and "qpOASES" not in out.err
 
 
+def test_a_failed_sqp_start_leaves_the_next_starts_to_sqp(problem):
+    """Each start gets a new SQP solver: qpOASES hot-starts from its solver's last QP, and after a failed one
+    every later hot start failed, so a kept solver failed every start after the first failure at its first step.
+
+    IPOPT is cut to no iterations, so a success is the SQP method's, and the line search is casadi's
+    default, under which a failing start diverges into infeasible QPs. The slices of the velocity-based
+    scan include starts where it fails followed by one where it succeeds, solved in order by one NLP and
+    each by an NLP of its own: the same bits.
+    """
+    from dobopt.solve import SQP_OPTIONS
+
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, "velocity-based", spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    sqp = {**SQP_OPTIONS, "max_iter_ls": 3, "beta": 0.8, "max_iter": 50}  # casadi's line search
+    settings = SolverSettings(ipopt={**SolverSettings().ipopt, "ipopt.max_iter": 0}, ipopt_fallback={}, sqp=sqp)
+    starts = [search.scan.params(i) for i in search.scan.slices(spec, "disturbance", 8)]
+    shared = Nlp(problem, search.family, spec, grid, search.box, settings=settings)
+    runs = [shared.solve(start) for start in starts]
+    alone = [Nlp(problem, search.family, spec, grid, search.box, settings=settings).solve(s) for s in starts]
+    assert runs == alone
+    ok = [r.success for r in runs]
+    assert False in ok and True in ok[ok.index(False) :], ok  # a success after a failure
+
+
 def test_a_local_solve_does_not_depend_on_other_searches_in_the_process(problem):
-    """Two NLPs of one structure share IPOPT's solvers but not the SQP solver, which keeps state between calls:
-    a start gives the same bits whatever another NLP of the structure solved before."""
+    """Two NLPs of one structure share IPOPT's solvers (which keep no state between calls) and each start gets
+    a new SQP solver: a start gives the same bits whatever another NLP of the structure solved before."""
     spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
     search = Search(problem, "second-order", spec)
     grid = default_grid(spec, problem.implementation.nyquist)
