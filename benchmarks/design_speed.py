@@ -280,10 +280,26 @@ def bench_optimise(problem, spec, bounds, coarse, repeats):
         f"{len(coarse.sensitivity)} points): {len(runs)} starts, {len(accepted)} accepted "
         f"({', '.join(sorted({r.return_status for r in runs}))}), iterations {[r.iterations for r in runs]}"
     )
-    names = ("build (casadi)", "scan of the box and basins", "solve, all basins (solvers built on first use)", "total")
+    names = (
+        "build (casadi expressions and derivative functions)",
+        "scan of the box and basins",
+        "solve, all basins (an SQP solver per start, IPOPT built where one needs it)",
+        "total",
+    )
     print(
         align([("phase", "median s"), *((n, f"{t:.4f}") for n, t in zip(names, [*phases, sum(phases)], strict=True))])
     )
+    solvers = []
+    for _ in range(repeats):  # each solver alone, from the structure's derivative functions
+        clear_caches()
+        nlp = Nlp(problem, get_family("first-order"), spec, coarse, bounds)
+        clock = [time.process_time()]
+        for kind in ("ipopt", "sqp"):
+            nlp._solver(kind)
+            clock.append(time.process_time())
+        solvers.append(np.diff(clock))
+    ipopt_s, sqp_s = np.median(solvers, axis=0)
+    print(f"solver builds (CPU, median): IPOPT {ipopt_s * 1e3:.1f} ms, SQP {sqp_s * 1e3:.1f} ms")
     return designs, timings, phases, min(accepted, key=lambda r: r.objective) if accepted else None
 
 

@@ -172,7 +172,7 @@ class Nlp:
         return (self.problem, *extra)
 
     def _use_built(self) -> None:
-        """The casadi functions, derivatives and IPOPT solvers of this structure: built once per process (``_built``)."""
+        """The casadi functions, derivatives and IPOPT solvers of the structure: built once a process (``_built``)."""
         spec = dataclasses.replace(self.spec, noise_bound_db=0.0)  # the bound enters the constraint bounds alone
         structure = (self.problem, self.family, spec, dict(self.bounds), dict(self.fixed), self.objective)
         self.__dict__.update(_built(*structure, tuple(self.plants), self.settings, dict(self.capacity)))
@@ -364,22 +364,21 @@ class Nlp:
         the cached structure (``_built``, whose key holds the settings): a
         search whose starts all succeed by SQP builds no IPOPT. ``"sqp"``:
         casadi's ``sqpmethod`` with the settings' ``sqp`` options (a dense QP
-        per step), a new one for every call (0.5 ms): qpOASES hot-starts each QP
+        per step), a new one for every call (about 1 ms): qpOASES hot-starts each QP
         from the last QP the solver solved, also across calls, and once a QP
         has failed every later hot start fails (``Search_Direction_Becomes_Too_Small``
         at the first iteration, on every start after it), so a solver kept from
         call to call made a start's result depend on the starts solved before it.
         """
-        options = {"sqp": self.settings.sqp, "ipopt": self.settings.ipopt}.get(kind)
-        if kind == "fallback":
-            options = {**self.settings.ipopt, **self.settings.ipopt_fallback}
-        if kind != "sqp" and kind in self._solvers:
+        if kind in self._solvers:  # IPOPT's, built before
             return self._solvers[kind]
+        ipopt, sqp = self.settings.ipopt, self.settings.sqp
+        options = {"sqp": sqp, "ipopt": ipopt, "fallback": {**ipopt, **self.settings.ipopt_fallback}}
         functions = dict(self._sqp_derivatives if kind == "sqp" else self._derivatives)
         nlp = functions.pop("nlp", self._nlp)
         with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
             plugin = "sqpmethod" if kind == "sqp" else "ipopt"
-            solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options, **functions})
+            solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options[kind], **functions})
         if kind != "sqp":
             self._solvers[kind] = solver
         return solver
@@ -446,7 +445,7 @@ def _sqp_derivatives(nlp: ca.Function, grad_f: ca.Function, jac_g: ca.Function, 
     (``jac_fg``) and the whole symmetric Hessian, IPOPT its upper triangle.
     The NLP is given as calls of ``nlp`` on MX symbols: from the SX function
     itself ``sqpmethod`` would rebuild the objective and constraints'
-    expressions (2.7 ms a solver, 0.5 ms so).
+    expressions (2.7 ms a solver, 0.5 ms so, CPU, median).
     """
     x, p = ca.MX.sym("x", grad_f.sparsity_in(0)), ca.MX.sym("p", grad_f.sparsity_in(1))
     lam_f, lam_g = ca.MX.sym("lam_f", hess_lag.sparsity_in(2)), ca.MX.sym("lam_g", hess_lag.sparsity_in(3))
