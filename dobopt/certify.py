@@ -153,9 +153,9 @@ def _db(values: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(v), -np.inf, v)
 
 
-def _values(loop, omega: np.ndarray, *names: str) -> tuple[np.ndarray, ...]:
+def _values(loop, omega: np.ndarray, names, where=None) -> tuple[np.ndarray, ...]:
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return loop.map_values(omega, names)
+        return loop.map_values(omega, names, where)
 
 
 def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -163,29 +163,44 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
 
     Seed ``i`` is a maximum of map ``names[i]`` within ``[lo[i], hi[i]]``.
     The centre is one of the points, so no value gets worse. Every seed of
-    every map is polished in one evaluation of the maps per round. Returns
+    every map is polished in one evaluation of the maps per round, each seed
+    on its own map only; a seed whose stencil no longer moves its centre
+    (``c +- h == c`` in floating point: every point is the centre) is left
+    out of the later rounds, which could not change it. Returns
     ``(omega, dB)`` per seed.
     """
     c = np.clip(centre, lo, hi)
     h = np.minimum(np.maximum(half, 0.0), 0.5 * c)
     ratio = float(np.max(h / c)) if c.size else 0.0
     rounds = min(int(math.ceil(math.log(ratio / _RESOLUTION, _SHRINK))), 16) if ratio > _RESOLUTION else 0
-    groups = {n: np.flatnonzero(np.asarray(names) == n) for n in dict.fromkeys(names)}
+    wanted = list(dict.fromkeys(names))
+    which = np.array([wanted.index(n) for n in names], int)
 
-    def values(w):
-        out = np.empty(w.shape)
-        for rows, v in zip(groups.values(), _values(loop, w.ravel(), *groups), strict=True):
-            out[rows] = _db(v.reshape(w.shape)[rows])
-        return out
+    def values(w, seeds):
+        """dB of each seed's own map on its row of ``w``."""
+        cols = np.arange(w.shape[1])
+        maps = [m for m in range(len(wanted)) if np.any(which[seeds] == m)]
+        where = [(np.flatnonzero(which[seeds] == m)[:, None] * w.shape[1] + cols).ravel() for m in maps]
+        out = np.empty(w.size)
+        for i, v in zip(where, _values(loop, w.ravel(), [wanted[m] for m in maps], where), strict=True):
+            out[i] = _db(v)
+        return out.reshape(w.shape)
 
-    value = values(c[:, None])[:, 0]
-    rows = np.arange(c.size)
+    def moving(seeds):
+        return seeds[(c[seeds] + h[seeds] != c[seeds]) | (c[seeds] - h[seeds] != c[seeds])]
+
+    value = values(c[:, None], np.arange(c.size))[:, 0]
+    active = moving(np.arange(c.size))
     for _ in range(rounds):
-        w = np.clip(c[:, None] + h[:, None] * _STENCIL, lo[:, None], hi[:, None])
-        v = values(w)
+        if not active.size:
+            break
+        w = np.clip(c[active, None] + h[active, None] * _STENCIL, lo[active, None], hi[active, None])
+        v = values(w, active)
         j = np.argmax(v, axis=1)
-        c, value = w[rows, j], v[rows, j]
+        rows = np.arange(active.size)
+        c[active], value[active] = w[rows, j], v[rows, j]
         h = h / _SHRINK
+        active = moving(active)
     return c, value
 
 
@@ -245,6 +260,11 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
     list of (float, float)
         ``(frequency [rad/s], dB)`` per request, in order.
     """
+    return _peaks(loop, requests, poles)[0]
+
+
+def _peaks(loop, requests, poles=None, extra=()) -> tuple[list, tuple]:
+    """``peaks``, and the values of the maps ``extra`` (``(name, omega)`` each) from the same evaluation."""
     known = np.concatenate([loop.plant_poles, np.zeros(0) if poles is None else np.ravel(poles)])
     grids, bands = [], []
     for _, band, grid in requests:
@@ -257,12 +277,14 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
         grid = np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float)
         grids.append(np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]])))
         bands.append((lo, hi, floor))
-    union = np.unique(np.concatenate(grids))  # the grids overlap (evaluate's whole band holds the others)
-    wanted = list(dict.fromkeys(name for name, _, _ in requests))
-    maps = dict(zip(wanted, _values(loop, union, *wanted), strict=True))
+    # the grids overlap (evaluate's whole band holds the others): the maps' shared factors once on the union
+    at = [*grids, *(np.asarray(w, float) for _, w in extra)]
+    union = np.unique(np.concatenate(at))
+    asked = [name for name, _, _ in requests] + [name for name, _ in extra]
+    maps = _values(loop, union, asked, [np.searchsorted(union, w) for w in at])
     names, centres, halves, los, his, best, memo = [], [], [], [], [], [], {}
-    for (name, _, _), grid, (lo, hi, floor) in zip(requests, grids, bands, strict=True):
-        values = _db(maps[name][np.searchsorted(union, grid)])
+    for (name, _, _), grid, (lo, hi, floor), on_grid in zip(requests, grids, bands, maps[: len(requests)], strict=True):
+        values = _db(on_grid)
         i = int(np.argmax(values))
         best.append((float(grid[i]), float(values[i])))
         centre, half = _seeds(loop, name, lo, hi, grid, values, known, memo)
@@ -277,7 +299,7 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
         k = start + int(np.argmax(v[start : start + centre.size]))
         out.append((float(w[k]), float(v[k])) if v[k] > best[r][1] else best[r])
         start += centre.size
-    return out
+    return out, maps[len(requests) :]
 
 
 def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid: np.ndarray | None = None):
@@ -318,7 +340,7 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     poles = loop.closed_loop_poles()  # of the state-space interconnection (well conditioned near z = 1)
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
-    (dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db) = peaks(
+    ((dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db)), (gain,) = _peaks(
         loop,
         [
             ("disturbance", (w_dist[0], w_dist[-1]), w_dist),
@@ -326,8 +348,9 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
             ("sensitivity", (0.0, w_all[-1]), w_all),  # |S| over (0, top]
         ],
         poles,
+        [("loop", w_all)],  # L on the margins' grid, from the same evaluation
     )
-    m = loop.margins(w_all)
+    m = loop.margins(w_all, gain)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 
     crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)

@@ -458,31 +458,46 @@ class _ClosedLoop:
         """All closed-loop maps at ``omega`` [rad/s]."""
         return Maps(np.asarray(omega, float), *self.map_values(omega, MAP_NAMES))  # Maps' fields in this order
 
-    def map_values(self, omega, names: Sequence[str]) -> tuple[np.ndarray, ...]:
+    def map_values(self, omega, names: Sequence[str], where: Sequence | None = None) -> tuple[np.ndarray, ...]:
         """Some maps of ``response`` at ``omega`` [rad/s], computing only what they need.
 
-        The same arithmetic as ``response`` (which is built on it), so the
-        same values bit for bit; the certification's zoom and bisection ask
-        for one map at a time. ``names`` are of ``MAP_NAMES``.
+        The same arithmetic as ``response`` (which is built on it), element
+        by element, so the same values bit for bit. ``names`` are of
+        ``MAP_NAMES``. With ``where`` (one index array into the 1-D
+        ``omega`` per name), map ``names[i]`` is returned at
+        ``omega[where[i]]`` only: the factors every map shares are evaluated
+        once over ``omega``, the disturbance's own factors and each map's
+        last steps only where it is asked for (the certification evaluates
+        several maps, each at its own frequencies, in one call).
         """
         x = self._x(omega)
-        dist = "disturbance" in names
-        rows = horner(self._factors if dist else self._factors[[0, 1, 4, 5]], x.ravel()).reshape((-1, *x.shape))
-        n_p, d_p, n_k, d_k = rows[[0, 1, 4, 5]] if dist else rows
+        shape = x.shape
+        x = x.ravel()
+        full = where is None
+        if full:
+            where = [slice(None)] * len(names)
+        rows = horner(self._factors[[0, 1, 4, 5]], x)
+        n_p, d_p, n_k, d_k = rows
         delay = x**self.problem.implementation.delay if self.discrete else 1.0
         k = n_k / d_k
         ell = n_p / d_p * delay * k
         s = 1.0 / (1.0 + ell) if set(names) - {"loop", "controller"} else None
+
+        def disturbance(i):
+            n_d, d_d = horner(self._factors[2:4], x[i])
+            return -(n_d / d_d) * s[i]
+
         make = {
-            "disturbance": lambda: -(rows[2] / rows[3]) * s,
-            "noise": lambda: -ell * s,
-            "torque_noise": lambda: -k * s,
-            "sensitivity": lambda: s,
-            "complementary": lambda: ell * s,
-            "loop": lambda: ell,
-            "controller": lambda: k,
+            "disturbance": disturbance,
+            "noise": lambda i: -ell[i] * s[i],
+            "torque_noise": lambda i: -k[i] * s[i],
+            "sensitivity": lambda i: s[i],
+            "complementary": lambda i: ell[i] * s[i],
+            "loop": lambda i: ell[i],
+            "controller": lambda i: k[i],
         }
-        return tuple(make[n]() for n in names)
+        out = tuple(make[n](i) for n, i in zip(names, where, strict=True))
+        return tuple(v.reshape(shape) for v in out) if full else out
 
     @cached_property
     def plant_poles(self) -> np.ndarray:
@@ -569,7 +584,7 @@ class _ClosedLoop:
         p = self.poles()
         return bool(np.all(np.abs(p) < 1.0)) if self.discrete else bool(np.all(p.real < 0))
 
-    def margins(self, omega=None) -> Margins:
+    def margins(self, omega=None, gain=None) -> Margins:
         """Gain and phase margins of L from its exact frequency response.
 
         Crossings are bracketed on ``omega`` (default: 4000 log-spaced points
@@ -580,15 +595,23 @@ class _ClosedLoop:
         is the smallest factor > 1 the loop gain may grow by, the lower the
         largest factor < 1 it may shrink by (``-inf`` if none); the phase
         margin is the one of smallest magnitude over the gain crossings.
+        ``gain`` is L at ``omega`` if the caller has it (``map_values``'
+        ``"loop"``; the certification does), else it is evaluated here.
         """
         top = self.problem.implementation.nyquist * (1.0 if self.discrete else 100.0)
-        omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float)
-        omega = np.union1d(omega, self.crossing_candidates(float(omega.min()), float(omega.max())))
+        omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float).ravel()
 
         def loop_gain(w):
             return self.map_values(w, ("loop",))[0]
 
-        resp = loop_gain(omega)
+        extra = self.crossing_candidates(float(omega.min()), float(omega.max()))
+        gain = loop_gain(omega) if gain is None else np.asarray(gain).ravel()
+        # the sorted union of the grid and the candidates, with L at each point
+        w = np.concatenate([omega, extra])
+        order = np.argsort(w, kind="stable")
+        w, v = w[order], np.concatenate([gain, loop_gain(extra)])[order]
+        keep = np.concatenate([[True], w[1:] != w[:-1]])
+        omega, resp = w[keep], v[keep]
         # brackets of sign changes: kind 0 phase crossings (Im L), kind 1 gain crossings (|L| - 1)
         lo, hi, kind = [], [], []
         for k, f in enumerate((resp.imag, np.abs(resp) - 1.0)):

@@ -355,3 +355,29 @@ def test_some_maps_are_the_same_bits_as_all_maps(discrete):
     for name in MAP_NAMES:
         (alone,) = loop.map_values(omega, (name,))
         np.testing.assert_array_equal(alone, getattr(maps, name), err_msg=name)
+
+
+@pytest.mark.parametrize("discrete", [True, False])
+def test_maps_each_at_its_own_points_are_the_same_bits(discrete):
+    """``map_values(..., where)`` (several maps, each at its own points, in one call) as each map alone."""
+    from dobopt.loop import MAP_NAMES
+
+    loop = Loop(Problem(), "second-order", {"g_v": 338.2, "k1": 824800.0, "k2": 683.9}, discrete=discrete)
+    omega = np.geomspace(1.0, 15000.0, 301)
+    rng = np.random.default_rng(3)
+    where = [np.sort(rng.choice(omega.size, size=40 + 20 * k, replace=False)) for k in range(len(MAP_NAMES))]
+    where[1] = where[1][:0]  # a map asked at no point
+    got = loop.map_values(omega, MAP_NAMES, where)
+    for name, i, values in zip(MAP_NAMES, where, got, strict=True):
+        (alone,) = loop.map_values(omega[i], (name,))
+        assert values.shape == i.shape
+        np.testing.assert_array_equal(values, alone, err_msg=name)
+
+
+def test_margins_from_a_given_loop_gain_are_the_same():
+    """``margins(omega, gain)`` (L on the grid from the certification's evaluation) as ``margins(omega)``."""
+    loop = Loop(Problem(), "first-order", {"g_v": 500.0, "g_dis": 1200.0})
+    omega = np.geomspace(0.01, loop.problem.implementation.nyquist, 3000)
+    (gain,) = loop.map_values(omega, ("loop",))
+    assert loop.margins(omega, gain) == loop.margins(omega)
+    assert loop.margins(omega, np.ones(omega.size)) != loop.margins(omega)  # the given values are used
