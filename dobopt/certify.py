@@ -45,6 +45,7 @@ import numpy as np
 
 from .checks import check_int, check_type
 from .loop import ControllerLoop, Loop
+from .memo import memoise
 from .spec import Spec
 
 __all__ = [
@@ -131,12 +132,23 @@ def dense_grid(
     time) and contains the other two. ``spec`` must be resolved.
     """
     top = nyquist if discrete else 100 * nyquist
-    d_lo, d_hi = spec.disturbance_band
     n_lo, n_hi = spec.noise_band
+    return _dense_grid(*spec.disturbance_band, n_lo, n_hi if discrete else top, top, points)
+
+
+@memoise(maxsize=16)
+def _dense_grid(d_lo, d_hi, n_lo, n_hi, top, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``dense_grid``'s arrays, computed once per bands and size (read-only)."""
     w_dist = np.geomspace(d_lo, d_hi, points // 2)
-    w_noise = np.geomspace(n_lo, n_hi if discrete else top, points // 2)
+    w_noise = np.geomspace(n_lo, n_hi, points // 2)
     w_all = np.unique(np.concatenate([np.geomspace(d_lo / 100, top, points), w_dist, w_noise]))
-    return w_dist, w_noise, w_all
+    return _read_only(w_dist, w_noise, w_all)
+
+
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 _STENCIL = np.linspace(-1.0, 1.0, 65)  # the zoom: 65 points across +-h, then +-h/32 around the best
@@ -274,14 +286,12 @@ def _peaks(loop, requests, poles=None, extra=()) -> tuple[list, tuple]:
         if loop.discrete:
             hi = min(hi, loop.problem.implementation.nyquist)
         floor = lo if lo > 0 else hi * 1e-12  # where an open band is evaluated
-        grid = np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float)
-        grids.append(np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]])))
+        grids.append(np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float))
         bands.append((lo, hi, floor))
-    # the grids overlap (evaluate's whole band holds the others): the maps' shared factors once on the union
-    at = [*grids, *(np.asarray(w, float) for _, w in extra)]
-    union = np.unique(np.concatenate(at))
+    extra_grids = tuple(np.asarray(w, float) for _, w in extra)
+    grids, union, where = _layout(tuple(b[1:] for b in bands), tuple(grids), extra_grids)
     asked = [name for name, _, _ in requests] + [name for name, _ in extra]
-    maps = _values(loop, union, asked, [np.searchsorted(union, w) for w in at])
+    maps = _values(loop, union, asked, where)
     names, centres, halves, los, his, best, memo = [], [], [], [], [], [], {}
     for (name, _, _), grid, (lo, hi, floor), on_grid in zip(requests, grids, bands, maps[: len(requests)], strict=True):
         values = _db(on_grid)
@@ -300,6 +310,23 @@ def _peaks(loop, requests, poles=None, extra=()) -> tuple[list, tuple]:
         out.append((float(w[k]), float(v[k])) if v[k] > best[r][1] else best[r])
         start += centre.size
     return out, maps[len(requests) :]
+
+
+@memoise(maxsize=16)
+def _layout(edges: tuple, grids: tuple, extra: tuple) -> tuple:
+    """``peaks``' grids (band edges ``(hi, floor)`` added, what lies outside dropped), their union with ``extra``
+    and each one's indices in the union, computed once per grids (read-only).
+
+    The grids overlap (evaluate's whole band holds the others): the maps'
+    shared factors are evaluated once on the union.
+    """
+    grids = [
+        np.unique(np.concatenate([[floor, hi], g[(g >= floor) & (g <= hi)]]))
+        for (hi, floor), g in zip(edges, grids, strict=True)
+    ]
+    at = [*grids, *extra]
+    union = np.unique(np.concatenate(at))
+    return _read_only(*grids), _read_only(union)[0], _read_only(*(np.searchsorted(union, w) for w in at))
 
 
 def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid: np.ndarray | None = None):

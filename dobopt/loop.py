@@ -243,8 +243,11 @@ class AxisPolynomials:
         self.discrete, self.ts, self.scale = bool(discrete), float(ts), float(scale)
         self.kind = np.polynomial.Chebyshev if self.discrete else np.polynomial.Polynomial
 
-    def product(self, p, q):
-        """``(Re, Im)`` of ``P*conj(Q)`` on the axis (Im divided by ``sin(wT)`` in discrete time)."""
+    def product(self, p, q, imaginary: bool = True):
+        """``(Re, Im)`` of ``P*conj(Q)`` on the axis (Im divided by ``sin(wT)`` in discrete time).
+
+        Without ``imaginary``, ``(Re, None)``.
+        """
         p, q = np.asarray(p, float), np.asarray(q, float)
         if not self.discrete:
             k = np.arange(max(len(p), len(q)))
@@ -252,7 +255,7 @@ class AxisPolynomials:
             pc = np.concatenate([p, np.zeros(len(k) - len(p))]) * jk
             qc = np.concatenate([q, np.zeros(len(k) - len(q))]) * jk
             pr, pi, qr, qi = (self.kind(v) for v in (pc.real, pc.imag, qc.real, qc.imag))
-            return pr * qr + pi * qi, pi * qr - pr * qi
+            return pr * qr + pi * qi, (pi * qr - pr * qi if imaginary else None)
         # P(x)*Q(1/x) = sum h_k x^k, k = -(len(q)-1) .. len(p)-1; x^k = cos(k wT) - j sin(k wT)
         h, m = np.convolve(p, q[::-1]), len(q) - 1
         n = max(len(p), len(q))
@@ -260,6 +263,8 @@ class AxisPolynomials:
         hk[n - m : n - m + len(h)] = h
         pos, neg = hk[n:], hk[n::-1]
         re = np.concatenate([[pos[0]], pos[1:] + neg[1:]])
+        if not imaginary:
+            return self.kind(re), None
         # -Im/sin(wT) = sum_{k>=1} (h_k - h_-k) U_{k-1}(c); U_j = 2*(T_j + T_{j-2} + ...), T_0 once
         u = pos[1:] - neg[1:]
         im = np.zeros(n)
@@ -271,7 +276,7 @@ class AxisPolynomials:
 
     def square(self, p):
         """``|P|^2`` on the axis."""
-        return self.product(p, p)[0]
+        return self.product(p, p, imaginary=False)[0]
 
     def stationary(self, a, b):
         """``A'*B - A*B'``: its real roots are the stationary points of ``A/B`` on the axis."""
