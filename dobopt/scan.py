@@ -41,6 +41,7 @@ from .spec import Spec
 __all__ = ["Scan", "scan_box"]
 
 _BLOCK = 1 << 21  # points x frequencies per vectorised block (memory bound)
+_ROWS = 256  # points per block of the band arithmetic (its temporaries stay in the cache: 2x faster than 4096)
 
 
 @dataclass(frozen=True, eq=False)
@@ -237,17 +238,25 @@ def _maps(band: str, channel: str, nk, dk, pe, pdist):
 def _largest_db(g2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per row, the first index of the largest ``10*log10(g2)`` and that value [dB]; undefined or zero: ``inf``.
 
-    The logarithm is taken only near each row's largest value (it is
-    monotonic, and a value more than 1e-9 below the largest is more than
-    4e-9 dB below it): the same index and value as over the whole row.
+    The logarithm is taken only at each row's largest value, and where other
+    values lie within 1e-9 of it (more than 1e-9 below is more than 4e-9 dB
+    below, and the logarithm is monotonic) at those too, the first largest
+    dB among them: the same index and value as over the whole row.
     """
     with np.errstate(all="ignore"):
         g2 = np.where(np.isfinite(g2) & (g2 > 0), g2, np.inf)  # where the dB would not be finite
-        near = g2 >= np.max(g2, axis=1, keepdims=True) * (1 - 1e-9)
-        db = np.full(g2.shape, -np.inf)
-        db[near] = 10 * np.log10(g2[near])
-    i = np.argmax(db, axis=1)
-    return i, db[np.arange(len(db)), i]
+        i = np.argmax(g2, axis=1)
+        top = g2[np.arange(len(g2)), i]
+        db = 10 * np.log10(top)
+        near = g2 >= (top * (1 - 1e-9))[:, None]
+        tied = np.flatnonzero(np.count_nonzero(near, axis=1) > 1)
+        if tied.size:
+            near = near[tied]
+            d = np.full(near.shape, -np.inf)
+            d[near] = 10 * np.log10(g2[tied][near])
+            j = np.argmax(d, axis=1)
+            i[tied], db[tied] = j, d[np.arange(tied.size), j]
+    return i, db
 
 
 def _abs2(z):
@@ -279,30 +288,32 @@ def _figures(problem: Problem, family: Family, spec: Spec, params: Mapping[str, 
 
     grids = _band_grids(spec, impl.nyquist, points)
     margins = spec.gain_margin_db is not None or spec.phase_margin_deg is not None
-    powers = np.arange(cn.shape[1])
+    gm, pm = np.full(n, np.inf), np.full(n, np.inf)
     out = {}
     rows = np.arange(n)
     for band, w in grids.items():
         lo, hi = w[0], w[-1]
-        # the band grid, shared by all points: one matrix product per polynomial
-        x = np.exp(-1j * w * ts)
-        xk = x[None, :] ** powers[:, None]
+        x = np.exp(-1j * w * ts)  # the band grid, shared by all points
+        db, i = np.empty(n), np.empty(n, int)
         with np.errstate(all="ignore"):
-            nk, dk = cn @ xk, cd @ xk
             pe = pv(x, n_p) / pv(x, d_p) * x**delay
-            g2, pn = _maps(band, spec.noise_channel, nk, dk, pe, pv(x, n_d) / pv(x, d_d))
-            if band == "sensitivity" and margins:
-                ell = pn / dk
+            pdist = pv(x, n_d) / pv(x, d_d)
             # each point's pole frequencies inside the band
             wp = np.where((pole_w >= lo) & (pole_w <= hi), pole_w, lo)
             xp = np.exp(-1j * wp * ts)
             nkp, dkp = horner(cn, xp), horner(cd, xp)
             pep = pv(xp, n_p) / pv(xp, d_p) * xp**delay
             g2p = _maps(band, spec.noise_channel, nkp, dkp, pep, pv(xp, n_d) / pv(xp, d_d))[0]
-            i, db = _largest_db(np.concatenate([g2, g2p], axis=1))
-        omega = np.concatenate([np.broadcast_to(w, (n, len(w))), wp], axis=1)
-        out[band] = (db, omega[rows, i])
-    gm, pm = _margins(ell) if margins else (np.full(n, np.inf), np.full(n, np.inf))
+            for start in range(0, n, _ROWS):  # row by row, in blocks whose temporaries stay in the cache
+                sl = slice(start, start + _ROWS)
+                nk, dk = horner(cn[sl], x), horner(cd[sl], x)
+                g2, pn = _maps(band, spec.noise_channel, nk, dk, pe, pdist)
+                if band == "sensitivity" and margins:
+                    gm[sl], pm[sl] = _margins(pn / dk)
+                i[sl], db[sl] = _largest_db(np.concatenate([g2, g2p[sl]], axis=1))
+        on_grid = i < len(w)
+        at = np.where(on_grid, w[np.where(on_grid, i, 0)], wp[rows, np.where(on_grid, 0, i - len(w))])
+        out[band] = (db, at)
     return out, radius, gm, pm, _budgets(problem, (n_k, d_k), radius, n)
 
 

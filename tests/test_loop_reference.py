@@ -381,3 +381,40 @@ def test_margins_from_a_given_loop_gain_are_the_same():
     (gain,) = loop.map_values(omega, ("loop",))
     assert loop.margins(omega, gain) == loop.margins(omega)
     assert loop.margins(omega, np.ones(omega.size)) != loop.margins(omega)  # the given values are used
+
+
+@pytest.mark.parametrize("problem_name", ["tustin-delay1", "friction-tustin-delay1"])
+def test_scan_figures_are_the_maps_at_the_scans_own_frequencies(problem_name):
+    """Each scan point's worst cases (``dobopt.scan``) against ``Loop.response`` at its own frequencies.
+
+    The scan's frequencies are its band grids and the point's pole frequencies
+    (``|arg z|/ts`` inside the band); 343 points, so more than one block of
+    the scan's band arithmetic. Every figure is the largest value over those
+    frequencies, and where the scan puts it.
+    """
+    from dobopt.observers import get_family
+    from dobopt.scan import _band_grids, scan_box
+    from dobopt.spec import Spec
+
+    problem, family = DISCRETE[problem_name], get_family("second-order")
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    bounds = {"g_v": (100.0, 3000.0), "k1": (1e4, 1e7), "k2": (100.0, 5000.0)}
+    scan = scan_box(problem, family, spec, bounds, 7, frequencies=64)
+    grids = _band_grids(spec, problem.implementation.nyquist, 64)
+    figures = {"disturbance": "disturbance", "noise": "noise", "sensitivity": "ms"}
+    ts, checked = problem.implementation.ts, 0
+    for i in range(0, scan.size, 7):
+        loop = Loop(problem, family, scan.params(i))
+        poles = loop.poles()
+        if not np.max(np.abs(poles)) < 1.0:
+            continue
+        for band, field in figures.items():
+            w = grids[band]
+            pole_w = np.abs(np.angle(poles)) / ts
+            omega = np.concatenate([w, pole_w[(pole_w >= w[0]) & (pole_w <= w[-1])]])
+            db = loop.response(omega).db(band)
+            at = getattr(scan, f"{field}_at")[i]
+            assert_allclose(getattr(scan, f"{field}_db")[i], np.max(db), rtol=0, atol=1e-6, err_msg=(i, band))
+            assert_allclose(loop.response([at]).db(band)[0], np.max(db), rtol=0, atol=1e-6, err_msg=(i, band))
+        checked += 1
+    assert checked >= 20
