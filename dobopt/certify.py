@@ -187,16 +187,15 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
     rounds = min(int(math.ceil(math.log(ratio / _RESOLUTION, _SHRINK))), 16) if ratio > _RESOLUTION else 0
     wanted = list(dict.fromkeys(names))
     which = np.array([wanted.index(n) for n in names], int)
+    order = np.argsort(which, kind="stable")  # the seeds grouped by map: each map's rows are contiguous
+    which, c, h, lo, hi = which[order], c[order], h[order], lo[order], hi[order]
 
     def values(w, seeds):
         """dB of each seed's own map on its row of ``w``."""
-        cols = np.arange(w.shape[1])
-        maps = [m for m in range(len(wanted)) if np.any(which[seeds] == m)]
-        where = [(np.flatnonzero(which[seeds] == m)[:, None] * w.shape[1] + cols).ravel() for m in maps]
-        out = np.empty(w.size)
-        for i, v in zip(where, _values(loop, w.ravel(), [wanted[m] for m in maps], where), strict=True):
-            out[i] = _db(v)
-        return out.reshape(w.shape)
+        maps, first = np.unique(which[seeds], return_index=True)
+        edges = [*(w.shape[1] * first), w.size]
+        where = [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        return _db(np.concatenate(_values(loop, w.ravel(), [wanted[m] for m in maps], where))).reshape(w.shape)
 
     def moving(seeds):
         return seeds[(c[seeds] + h[seeds] != c[seeds]) | (c[seeds] - h[seeds] != c[seeds])]
@@ -213,6 +212,9 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
         c[active], value[active] = w[rows, j], v[rows, j]
         h = h / _SHRINK
         active = moving(active)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    c, value = c[back], value[back]
     return c, value
 
 
