@@ -798,12 +798,13 @@ def _bisect_crossings(loop_gain, lo: np.ndarray, hi: np.ndarray, kind: np.ndarra
     if lo.size == 0:
         return lo
     rows, cuts = np.arange(lo.size), np.linspace(0.0, 1.0, 17)
+    phase = (kind == 0)[:, None]
     ratio = float(np.max((hi - lo) / lo))
     for _ in range(max(int(math.ceil(math.log(max(ratio, 1.0) / 1e-15, 16.0))), 0)):
         w = lo[:, None] + (hi - lo)[:, None] * cuts
         ell = loop_gain(w.ravel()).reshape(w.shape)
-        f = np.where(kind[:, None] == 0, ell.imag, np.abs(ell) - 1.0)
-        j = np.argmax(np.sign(f[:, :-1]) * np.sign(f[:, 1:]) <= 0, axis=1)
+        sign = np.sign(np.where(phase, ell.imag, np.abs(ell) - 1.0))
+        j = np.argmax(sign[:, :-1] * sign[:, 1:] <= 0, axis=1)
         lo, hi = w[rows, j], w[rows, j + 1]
     return 0.5 * (lo + hi)
 
