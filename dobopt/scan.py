@@ -3,7 +3,9 @@
 The box is covered by a log grid (``SolverSettings.scan_points`` a side). At
 every point the closed-loop maps are evaluated exactly, from the same
 polynomials as ``dobopt.loop`` (``controller_polys`` works on arrays of
-parameters as on floats), vectorised over points:
+parameters as on floats) and by the same Horner pass (``dobopt.loop.horner``),
+vectorised over points, in blocks of points whose temporaries stay in the
+cache:
 
 * on a log grid of each band, and
 * at the frequencies of the point's own closed-loop poles, ``|arg z|/ts``:
