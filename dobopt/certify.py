@@ -45,6 +45,7 @@ import numpy as np
 
 from .checks import check_int, check_type
 from .loop import ControllerLoop, Loop
+from .memo import memoise
 from .spec import Spec
 
 __all__ = [
@@ -131,12 +132,23 @@ def dense_grid(
     time) and contains the other two. ``spec`` must be resolved.
     """
     top = nyquist if discrete else 100 * nyquist
-    d_lo, d_hi = spec.disturbance_band
     n_lo, n_hi = spec.noise_band
+    return _dense_grid(*spec.disturbance_band, n_lo, n_hi if discrete else top, top, points)
+
+
+@memoise(maxsize=16)
+def _dense_grid(d_lo, d_hi, n_lo, n_hi, top, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``dense_grid``'s arrays, computed once per bands and size (read-only)."""
     w_dist = np.geomspace(d_lo, d_hi, points // 2)
-    w_noise = np.geomspace(n_lo, n_hi if discrete else top, points // 2)
+    w_noise = np.geomspace(n_lo, n_hi, points // 2)
     w_all = np.unique(np.concatenate([np.geomspace(d_lo / 100, top, points), w_dist, w_noise]))
-    return w_dist, w_noise, w_all
+    return _read_only(w_dist, w_noise, w_all)
+
+
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
 
 
 _STENCIL = np.linspace(-1.0, 1.0, 65)  # the zoom: 65 points across +-h, then +-h/32 around the best
@@ -153,9 +165,9 @@ def _db(values: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(v), -np.inf, v)
 
 
-def _values(loop, omega: np.ndarray, *names: str) -> tuple[np.ndarray, ...]:
+def _values(loop, omega: np.ndarray, names, where=None) -> tuple[np.ndarray, ...]:
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        return loop.map_values(omega, names)
+        return loop.map_values(omega, names, where)
 
 
 def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarray, hi: np.ndarray):
@@ -163,29 +175,46 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
 
     Seed ``i`` is a maximum of map ``names[i]`` within ``[lo[i], hi[i]]``.
     The centre is one of the points, so no value gets worse. Every seed of
-    every map is polished in one evaluation of the maps per round. Returns
+    every map is polished in one evaluation of the maps per round, each seed
+    on its own map only; a seed whose stencil no longer moves its centre
+    (``c +- h == c`` in floating point: every point is the centre) is left
+    out of the later rounds, which could not change it. Returns
     ``(omega, dB)`` per seed.
     """
     c = np.clip(centre, lo, hi)
     h = np.minimum(np.maximum(half, 0.0), 0.5 * c)
     ratio = float(np.max(h / c)) if c.size else 0.0
     rounds = min(int(math.ceil(math.log(ratio / _RESOLUTION, _SHRINK))), 16) if ratio > _RESOLUTION else 0
-    groups = {n: np.flatnonzero(np.asarray(names) == n) for n in dict.fromkeys(names)}
+    wanted = list(dict.fromkeys(names))
+    which = np.array([wanted.index(n) for n in names], int)
+    order = np.argsort(which, kind="stable")  # the seeds grouped by map: each map's rows are contiguous
+    which, c, h, lo, hi = which[order], c[order], h[order], lo[order], hi[order]
 
-    def values(w):
-        out = np.empty(w.shape)
-        for rows, v in zip(groups.values(), _values(loop, w.ravel(), *groups), strict=True):
-            out[rows] = _db(v.reshape(w.shape)[rows])
-        return out
+    def values(w, seeds):
+        """dB of each seed's own map on its row of ``w``."""
+        maps, first = np.unique(which[seeds], return_index=True)
+        edges = [*(w.shape[1] * first), w.size]
+        where = [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        return _db(np.concatenate(_values(loop, w.ravel(), [wanted[m] for m in maps], where))).reshape(w.shape)
 
-    value = values(c[:, None])[:, 0]
-    rows = np.arange(c.size)
+    def moving(seeds):
+        return seeds[(c[seeds] + h[seeds] != c[seeds]) | (c[seeds] - h[seeds] != c[seeds])]
+
+    value = values(c[:, None], np.arange(c.size))[:, 0]
+    active = moving(np.arange(c.size))
     for _ in range(rounds):
-        w = np.clip(c[:, None] + h[:, None] * _STENCIL, lo[:, None], hi[:, None])
-        v = values(w)
+        if not active.size:
+            break
+        w = np.clip(c[active, None] + h[active, None] * _STENCIL, lo[active, None], hi[active, None])
+        v = values(w, active)
         j = np.argmax(v, axis=1)
-        c, value = w[rows, j], v[rows, j]
+        rows = np.arange(active.size)
+        c[active], value[active] = w[rows, j], v[rows, j]
         h = h / _SHRINK
+        active = moving(active)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    c, value = c[back], value[back]
     return c, value
 
 
@@ -245,6 +274,11 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
     list of (float, float)
         ``(frequency [rad/s], dB)`` per request, in order.
     """
+    return _peaks(loop, requests, poles)[0]
+
+
+def _peaks(loop, requests, poles=None, extra=()) -> tuple[list, tuple]:
+    """``peaks``, and the values of the maps ``extra`` (``(name, omega)`` each) from the same evaluation."""
     known = np.concatenate([loop.plant_poles, np.zeros(0) if poles is None else np.ravel(poles)])
     grids, bands = [], []
     for _, band, grid in requests:
@@ -254,15 +288,15 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
         if loop.discrete:
             hi = min(hi, loop.problem.implementation.nyquist)
         floor = lo if lo > 0 else hi * 1e-12  # where an open band is evaluated
-        grid = np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float)
-        grids.append(np.unique(np.concatenate([[floor, hi], grid[(grid >= floor) & (grid <= hi)]])))
+        grids.append(np.geomspace(floor, hi, DENSE_POINTS // 2) if grid is None else np.asarray(grid, float))
         bands.append((lo, hi, floor))
-    union = np.unique(np.concatenate(grids))  # the grids overlap (evaluate's whole band holds the others)
-    wanted = list(dict.fromkeys(name for name, _, _ in requests))
-    maps = dict(zip(wanted, _values(loop, union, *wanted), strict=True))
+    extra_grids = tuple(np.asarray(w, float) for _, w in extra)
+    grids, union, where = _layout(tuple(b[1:] for b in bands), tuple(grids), extra_grids)
+    asked = [name for name, _, _ in requests] + [name for name, _ in extra]
+    maps = _values(loop, union, asked, where)
     names, centres, halves, los, his, best, memo = [], [], [], [], [], [], {}
-    for (name, _, _), grid, (lo, hi, floor) in zip(requests, grids, bands, strict=True):
-        values = _db(maps[name][np.searchsorted(union, grid)])
+    for (name, _, _), grid, (lo, hi, floor), on_grid in zip(requests, grids, bands, maps[: len(requests)], strict=True):
+        values = _db(on_grid)
         i = int(np.argmax(values))
         best.append((float(grid[i]), float(values[i])))
         centre, half = _seeds(loop, name, lo, hi, grid, values, known, memo)
@@ -277,7 +311,24 @@ def peaks(loop: Loop | ControllerLoop, requests, poles=None) -> list[tuple[float
         k = start + int(np.argmax(v[start : start + centre.size]))
         out.append((float(w[k]), float(v[k])) if v[k] > best[r][1] else best[r])
         start += centre.size
-    return out
+    return out, maps[len(requests) :]
+
+
+@memoise(maxsize=16)
+def _layout(edges: tuple, grids: tuple, extra: tuple) -> tuple:
+    """``peaks``' grids (band edges ``(hi, floor)`` added, what lies outside dropped), their union with ``extra``
+    and each one's indices in the union, computed once per grids (read-only).
+
+    The grids overlap (evaluate's whole band holds the others): the maps'
+    shared factors are evaluated once on the union.
+    """
+    grids = [
+        np.unique(np.concatenate([[floor, hi], g[(g >= floor) & (g <= hi)]]))
+        for (hi, floor), g in zip(edges, grids, strict=True)
+    ]
+    at = [*grids, *extra]
+    union = np.unique(np.concatenate(at))
+    return _read_only(*grids), _read_only(union)[0], _read_only(*(np.searchsorted(union, w) for w in at))
 
 
 def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid: np.ndarray | None = None):
@@ -318,7 +369,7 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     poles = loop.closed_loop_poles()  # of the state-space interconnection (well conditioned near z = 1)
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
-    (dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db) = peaks(
+    ((dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db)), (gain,) = _peaks(
         loop,
         [
             ("disturbance", (w_dist[0], w_dist[-1]), w_dist),
@@ -326,8 +377,9 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
             ("sensitivity", (0.0, w_all[-1]), w_all),  # |S| over (0, top]
         ],
         poles,
+        [("loop", w_all)],  # L on the margins' grid, from the same evaluation
     )
-    m = loop.margins(w_all)
+    m = loop.margins(w_all, gain)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 
     crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)

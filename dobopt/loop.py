@@ -243,8 +243,11 @@ class AxisPolynomials:
         self.discrete, self.ts, self.scale = bool(discrete), float(ts), float(scale)
         self.kind = np.polynomial.Chebyshev if self.discrete else np.polynomial.Polynomial
 
-    def product(self, p, q):
-        """``(Re, Im)`` of ``P*conj(Q)`` on the axis (Im divided by ``sin(wT)`` in discrete time)."""
+    def product(self, p, q, imaginary: bool = True):
+        """``(Re, Im)`` of ``P*conj(Q)`` on the axis (Im divided by ``sin(wT)`` in discrete time).
+
+        Without ``imaginary``, ``(Re, None)``.
+        """
         p, q = np.asarray(p, float), np.asarray(q, float)
         if not self.discrete:
             k = np.arange(max(len(p), len(q)))
@@ -252,7 +255,7 @@ class AxisPolynomials:
             pc = np.concatenate([p, np.zeros(len(k) - len(p))]) * jk
             qc = np.concatenate([q, np.zeros(len(k) - len(q))]) * jk
             pr, pi, qr, qi = (self.kind(v) for v in (pc.real, pc.imag, qc.real, qc.imag))
-            return pr * qr + pi * qi, pi * qr - pr * qi
+            return pr * qr + pi * qi, (pi * qr - pr * qi if imaginary else None)
         # P(x)*Q(1/x) = sum h_k x^k, k = -(len(q)-1) .. len(p)-1; x^k = cos(k wT) - j sin(k wT)
         h, m = np.convolve(p, q[::-1]), len(q) - 1
         n = max(len(p), len(q))
@@ -260,6 +263,8 @@ class AxisPolynomials:
         hk[n - m : n - m + len(h)] = h
         pos, neg = hk[n:], hk[n::-1]
         re = np.concatenate([[pos[0]], pos[1:] + neg[1:]])
+        if not imaginary:
+            return self.kind(re), None
         # -Im/sin(wT) = sum_{k>=1} (h_k - h_-k) U_{k-1}(c); U_j = 2*(T_j + T_{j-2} + ...), T_0 once
         u = pos[1:] - neg[1:]
         im = np.zeros(n)
@@ -271,7 +276,7 @@ class AxisPolynomials:
 
     def square(self, p):
         """``|P|^2`` on the axis."""
-        return self.product(p, p)[0]
+        return self.product(p, p, imaginary=False)[0]
 
     def stationary(self, a, b):
         """``A'*B - A*B'``: its real roots are the stationary points of ``A/B`` on the axis."""
@@ -458,31 +463,46 @@ class _ClosedLoop:
         """All closed-loop maps at ``omega`` [rad/s]."""
         return Maps(np.asarray(omega, float), *self.map_values(omega, MAP_NAMES))  # Maps' fields in this order
 
-    def map_values(self, omega, names: Sequence[str]) -> tuple[np.ndarray, ...]:
+    def map_values(self, omega, names: Sequence[str], where: Sequence | None = None) -> tuple[np.ndarray, ...]:
         """Some maps of ``response`` at ``omega`` [rad/s], computing only what they need.
 
-        The same arithmetic as ``response`` (which is built on it), so the
-        same values bit for bit; the certification's zoom and bisection ask
-        for one map at a time. ``names`` are of ``MAP_NAMES``.
+        The same arithmetic as ``response`` (which is built on it), element
+        by element, so the same values bit for bit. ``names`` are of
+        ``MAP_NAMES``. With ``where`` (one index array into the 1-D
+        ``omega`` per name), map ``names[i]`` is returned at
+        ``omega[where[i]]`` only: the factors every map shares are evaluated
+        once over ``omega``, the disturbance's own factors and each map's
+        last steps only where it is asked for (the certification evaluates
+        several maps, each at its own frequencies, in one call).
         """
         x = self._x(omega)
-        dist = "disturbance" in names
-        rows = horner(self._factors if dist else self._factors[[0, 1, 4, 5]], x.ravel()).reshape((-1, *x.shape))
-        n_p, d_p, n_k, d_k = rows[[0, 1, 4, 5]] if dist else rows
+        shape = x.shape
+        x = x.ravel()
+        full = where is None
+        if full:
+            where = [slice(None)] * len(names)
+        rows = horner(self._factors[[0, 1, 4, 5]], x)
+        n_p, d_p, n_k, d_k = rows
         delay = x**self.problem.implementation.delay if self.discrete else 1.0
         k = n_k / d_k
         ell = n_p / d_p * delay * k
         s = 1.0 / (1.0 + ell) if set(names) - {"loop", "controller"} else None
+
+        def disturbance(i):
+            n_d, d_d = horner(self._factors[2:4], x[i])
+            return -(n_d / d_d) * s[i]
+
         make = {
-            "disturbance": lambda: -(rows[2] / rows[3]) * s,
-            "noise": lambda: -ell * s,
-            "torque_noise": lambda: -k * s,
-            "sensitivity": lambda: s,
-            "complementary": lambda: ell * s,
-            "loop": lambda: ell,
-            "controller": lambda: k,
+            "disturbance": disturbance,
+            "noise": lambda i: -ell[i] * s[i],
+            "torque_noise": lambda i: -k[i] * s[i],
+            "sensitivity": lambda i: s[i],
+            "complementary": lambda i: ell[i] * s[i],
+            "loop": lambda i: ell[i],
+            "controller": lambda i: k[i],
         }
-        return tuple(make[n]() for n in names)
+        out = tuple(make[n](i) for n, i in zip(names, where, strict=True))
+        return tuple(v.reshape(shape) for v in out) if full else out
 
     @cached_property
     def plant_poles(self) -> np.ndarray:
@@ -569,7 +589,7 @@ class _ClosedLoop:
         p = self.poles()
         return bool(np.all(np.abs(p) < 1.0)) if self.discrete else bool(np.all(p.real < 0))
 
-    def margins(self, omega=None) -> Margins:
+    def margins(self, omega=None, gain=None) -> Margins:
         """Gain and phase margins of L from its exact frequency response.
 
         Crossings are bracketed on ``omega`` (default: 4000 log-spaced points
@@ -580,15 +600,23 @@ class _ClosedLoop:
         is the smallest factor > 1 the loop gain may grow by, the lower the
         largest factor < 1 it may shrink by (``-inf`` if none); the phase
         margin is the one of smallest magnitude over the gain crossings.
+        ``gain`` is L at ``omega`` if the caller has it (``map_values``'
+        ``"loop"``; the certification does), else it is evaluated here.
         """
         top = self.problem.implementation.nyquist * (1.0 if self.discrete else 100.0)
-        omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float)
-        omega = np.union1d(omega, self.crossing_candidates(float(omega.min()), float(omega.max())))
+        omega = np.geomspace(1e-2, top, 4000) if omega is None else np.asarray(omega, float).ravel()
 
         def loop_gain(w):
             return self.map_values(w, ("loop",))[0]
 
-        resp = loop_gain(omega)
+        extra = self.crossing_candidates(float(omega.min()), float(omega.max()))
+        gain = loop_gain(omega) if gain is None else np.asarray(gain).ravel()
+        # the sorted union of the grid and the candidates, with L at each point
+        w = np.concatenate([omega, extra])
+        order = np.argsort(w, kind="stable")
+        w, v = w[order], np.concatenate([gain, loop_gain(extra)])[order]
+        keep = np.concatenate([[True], w[1:] != w[:-1]])
+        omega, resp = w[keep], v[keep]
         # brackets of sign changes: kind 0 phase crossings (Im L), kind 1 gain crossings (|L| - 1)
         lo, hi, kind = [], [], []
         for k, f in enumerate((resp.imag, np.abs(resp) - 1.0)):
@@ -770,12 +798,13 @@ def _bisect_crossings(loop_gain, lo: np.ndarray, hi: np.ndarray, kind: np.ndarra
     if lo.size == 0:
         return lo
     rows, cuts = np.arange(lo.size), np.linspace(0.0, 1.0, 17)
+    phase = (kind == 0)[:, None]
     ratio = float(np.max((hi - lo) / lo))
     for _ in range(max(int(math.ceil(math.log(max(ratio, 1.0) / 1e-15, 16.0))), 0)):
         w = lo[:, None] + (hi - lo)[:, None] * cuts
         ell = loop_gain(w.ravel()).reshape(w.shape)
-        f = np.where(kind[:, None] == 0, ell.imag, np.abs(ell) - 1.0)
-        j = np.argmax(np.sign(f[:, :-1]) * np.sign(f[:, 1:]) <= 0, axis=1)
+        sign = np.sign(np.where(phase, ell.imag, np.abs(ell) - 1.0))
+        j = np.argmax(sign[:, :-1] * sign[:, 1:] <= 0, axis=1)
         lo, hi = w[rows, j], w[rows, j + 1]
     return 0.5 * (lo + hi)
 
