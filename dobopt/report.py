@@ -745,7 +745,7 @@ def write_report(
 
     Examples
     --------
-    Not run by the doctests (about 20 s, most of it drawing the figures;
+    Not run by the doctests (10-30 s of CPU, most of it the trade-off sweep;
     ``tests/test_report.py`` writes reports):
 
     >>> from pathlib import Path  # doctest: +SKIP
