@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from design_speed import BELT_TOML
+
 from dobopt.output import align
 
 # name, arguments after the command (after python for the first two), target wall time [s] (issue 13's table)
@@ -35,6 +37,12 @@ COMMANDS = (
     ("design --noise-bound -20dB", ["design", "--noise-bound", "-20dB"], 1.0),
     ("tradeoff --noise-bounds -40dB:0dB:2dB", ["tradeoff", "--noise-bounds", "-40dB:0dB:2dB"], 3.0),
     ("report --noise-bound -20dB", ["report", "--noise-bound", "-20dB", "--out", "{tmp}/report"], 4.0),
+    # the belt axis of issue "global search" (design_speed.py's BELT_TOML, written to {tmp}/belt.toml)
+    (
+        "report belt.toml --noise-bound -20dB",
+        ["report", "{tmp}/belt.toml", "--noise-bound", "-20dB", "--out", "{tmp}/report"],
+        15.0,
+    ),
     ("bound --noise-bound -20dB", ["bound", "--noise-bound", "-20dB"], None),  # issue 13 gives 5 s now and no target
 )
 
@@ -77,6 +85,7 @@ def main() -> int:
     )
     rows = [("command", "wall s (median)", "min..max", "CPU s", "max RSS MiB", "target s", "")]
     tmp = tempfile.mkdtemp(prefix="dobopt-cli-speed-")
+    Path(tmp, "belt.toml").write_text(BELT_TOML)
     try:
         for name, argv, target in COMMANDS:
             if args.only and not any(name.startswith(o) for o in args.only):
