@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import textwrap
 from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING
 
@@ -63,6 +64,7 @@ DPI = 100
 FIGURE_MODULES = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.lines", "matplotlib.ticker")
 OUTLIER_FACTOR = 4.0  # a peak error above this times the median of the designs meeting the spec is drawn apart
 _LEGEND = {"fontsize": 7, "framealpha": 0.9}
+SUPTITLE_CHARS = 150  # the simulation figure's title, per line
 
 
 @contextlib.contextmanager
@@ -414,12 +416,14 @@ def simulation_figure(s: SimulationData):
                 ax.legend(**_LEGEND)
         if not groups[key]:
             left.text(0.5, 0.5, "no design meets the spec", transform=left.transAxes, ha="center")
-    title = f"Validation: {s.description} ({'quantised encoder' if s.quantised else 'ideal sensing'})"
+    lines = [f"Validation: {s.description} ({'quantised encoder' if s.quantised else 'ideal sensing'})"]
     if groups["hidden"]:
-        title += "\nnot drawn, diverged before this window: " + ", ".join(
-            f"{s.names[i]} ({note})" for i, note in groups["hidden"]
+        lines.append(
+            "not drawn, diverged before this window: "
+            + ", ".join(f"{s.names[i]} ({note})" for i, note in groups["hidden"])
         )
-    fig.suptitle(title, fontsize=9)
+    # wrapped to the figure's width (about 170 characters of 9 pt on 13 inches): a longer line was cut at both sides
+    fig.suptitle("\n".join(textwrap.fill(line, SUPTITLE_CHARS) for line in lines), fontsize=9)
     return fig
 
 
