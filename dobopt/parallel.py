@@ -40,6 +40,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from multiprocessing.reduction import ForkingPickler
 from typing import TypeVar
 
 from .checks import check_int
@@ -84,10 +85,14 @@ def _child(job: Callable, i: int, messages) -> None:
         result = ("done", i, job(lambda *values: messages.put(("tick", values))))
     except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
         result = ("error", i, exc)
-    try:
-        messages.put(result)
-    except Exception as exc:  # noqa: BLE001  (a result or error that does not pickle)
-        messages.put(("error", i, RuntimeError(f"job {i}: {type(exc).__name__}: {exc}")))
+    try:  # the queue pickles in a thread of its own, where a failure would be lost: try it here first
+        pickle.loads(ForkingPickler.dumps(result))
+    except Exception:  # noqa: BLE001
+        if result[0] == "done":  # a result that does not pickle (a python-control plant in a design): the
+            result = ("here", i)  # parent runs the job itself
+        else:
+            result = ("error", i, RuntimeError(f"job {i}: {type(result[2]).__name__}: {result[2]}"))
+    messages.put(result)
 
 
 def run(
@@ -103,7 +108,9 @@ def run(
     jobs : sequence of callables
         ``job(tick) -> result``; started in the order given (put the longest
         first). Neither a job nor its inputs are pickled (the children are
-        forked); its result and its ticks' values are.
+        forked); its result and its ticks' values are. A job whose result
+        does not pickle (a design of a python-control plant) is run again
+        here, so the results are those of a serial run whatever they hold.
     workers : int
         Most processes at once (1: every job here, in order).
     tick : callable
@@ -144,6 +151,10 @@ def run(
                 tick(*rest[0])
             elif kind == "error":
                 raise rest[1]
+            elif kind == "here":
+                i = rest[0]
+                running.pop(i).join()
+                results[i] = jobs[i](tick)
             else:
                 i, value = rest
                 results[i] = value
@@ -197,8 +208,8 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
     function) to the child, which has run ``prepare()`` meanwhile (a warm-up:
     its failure is ignored), and returns ``fn(*args)`` from it; its error is
     raised here. ``call`` may be used once. Without ``prepare``, where a fork
-    is unsafe (see the module's notes), or if the child is already gone when
-    ``call`` is made, ``fn`` runs here; a child that dies during the call is
+    is unsafe (see the module's notes), if ``fn`` or ``args`` do not pickle,
+    or if the child is already gone when ``call`` is made, ``fn`` runs here; a child that dies during the call is
     ``WorkerDied``. On leaving the block the child ends (it is stopped if it
     is still running: an interrupt, an error).
     """
@@ -216,10 +227,14 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
         if used:
             raise RuntimeError("standby: call may be used once")
         used.append(fn)
-        if child.exitcode is not None:  # gone before it was needed (killed): nothing forks after this, run here
+        try:
+            data = ForkingPickler.dumps((fn, args))
+        except Exception:  # noqa: BLE001  (what cannot be pickled, e.g. a python-control plant, runs here)
+            data = None
+        if data is None or child.exitcode is not None:  # or gone before it was needed: nothing forks after this
             return fn(*args)
         try:
-            mine.send((fn, args))
+            mine.send_bytes(data)
         except OSError:  # the child is gone and its end of the pipe with it
             child.join()
             raise _died(child.exitcode) from None

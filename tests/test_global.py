@@ -23,7 +23,7 @@ import math
 import numpy as np
 import pytest
 
-from dobopt import Loop, design, evaluate, get_family
+from dobopt import Loop, Problem, Spec, design, evaluate, get_family
 from dobopt.corpus import random_problems, resonant_problems
 from dobopt.reference import brute_force
 from dobopt.solve import Search, SolverSettings, Status
@@ -188,3 +188,29 @@ def test_second_order_on_a_delayed_belt_axis_is_not_beaten_by_a_known_design():
     best = design(problem, spec, ["second-order"], include_baselines=False, reference=False).best
     assert best.status == Status.OPTIMAL
     assert best.evaluation.disturbance_db <= known.disturbance_db + AGREE_DB
+
+
+REFINED_DB = 1e-6  # two refinements from one point end at one design, within the certification's tolerance
+
+
+@pytest.mark.parametrize("family", ["second-order", "velocity-based"])
+def test_a_point_refined_once_is_the_point_refined_for_every_start(family):
+    """``same_point``: starts that end where an earlier one's certified refinement began are not refined again.
+
+    On the default problem at -20 dB four 2nd-order starts end at one point whose |S| peak the grid misses.
+    Against the search that refines every start (``same_point`` below any distance): the same status and
+    optimum, in fewer refinement rounds (2nd order) and no more.
+    """
+    problem, spec = Problem(), Spec(noise_bound_db=-20.0)
+    once = Search(problem, family, spec).solve()
+    every = Search(problem, family, spec, settings=SolverSettings(same_point=1e-300)).solve()
+    assert once.status == every.status == Status.OPTIMAL
+    np.testing.assert_allclose(once.evaluation.disturbance_db, every.evaluation.disturbance_db, atol=REFINED_DB)
+    assert once.stats.rounds <= every.stats.rounds
+    if family == "second-order":
+        assert once.stats.rounds < every.stats.rounds
+
+
+def test_same_point_must_be_positive():
+    with pytest.raises(ValueError, match=r"settings\.same_point = 0 is out of range"):
+        SolverSettings(same_point=0)

@@ -245,6 +245,36 @@ def test_a_standby_whose_parent_is_killed_ends_by_itself(tmp_path):
         pytest.fail("the standby child outlived its killed parent")
 
 
+def test_what_does_not_pickle_is_run_here():
+    """A job's result or a standby's call that does not pickle (a python-control plant in a design) runs here."""
+    out = _fresh(
+        """
+        def job(tick):
+            return (lambda: os.getpid()), os.getpid()  # a lambda does not pickle
+        res = parallel.run([job, lambda tick: os.getpid()], 2)
+        with parallel.standby(lambda: None) as call:
+            here = call(lambda f: f(), os.getpid)
+        out = {"me": os.getpid(), "job": [res[0][0](), res[0][1]], "other": res[1], "here": here}
+        """
+    )
+    assert out["job"] == [out["me"], out["me"]]  # run again here, after the child's result would not pickle
+    assert out["other"] != out["me"] and out["here"] == out["me"]
+
+
+def test_design_of_a_python_control_plant_in_two_processes_is_the_design_in_one():
+    code = """
+        import control
+        from dobopt.scenarios import PositionScenario
+        plant = control.tf([1.0], [2.72e-5, 1e-4, 0.0])  # the design's problem holds it: it does not pickle
+        r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["conventional"], include_baselines=False,
+                          reference=True, plant=plant, validation=PositionScenario(), workers=WORKERS)
+        out = [[d.name, str(d.status), d.params, d.evaluation.disturbance_db, d.simulation.peak_error_rad]
+               for d in r.designs]
+        """
+    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
+    assert two == one
+
+
 def test_a_standby_without_preparation_or_fork_runs_here(monkeypatch):
     with parallel.standby(None) as call:
         assert call(os.getpid) == os.getpid()
