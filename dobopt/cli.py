@@ -21,7 +21,7 @@ from types import SimpleNamespace
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .checks import MAX_FIR, check_int
-from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, write_atomic
+from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, prose, write_atomic
 from .parallel import WorkerDied
 from .progress import Progress
 
@@ -308,7 +308,7 @@ def _summary(report, baselines_asked: bool | None = None) -> str:
             f"robustness of {best.name}: stable with |S| <= {report.spec.ms:g} for J/Jn in [{lo:.4g}, {hi:.4g}]"
             + (" (J = j_motor + j_load, j_load varied)" if report.problem.plant.model == "two-inertia" else "")
         )
-    return "\n".join(lines)
+    return prose(*lines)
 
 
 def _write_json(path: str, data: dict) -> None:
@@ -364,7 +364,7 @@ def _design(args) -> int:
     print()
     print(_summary(report, _baselines(args)))
     if limit is not None:
-        print(_bound_line(limit))
+        print(prose(_bound_line(limit)))
     if args.json:
         data = report.to_dict()
         data["problem_source"] = pf.source
@@ -469,13 +469,13 @@ def _given(args, pf) -> list:
     return loops
 
 
-def _column(key: str, value) -> tuple[str, str]:
-    """Header and cell of one metric, in mrad / mNm for readability."""
+def _column(key: str, value) -> tuple[str, str, str]:
+    """Title, unit and cell of one metric, in mrad / mNm for readability."""
     for suffix, unit, scale in (("_rad", "mrad", 1e3), ("_nm", "mNm", 1e3), ("_s", "s", 1.0)):
         if key.endswith(suffix):
             name = key[: -len(suffix)].replace("_", " ")
-            return f"{name} {unit}", "-" if value is None else f"{scale * value:.4g}"
-    return key.replace("_", " "), fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
+            return name, unit, "-" if value is None else f"{scale * value:.4g}"
+    return key.replace("_", " "), "", fmt(value) if isinstance(value, bool) or value is None else f"{value:g}"
 
 
 def _with_encoder(kind, loops, quantise: bool, series: bool):
@@ -500,7 +500,8 @@ def _encoder_table(encoder) -> str:
         return f"{scale * sim:.4g}", "-" if pred is None else f"{scale * pred:.4g}", ratio
 
     rows = [
-        ("design", "chatter mNm", "pred", "ratio", "jitter urad", "pred", "ratio", "offset urad", "pred", "model"),
+        ("design", "chatter", "pred", "ratio", "jitter", "pred", "ratio", "offset", "pred", "model"),
+        ("", "mNm", "mNm", "", "urad", "urad", "", "urad", "urad", ""),
     ]
     notes = []
     for name, pred, r in encoder:
@@ -517,11 +518,14 @@ def _encoder_table(encoder) -> str:
             notes.append(pred.note)
     return "\n".join(
         [
-            "encoder: measured = quantised run minus the same run with ideal sensing (chatter RMS of u; jitter the",
-            "RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where it holds;",
-            "the jitter's is coarser, 0.8-1.45 x the measured on random axes: the loop's own jitter moves the error)",
-            align(rows),
-            *(f"model: {n}" for n in notes),
+            prose(
+                "encoder: measured = quantised run minus the same run with ideal sensing (chatter RMS of u; jitter"
+                " the RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where"
+                " it holds; the jitter's is coarser, 0.8-1.45 x the measured on random axes: the loop's own jitter"
+                " moves the error)"
+            ),
+            align(rows, 2),
+            *([prose(*(f"model: {n}" for n in notes))] if notes else []),
         ]
     )
 
@@ -566,9 +570,9 @@ def _simulate(args) -> int:
         if pred is not None:
             figures.pop("chatter_nm", None)
         cells = [_column(k, v) for k, v in {**labels, **figures}.items()]
-        if not rows:
-            rows.append(("design", *(h for h, _ in cells)))
-        rows.append((name, *(c for _, c in cells)))
+        if not rows:  # two header rows (title, unit), as in the design table
+            rows += [("design", *(t for t, _, _ in cells)), ("", *(u for _, u, _ in cells))]
+        rows.append((name, *(c for _, _, c in cells)))
         record = {"design": {"family": loop.family.name, "params": dict(loop.params)}, **labels, **r.to_dict()}
         if pred is not None:
             from .noise import noise_columns
@@ -579,8 +583,8 @@ def _simulate(args) -> int:
     impl = pf.problem.implementation
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
-    print(align(rows))
-    print(f"sim: {kind.describe(not args.no_quantise)}")
+    print(align(rows, 2))
+    print(prose(f"sim: {kind.describe(not args.no_quantise)}"))
     if encoder:
         print()
         print(_encoder_table(encoder))
@@ -682,10 +686,7 @@ def _bound_cmd(args) -> int:
         conv = families[1] if families[1].meets_spec else None
         bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
         bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
-    rows = [
-        ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "jitter urad", "time s")
-        + tuple(f"gap {d.name} dB" for d in families)
-    ]
+    rows = [("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "jitter urad", "time s")]
     for b in bounds:
         rows.append(
             (
@@ -698,15 +699,17 @@ def _bound_cmd(args) -> int:
                 fmt(b.chatter_rms and b.chatter_rms * 1e3),
                 fmt(b.evaluation and b.evaluation.jitter_rad * 1e6),
                 f"{b.solve_time_s:.3f}",
-                *(fmt(gap_to_bound_db(d, b)) for d in families),
             )
         )
     print(align(rows))
     print()
+    ns_text = " / ".join(str(b.n) for b in bounds)
     for d in families:
-        print(f"{d.name}: {d.status}, {fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified")
+        gaps = " / ".join(fmt(gap_to_bound_db(d, b)) for b in bounds)
+        line = f"{d.name}: {d.status}, {fmt(d.evaluation and d.evaluation.disturbance_db)} dB certified"
+        print(prose(f"{line}; gap to the bound {gaps} dB at N = {ns_text}"))
     conv_n = convergence(bounds)
-    print(conv_n.text)
+    print(prose(conv_n.text))
     if args.json:
         _write_json(
             args.json,
@@ -819,10 +822,10 @@ def _tradeoff_cmd(args) -> int:
         held = "no dB bound" if spec.noise_bound_db is None else f"noise bound {spec.noise_bound_db:g} dB held"
         im = pf.problem.implementation
         per = f"encoder chatter budget (white model, exact H2; {im.counts_per_rev} counts/rev; {held})"
-    print(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per {per}")
+    print(prose(f"problem: {pf.source}; best max |theta/tau_l| over the disturbance band [dB] per {per}"))
     print(align(rows))
     if lim is not None:
-        print(f"limit: {lim.verdict} (`dobopt bound --n 8,16,32,64` prints the bound against N)")
+        print(prose(f"limit: {lim.verdict} (`dobopt bound --n 8,16,32,64` prints the bound against N)"))
     if any(c.family == "first-order" for c in t.curves) and any(c.family == "conventional" for c in t.curves):
         adv = t.advantage_db()
         ok = adv[np.isfinite(adv)]

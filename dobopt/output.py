@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import stat
+import sys
 import tempfile
+import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +31,8 @@ __all__ = [
     "number_text",
     "design_text",
     "align",
+    "prose",
+    "TABLE_WIDTH",
     "Column",
     "COLUMNS",
     "comparison_rows",
@@ -150,6 +155,24 @@ def design_text(family: str, params: dict) -> str:
     return f"{family}:" + ",".join(f"{k}={number_text(v)}" for k, v in params.items())
 
 
+TABLE_WIDTH = 100  # the default tables fit this many characters; prose is wrapped to it or a narrower terminal
+
+
+def prose(*lines: str) -> str:
+    """Lines of prose for the terminal, wrapped at word boundaries to ``TABLE_WIDTH`` or a narrower terminal.
+
+    Continuation lines are indented by two spaces, so a wrapped note still
+    reads as one; words are never broken (a long design name stays whole).
+    Output that is not a terminal (a pipe, a file, a test) keeps one line per
+    note, for grep and scripts.
+    """
+    if not sys.stdout.isatty():
+        return "\n".join(lines)
+    width = max(40, min(TABLE_WIDTH, shutil.get_terminal_size((TABLE_WIDTH, 24)).columns))
+    wrap = textwrap.TextWrapper(width, subsequent_indent="  ", break_long_words=False, break_on_hyphens=False)
+    return "\n".join(wrap.fill(line) or line for line in "\n".join(lines).split("\n"))
+
+
 def align(rows: Sequence[Sequence[str]], header_lines: int = 1) -> str:
     """Rows as left-aligned columns (cells as ``str``) with a rule under the first ``header_lines`` rows."""
     rows = [[str(c) for c in r] for r in rows]
@@ -165,7 +188,7 @@ class Column:
 
     ``title`` and ``unit`` head it (``unit`` on a second header line in the
     default table, after the title in the wide one); ``cell(report, design)`` gives its text. ``default``: in
-    the table that fits 100 characters; ``wide``: in ``--wide`` (and the
+    the table that fits ``TABLE_WIDTH`` characters; ``wide``: in ``--wide`` (and the
     report's). ``timing`` marks a column left out of reproducible tables;
     ``shown(report)`` says whether the report has the column's figures.
     """
@@ -275,8 +298,8 @@ def comparison_rows(report, timing: bool = True, wide: bool = True) -> list[tupl
     """The comparison table of a DesignReport (``COLUMNS``), header first.
 
     ``wide=True``: every column, one header row ("dist dB"); ``wide=False``:
-    the default columns, two header rows (title, unit), so it fits 100
-    characters. ``timing=False`` leaves the solve times out (for
+    the default columns, two header rows (title, unit), so it fits
+    ``TABLE_WIDTH`` characters. ``timing=False`` leaves the solve times out (for
     reproducible reports). The best design is marked ``*``, a design no
     better than the PD loop alone ``!``, in the ``meets spec`` column.
     """

@@ -283,7 +283,9 @@ def test_simulate_bilateral_command(capsys):
     """The two-axis scenario has no encoder twin table; its run prints its own figures."""
     assert main(["simulate", "--scenario", "bilateral", "--design", "conventional:g_v=1000,g_dis=600", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "contact torque mNm" in out and "conventional:g_v=1000,g_dis=600" in out and "encoder:" not in out
+    title, unit = out.splitlines()[1:3]  # two header rows: title, then unit, column by column
+    at = title.index("contact torque")
+    assert unit[at:].split()[0] == "mNm" and "conventional:g_v=1000,g_dis=600" in out and "encoder:" not in out
 
 
 @pytest.mark.parametrize(

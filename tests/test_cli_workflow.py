@@ -60,6 +60,24 @@ def test_design_exits_0_and_the_table_fits_100_columns(designed):
     assert table[0].split() == ["design", "status", "dist", "noise", "Ms", "PM", "sim", "peak", "meets"]
 
 
+def test_notes_wrap_in_a_terminal_and_stay_one_line_in_a_pipe(designed, monkeypatch):
+    import shutil
+    import sys
+
+    from dobopt.output import prose
+
+    _, out, _, _ = designed
+    long = [line for line in out.splitlines() if len(line) > 100]
+    assert any(line.startswith("sim: ") for line in long)  # piped: one line per note, for grep
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: True)
+    monkeypatch.setattr(shutil, "get_terminal_size", lambda fallback=None: shutil.os.terminal_size((80, 24)))
+    for line in long:
+        wrapped = prose(line).split("\n")
+        assert len(wrapped) > 1 and max(map(len, wrapped)) <= 80
+        assert all(w.startswith("  ") and not w.startswith("   ") for w in wrapped[1:])
+        assert " ".join(wrapped).split() == line.split()  # every word, in order, none broken
+
+
 def test_pasted_row_runs_in_simulate_and_export_with_the_same_figures(designed, tmp_path, capsys):
     _, out, _, path = designed
     data = json.loads(path.read_text())
