@@ -39,7 +39,7 @@ from test_noise import PAPER_DESIGNS, _random_cases, _run  # noqa: E402  (the te
 from dobopt import Problem  # noqa: E402
 from dobopt.loop import Loop  # noqa: E402
 from dobopt.model import Implementation  # noqa: E402
-from dobopt.noise import HARMONICS, _count_rate_power, noise_figures, window_velocity  # noqa: E402
+from dobopt.noise import HARMONICS, _count_rate_power, noise_figures, noise_rms, window_velocity  # noqa: E402
 from dobopt.output import align  # noqa: E402
 from dobopt.scenarios import PositionScenario  # noqa: E402
 from dobopt.simulate import simulate  # noqa: E402
@@ -300,6 +300,68 @@ def describing_function_jitter(sc) -> tuple[float, float, float]:
     return q * np.sqrt(np.mean(lines) + np.var(slow)), q * np.sqrt(np.mean(lines)), float(np.mean(~ok))
 
 
+_PSI = np.linspace(0.0, 2 * np.pi, 1024, endpoint=False)  # phase over two count periods
+_BETA = np.linspace(0.0, 2 * np.pi, 360, endpoint=False)
+
+
+def period_two_amplitude(g: complex) -> float:
+    """The largest amplitude [count] of a jitter ``a cos(psi)`` at half the count rate that sustains itself.
+
+    Over two count periods (``psi`` in [0, 2 pi)) the angle is ``(psi - beta)/pi + a cos(psi)`` counts, the
+    error its ``-frac``, and the balance is ``a = g * N(a, beta)``, ``N`` the error's component at half
+    the count rate and ``g`` theta/eps there. Some ``beta`` makes ``g N`` real (the oscillation picks
+    its phase against the sawtooth): the amplitude is the largest ``a`` where that real gain reaches ``a``.
+    """
+    best = 0.0
+    for a in np.linspace(0.005, 1.0, 200):
+        s = -np.mod((_PSI[None, :] - _BETA[:, None]) / np.pi + a * np.cos(_PSI)[None, :], 1.0)
+        f = g * 2 * np.mean(s * np.exp(-1j * _PSI)[None, :], axis=1)
+        cross = np.nonzero(np.sign(f.imag) != np.sign(np.roll(f.imag, -1)))[0]
+        nxt = (cross + 1) % _BETA.size
+        t = f.imag[cross] / (f.imag[cross] - f.imag[nxt])
+        gain = f.real[cross] + t * (f.real[nxt] - f.real[cross])
+        if gain.size and gain.max() >= a:
+            best = float(a)
+    return best
+
+
+def constant_speed(loop, multiples=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0, 12.0)) -> list[list[str]]:
+    """At constant speed (count rate ``m * w_T``, 3 s): the simulated jitter against the models, and how
+    much of it sits at half the count rate (``|w - w_c/2| < 2 %``), beside the period-2 balance."""
+    impl = loop.problem.implementation
+    q, ts, w_t = impl.quantum, impl.ts, _peak_frequency(loop)
+    sigma = noise_rms(loop.problem)
+    h2 = noise_figures(loop).jitter_rad / sigma
+    omega, t0, t1 = 0.1, 14.0, 17.0  # a slow cosine: over 14-17 s its speed moves by 0.7 %
+    batch = []
+    for m in multiples:
+        speed = m * w_t * q / (2 * np.pi)
+        kind = PositionScenario(
+            offset=0.0, amplitude=speed / omega / np.sin(omega * (t0 + t1) / 2), omega=omega, load=0.0,
+            load_start=0.0, load_end=0.0, error_window=(t0, t1), chatter_window=(t0, t1), duration=t1,
+        )  # fmt: skip
+        sc = kind.scenarios(loop)[0][1]
+        batch += [sc, dataclasses.replace(sc, quantise=False)]
+    _, runs = simulate(batch, series=range(len(batch)))
+    rows = []
+    for i, m in enumerate(multiples):
+        c0, c1 = batch[2 * i].windows.chatter
+        d = (runs[2 * i].theta[c0:c1] - runs[2 * i + 1].theta[c0:c1]) / q
+        d -= d.mean()
+        rate = 2 * np.pi * np.abs(window_velocity(batch[2 * i])) / q
+        model = _count_rate_power(loop, "noise", rate, q, h2) / q**2
+        spectrum = np.abs(np.fft.rfft(d)) ** 2
+        w = np.fft.rfftfreq(d.size, ts) * 2 * np.pi
+        half = np.abs(w - m * w_t / 2) < 0.02 * m * w_t / 2
+        g = complex(loop.response(np.array([m * w_t / 2])).noise[0])
+        a = period_two_amplitude(g)
+        rows.append(
+            [f"{m:g}", f"{np.mean(d * d):.4f}", f"{model:.4f}", f"{h2**2 / 12:.4f}",
+             f"{spectrum[half].sum() / spectrum[1:].sum():.2f}", f"{abs(g):.2f}", f"{a**2 / 2:.4f}"]
+        )  # fmt: skip
+    return rows
+
+
 def diagnose() -> None:
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
     print("where the jitter comes from: by count rate / frequency of |T|'s peak (window share), the")
@@ -315,6 +377,12 @@ def diagnose() -> None:
     loop = Loop(Problem(), *PAPER_DESIGNS[0])
     print("\nthe first-order optimum at 2000 counts, while the count rate is 1.5-3.5 w_T: where the power is")
     print(align([["omega/w_T", "jitter", "error", "ideal sawtooth"], *fast_segment_spectra(loop)]))
+    loop = Loop(Problem(), *PAPER_DESIGNS[2])
+    print("\nthe paper's first-order 500/1200 at 2000 counts, at constant speed (count rate w_c = m w_T): jitter")
+    print("power [q^2] simulated, by the count-rate and the white model; the share of it at w_c/2; |theta/eps|")
+    print("at w_c/2 and the power of the period-2 oscillation that balances there (a^2/2)")
+    head = ["m", "sim", "count-rate", "white", "at w_c/2", "|T(w_c/2)|", "period 2"]
+    print(align([head, *constant_speed(loop)]))
     print("\ntried: the quantiser's describing function at the count rate (pred/sim jitter)")
     sets = [("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))]
     sets.append(("random axes, seed 5", _random_cases(seed=5)))

@@ -84,9 +84,21 @@ partly cancel, by an amount that depends on the design. And at 1.5-3.5
 ``w_T`` (the first-order optimum, 2000 counts) 89 % of the jitter power lies
 at 0.5-1.5 ``w_T``, where the error has 18 % of its power and the ideal
 angle's sawtooth 0.5 %: the error feeds ``T``'s resonance at a count rate
-well above it. A reading the figures fit, not a model: the resonant jitter
-phase-modulates the sawtooth, whose sidebands ``w_c - k*w_T`` fall back
-into the peak. A describing
+well above it. At constant speed the cause shows (``benchmarks/noise_model.py
+--diagnose``, the paper's first-order 500/1200 design, 3 s at each count rate
+``w_c = m*w_T``): at ``m = 2`` the loop **oscillates at half the count rate**,
+87 % of the jitter power at ``w_c/2``, 7 times the white model and 12 times
+the count-rate model. This is period doubling: a jitter ``a*cos`` at
+``w_c/2`` shifts the sawtooth's phase, and the error's component at
+``w_c/2`` it makes, through ``theta/eps``, sustains it wherever
+``|T(w_c/2)| > 1`` (a balance over two count periods, ``a = T(w_c/2)*N(a,
+phase)``, gives 0.130 q^2 against 0.112 simulated); where ``|T(w_c/2)| < 1``
+(``m >= 3``) there is none. Between, the jitter is neither locked to the count
+rate nor to half of it (at ``m`` = 1-1.5 the balance exists but the loop does
+not settle on it; at ``m`` = 6-12 the jitter is a broad band under ``T``'s
+peak, 0.5-4 times the count-rate model). So the error near and below ``2*w_T``
+is a nonlinear oscillation of the loop, not a filtered sawtooth: no linear map
+of a given error predicts it. A describing
 function of the quantiser at the count rate (per instant of the window, the
 loop's fundamental ``a = 2*T(w_c)*E_1(a)`` solved by Newton on the
 sawtooth of ``phi + Re(a*exp(2j*pi*phi))``, its harmonics and its mean,
