@@ -229,10 +229,11 @@ def tdf2(den: Sequence[float], nums: Sequence[Sequence[float]]) -> tuple[np.ndar
     for i, p in enumerate(nums):
         bn[i, : len(p)] = np.asarray(p, float) / d0
     a = np.zeros((n, n))
-    a[:, 0] = -q[1:]
-    a[: n - 1, 1:] = np.eye(n - 1)
     c = np.zeros((1, n))
-    c[0, 0] = 1.0
+    if n:  # n = 0: a static gain (the PD loop's empty observer), no states
+        a[:, 0] = -q[1:]
+        a[: n - 1, 1:] = np.eye(n - 1)
+        c[0, 0] = 1.0
     return a, (bn[:, 1:] - np.outer(bn[:, 0], q[1:])).T, c, bn[:, 0][None, :].copy()
 
 

@@ -151,3 +151,36 @@ def test_bad_bilateral_tables():
         other = dataclasses.replace(PROBLEM, plant=Plant(j=3e-5))
         simulate_bilateral([Loop(PROBLEM, "first-order", FAST), Loop(other, "first-order", FAST)], SCENARIO)
     parse_problem({"scenario": {"validate": "bilateral"}})
+
+
+def test_the_pd_loop_alone_has_no_load_estimate_and_the_same_velocity_and_reaction_estimates():
+    """The PD loop's observer is empty (a static zero): its realisation has no DOB states, tau_hat = 0,
+    and w_hat and the RTOB's tau_ext_hat are those of any observer with the same g_v (python-control)."""
+    import control
+
+    from dobopt.bilateral import observer_realisation
+
+    def frequency_response(loop):
+        a, b, c, d = observer_realisation(loop, SCENARIO.g_reac)
+        sys = control.ss(a, b, c, d, PROBLEM.implementation.ts)
+        return sys(np.exp(1j * np.array([10.0, 300.0, 3000.0]) * PROBLEM.implementation.ts))
+
+    pd = frequency_response(Loop(PROBLEM, "pd-only", {"g_v": FAST["g_v"]}))
+    fo = frequency_response(Loop(PROBLEM, "first-order", FAST))
+    assert np.all(pd[1] == 0)  # tau_hat: no observer, no load estimate
+    np.testing.assert_allclose(pd[[0, 2]], fo[[0, 2]], rtol=1e-9)
+
+
+def test_design_of_the_bilateral_problem_validates_every_row(tmp_path, capsys):
+    """`dobopt design problems/paper-bilateral.toml` (the README's command) simulates its rows, the PD loop too."""
+    from dobopt.cli import main
+
+    out = tmp_path / "d.json"
+    argv = ["design", str(ROOT / "problems" / "paper-bilateral.toml"), "--family", "first-order", "--quiet", "--noise-bound", "-20dB"]
+    assert main([*argv, "--json", str(out)]) in (0, 1)
+    import json
+
+    rows = {d["name"]: d for d in json.loads(out.read_text())["designs"]}
+    assert rows["pd-only"]["sim_diverged"] is False
+    # the observer holds the contact closer than the PD loop alone: |theta_m - theta_s| after contact
+    assert 0 < rows["first-order"]["sim_peak_error_rad"] < rows["pd-only"]["sim_peak_error_rad"]
