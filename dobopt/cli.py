@@ -25,14 +25,15 @@ from .output import align, check_target, comparison_rows, design_text, fmt, json
 from .parallel import WorkerDied
 from .progress import Progress
 
-__all__ = ["main", "EXIT_STATUS", "MEETS", "NONE_MEETS", "BAD_INPUT"]
+__all__ = ["main", "EXIT_STATUS", "MEETS", "NONE_MEETS", "BAD_INPUT", "INTERNAL_ERROR"]
 
-MEETS, NONE_MEETS, BAD_INPUT, WORKER_DIED = 0, 1, 2, 3
+MEETS, NONE_MEETS, BAD_INPUT, WORKER_DIED, INTERNAL_ERROR = 0, 1, 2, 3, 4
 EXIT_STATUS = """exit status:
   0  a design meets the spec (design, report, tradeoff, bound); simulate, export, montecarlo: done
   1  no design meets the spec (design, report, tradeoff, bound); the table and files are still written
   2  bad input: an option, a value, a problem file or a design file (one line on stderr, nothing written)
   3  a worker process died (killed, out of memory?): one line on stderr, nothing written
+  4  dobopt itself failed (a bug): the traceback, then one line on stderr; nothing written
   130  interrupted"""
 
 
@@ -893,6 +894,13 @@ def main(argv: list[str] | None = None) -> int:
     except WorkerDied as exc:
         print(f"dobopt: error: {exc}", file=sys.stderr)
         return WORKER_DIED
+    except Exception as exc:  # a bug, not the user's input: not exit 1, which a flow reads as "no design meets"
+        import traceback
+
+        traceback.print_exc()
+        why = f"internal error ({type(exc).__name__}): a bug in dobopt; please report it with the traceback above"
+        print(f"dobopt: {why}", file=sys.stderr)
+        return INTERNAL_ERROR
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Bilateral control: action equals reaction, the common-mode sign, exact plant update."""
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -176,9 +177,8 @@ def test_design_of_the_bilateral_problem_validates_every_row(tmp_path, capsys):
     from dobopt.cli import main
 
     out = tmp_path / "d.json"
-    argv = ["design", str(ROOT / "problems" / "paper-bilateral.toml"), "--family", "first-order", "--quiet", "--noise-bound", "-20dB"]
-    assert main([*argv, "--json", str(out)]) in (0, 1)
-    import json
+    argv = ["design", str(ROOT / "problems" / "paper-bilateral.toml"), "--family", "first-order", "--quiet"]
+    assert main([*argv, "--noise-bound", "-20dB", "--json", str(out)]) in (0, 1)
 
     rows = {d["name"]: d for d in json.loads(out.read_text())["designs"]}
     assert rows["pd-only"]["sim_diverged"] is False

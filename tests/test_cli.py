@@ -300,3 +300,20 @@ def test_no_noise_limit_and_no_abbreviated_options(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
+
+
+def test_a_bug_is_exit_4_with_its_traceback_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    """Not exit 1 (which says "no design meets the spec"), and the traceback is there to report."""
+    import dobopt.designs
+    from dobopt.cli import INTERNAL_ERROR
+
+    def broken(*args, **kwargs):
+        raise IndexError("index 0 is out of bounds")
+
+    monkeypatch.setattr(dobopt.designs, "design", broken)
+    out = tmp_path / "d.json"
+    assert main(["design", "--noise-bound", "-20dB", "--quiet", "--json", str(out)]) == INTERNAL_ERROR == 4
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "IndexError: index 0 is out of bounds" in err
+    assert err.rstrip().splitlines()[-1].startswith("dobopt: internal error (IndexError): a bug in dobopt")
+    assert not out.exists()
