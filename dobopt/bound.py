@@ -74,7 +74,7 @@ from ._verbs import callable_module
 from .certify import TOLERANCE_DB, Evaluation, dense_grid, evaluate, evaluation_dict
 from .checks import MAX_FIR, check_int, check_range, check_type
 from .loop import ControllerLoop
-from .model import Problem
+from .model import Problem, below_band
 from .optimize import BACKOFF_DB, Grid, default_grid
 from .result import Design
 from .solve import Status, refine_until_certified
@@ -255,10 +255,11 @@ def _initial_grid(spec: Spec, nyquist: float, n: int) -> Grid:
     lo, hi = spec.disturbance_band
     nlo, nhi = spec.noise_band
     m = LINEAR_PER_TAP * n
+    w0 = below_band(lo, nyquist)
     return Grid(
         np.unique(np.r_[g.disturbance, np.linspace(lo, hi, m)]),
         np.unique(np.r_[g.noise, np.linspace(nlo, nhi, m)]),
-        np.unique(np.r_[g.sensitivity, np.geomspace(lo / 100, lo / 10, 8), np.linspace(lo, nyquist, 2 * m)]),
+        np.unique(np.r_[g.sensitivity, np.geomspace(w0, max(w0, lo / 10), 8), np.linspace(lo, nyquist, 2 * m)]),
     )
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from .checks import check_int, check_type
 from .loop import ControllerLoop, Loop
 from .memo import memoise
+from .model import below_band
 from .spec import Spec
 
 __all__ = [
@@ -128,20 +129,22 @@ def dense_grid(
     """The frequencies [rad/s] certification checks: ``(disturbance, noise, whole band)``.
 
     Log-spaced, band edges included; the whole band runs from a hundredth of
-    the disturbance band's lower edge to Nyquist (100x Nyquist in continuous
-    time) and contains the other two. ``spec`` must be resolved.
+    the disturbance band's lower edge (not below ``dobopt.model.LOWEST_WTS``)
+    to Nyquist (100x Nyquist in continuous time) and contains the other two. ``spec`` must be resolved.
     """
     top = nyquist if discrete else 100 * nyquist
     n_lo, n_hi = spec.noise_band
-    return _dense_grid(*spec.disturbance_band, n_lo, n_hi if discrete else top, top, points)
+    d_lo, d_hi = spec.disturbance_band
+    start = below_band(d_lo, nyquist) if discrete else d_lo / 100
+    return _dense_grid(d_lo, d_hi, n_lo, n_hi if discrete else top, start, top, points)
 
 
 @memoise(maxsize=16)
-def _dense_grid(d_lo, d_hi, n_lo, n_hi, top, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _dense_grid(d_lo, d_hi, n_lo, n_hi, start, top, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``dense_grid``'s arrays, computed once per bands and size (read-only)."""
     w_dist = np.geomspace(d_lo, d_hi, points // 2)
     w_noise = np.geomspace(n_lo, n_hi, points // 2)
-    w_all = np.unique(np.concatenate([np.geomspace(d_lo / 100, top, points), w_dist, w_noise]))
+    w_all = np.unique(np.concatenate([np.geomspace(start, top, points), w_dist, w_noise]))
     return _read_only(w_dist, w_noise, w_all)
 
 

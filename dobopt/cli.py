@@ -146,7 +146,7 @@ def _parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
     _add_problem(t)
-    t.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="LO:HI:STEP or a list, e.g. -40dB:0dB:2dB")
+    t.add_argument("--noise-bounds", help="LO:HI:STEP or a list (default -40dB:0dB:2dB)")
     t.add_argument("--chatter-bounds", help="sweep the encoder chatter budget instead, log-spaced: 1mNm:50mNm:8")
     _add_spec(t, noise_bound=False)
     t.add_argument("--family", **families)
@@ -781,15 +781,17 @@ def _tradeoff_cmd(args) -> int:
     from .problems import load_problem
     from .tradeoff import parse_noise_bounds, tradeoff
 
-    pf = load_problem(args.problem)
     chatter = args.chatter_bounds is not None
+    if chatter and args.noise_bounds is not None:
+        raise UsageError("tradeoff: give --noise-bounds (a dB sweep) or --chatter-bounds (a budget sweep), not both")
+    pf = load_problem(args.problem)
     if chatter:
         from .tradeoff import parse_chatter_bounds
 
         bounds = parse_chatter_bounds(args.chatter_bounds, "--chatter-bounds")
         args.noise_bound = None if "noise_bound" in pf.settings else "none"  # a file's dB bound is held
     else:
-        bounds = parse_noise_bounds(args.noise_bounds)
+        bounds = parse_noise_bounds(args.noise_bounds or "-40dB:0dB:2dB")
         args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")

@@ -34,6 +34,15 @@ DOB_INPUTS = ("current", "previous")
 TS_RANGE = (1e-7, 0.1)
 MAX_DELAY = 32
 MAX_COUNTS = 2**32
+# The lowest w*ts at which the discrete loop's response is evaluated: z^-1 = exp(-j*w*ts) enters the
+# polynomials through factors (1 - z^-1)^k, whose magnitude (w*ts)^k sinks below the rounding of the
+# coefficients (~1e-16) for k = 2 at w*ts ~ 1e-8 (the response is then 0/0). At 1e-6 it keeps 4 digits.
+LOWEST_WTS = 1e-6
+
+
+def below_band(lo: float, nyquist: float) -> float:
+    """Where the grids for |S| and the margins begin: two decades below the band ``lo``, not below ``LOWEST_WTS``."""
+    return max(lo / 100, LOWEST_WTS * nyquist / math.pi)
 
 
 def _positive(obj, *names: str, prefix: str) -> None:

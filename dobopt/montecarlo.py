@@ -71,6 +71,7 @@ __all__ = [
 
 # name: (unit, domain (lo, hi, lo_open), what it changes)
 METRICS = ("peak_error_rad", "rms_error_rad", "chatter_nm", "steady_error_rad")
+MAX_SAMPLES = 10**8  # machines per run: bounded work (a chunk list of at most ~1e5-1e8 entries)
 TARGET_CHUNK_STEPS = 25_000_000  # scenario-steps per chunk: ~1 s of kernel on one core (2.5e7 steps/s)
 
 
@@ -98,7 +99,7 @@ class MonteCarloPlan:
         PositionScenario, SineScenario, StepScenario or BilateralScenario.
     settings : MonteCarloSettings
     samples : int
-        Number of machines, >= 1.
+        Number of machines, 1 .. ``MAX_SAMPLES``.
     seed : int
         The run's seed, >= 0.
     """
@@ -116,15 +117,9 @@ class MonteCarloPlan:
             raise ValueError(
                 f"montecarlo: scenario {self.kind.name!r} differs from settings.scenario {self.settings.scenario!r}"
             )
-        for name, v in (("samples", self.samples), ("seed", self.seed)):
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, np.integer))
-                or not (1 if name == "samples" else 0) <= v < 2**63
-            ):
-                raise ValueError(
-                    f"--{name} = {v!r} is out of range: allowed integers >= {1 if name == 'samples' else 0}"
-                )
+        for name, v, lo, hi in (("samples", self.samples, 1, MAX_SAMPLES), ("seed", self.seed, 0, 2**63 - 1)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                raise ValueError(f"--{name} = {v!r} is out of range: allowed integers in [{lo}, {hi}]")
         check_settings(self.settings, self.loop.problem, self.kind)
 
     @property

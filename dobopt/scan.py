@@ -36,7 +36,7 @@ import numpy as np
 
 from .loop import char_poly, controller_polys, horner, plant_polys
 from .memo import memoise
-from .model import Problem
+from .model import Problem, below_band
 from .observers import Family
 from .spec import Spec
 
@@ -197,7 +197,7 @@ def _band_grids(spec: Spec, nyquist: float, points: int) -> dict[str, np.ndarray
     return {
         "disturbance": np.geomspace(lo, hi, max(points // 4, 8)),
         "noise": np.geomspace(nlo, nhi, max(points // 2, 8)),
-        "sensitivity": np.geomspace(lo / 100, nyquist, points),
+        "sensitivity": np.geomspace(below_band(lo, nyquist), nyquist, points),
     }
 
 

@@ -17,7 +17,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
 from .checks import check_pair, check_range, check_type
-from .model import Implementation
+from .model import LOWEST_WTS, Implementation
+from .observers import FAMILIES
 
 __all__ = [
     "Spec",
@@ -249,6 +250,13 @@ class Spec:
         """Check the bands against the Nyquist frequency and fill in its value."""
         nyq = impl.nyquist
         lo, hi = self.disturbance_band
+        floor = LOWEST_WTS / impl.ts
+        for name, edge in (("disturbance_band", lo), ("noise_band", self.noise_band[0])):
+            if edge < floor:
+                raise ValueError(
+                    f"{name} lower edge {edge:g} rad/s must be >= {floor:.3g} rad/s (w*ts >= {LOWEST_WTS:g} at ts ="
+                    f" {impl.ts:g} s: lower, the sampled loop's response is lost to rounding)"
+                )
         if hi >= nyq:
             raise ValueError(
                 f"disturbance_band upper edge {hi:g} rad/s must lie below the Nyquist frequency {nyq:g} rad/s"
@@ -315,8 +323,11 @@ _RATE_PARAMS = ("g_v", "g_dis", "g_disv", "k2")  # in rad/s: units accepted
 def _parse_bounds(bounds: Mapping) -> dict[str, tuple[float, float]]:
     if not isinstance(bounds, Mapping):
         raise ValueError(f"bounds = {bounds!r}: write a table of name = [lower, upper]")
+    known = list(dict.fromkeys(p for f in FAMILIES.values() for p in f.params))
     out = {}
     for name, pair in dict(bounds).items():
+        if name not in known:
+            raise ValueError(f"bounds.{name}: no family has a parameter {name!r}: one of {', '.join(known)}")
         if not isinstance(pair, (list, tuple)) or len(pair) != 2:
             raise ValueError(f"bounds.{name} = {pair!r}: write [lower, upper]")
         if name in _RATE_PARAMS:

@@ -249,7 +249,8 @@ def test_work_limits_are_stated_as_ranges(tmp_path, text, scenario, field, allow
 
 
 def test_default_scenarios_too_long_for_a_fast_sampler_fail_only_when_run(tmp_path):
-    path = write_toml(tmp_path, "[implementation]\nts = 1e-7")  # 10 s of position control: 1e8 samples
+    # 10 s of position control: 1e8 samples (the band starts at 10 rad/s: w*ts >= 1e-6, what the loop resolves)
+    path = write_toml(tmp_path, '[implementation]\nts = 1e-7\n[spec]\ndisturbance_band = "10rad/s:100rad/s"')
     assert load_problem(path).problem.implementation.ts == 1e-7
     assert_refused(["design", path, "--noise-bound", "-20dB"], "scenario.position.duration", "(0, 1] s")
 
@@ -267,6 +268,28 @@ def test_fir_lengths_are_capped(tmp_path, argv, option):
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     assert_refused(argv, option, "allowed integers in [1, 256]")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["tradeoff", "--noise-bounds=-20dB:-10dB:5dB", "--chatter-bounds=1mNm:50mNm:3"], ["not both"]),
+        (
+            ["design", "--noise-bound", "-20dB", "--disturbance-band=0.001rad/s:100rad/s"],
+            ["disturbance_band lower edge 0.001 rad/s", ">= 0.005 rad/s"],
+        ),
+        (["design", "--noise-bound", "-20dB", "--noise-band=1e-6rad/s:1rad/s"], ["noise_band lower edge", "0.005"]),
+    ],
+)
+def test_options_that_cannot_both_apply_or_cannot_be_evaluated(argv, words):
+    """Before: the chatter sweep dropped --noise-bounds silently; a band reaching 0.001 rad/s made every family
+    'infeasible ... even without the noise bound' (the sampled response is 0/0 there)."""
+    assert_refused(argv, *words)
+
+
+def test_bounds_name_a_parameter_of_some_family(tmp_path):
+    path = write_toml(tmp_path, '[bounds]\ng_vv = ["10rad/s", "5000rad/s"]\n')
+    assert_refused(["design", path, "--noise-bound", "-20dB"], "bounds.g_vv", "no family has", "g_v, g_dis, k1")
 
 
 def test_library_work_limits():

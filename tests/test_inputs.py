@@ -94,6 +94,26 @@ def test_noise_band_outside_nyquist_is_rejected():
         Spec(disturbance_band=(100.0, 10.0))
 
 
+def test_bands_below_what_the_sampled_loop_resolves_are_rejected_and_the_floor_itself_works():
+    from dobopt import Problem
+    from dobopt.model import LOWEST_WTS
+    from dobopt.solve import Search
+
+    impl = Implementation()
+    floor = LOWEST_WTS / impl.ts  # 0.005 rad/s at 0.2 ms
+    for spec, field in (
+        (Spec(disturbance_band=(1e-3, 100.0)), "disturbance_band"),
+        (Spec(noise_band=(1e-6, 1.0)), "noise_band"),
+    ):
+        with pytest.raises(ValueError, match=rf"{field} lower edge .* must be >= 0.005 rad/s"):
+            spec.resolve(impl)
+    # |theta/tau_l| of a loop with integral action rises with w below the band's top: widening the band
+    # down to the floor leaves the optimum where it was (before the floor, everything was "infeasible")
+    low, usual = (Search(Problem(), "first-order", Spec(disturbance_band=(lo, 100.0))).solve() for lo in (floor, 1.0))
+    assert low.status == usual.status == "optimal"
+    assert low.evaluation.disturbance_db == pytest.approx(usual.evaluation.disturbance_db, abs=1e-3)
+
+
 def test_spec_settings_reject_unknown_keys():
     with pytest.raises(ValueError, match="noise_bund"):
         spec_from_settings({"noise_bund": "-20dB"})

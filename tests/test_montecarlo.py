@@ -259,6 +259,7 @@ def test_bad_montecarlo_tables_are_one_line_errors_and_write_nothing(case, tmp_p
         (["--limit", "peak_error=-2mrad"], "--limit"),
         (["--limit", "overshoot=2mrad"], "--limit"),
         (["--samples", "0"], "--samples"),
+        (["--samples", "1000000000000"], "--samples = 1000000000000 is out of range: allowed integers in [1, 1000"),
         (["--workers", "0"], "--workers"),
         (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
         (["--seed", "-1"], "--seed"),
