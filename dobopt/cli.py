@@ -168,7 +168,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_problem(m)
     _add_designs(m, many=True)
     m.add_argument("--replay", metavar="DIR:INDEX", help="re-run sample INDEX of the montecarlo store DIR")
-    m.add_argument("--scenario", default="position", help="position (default), sine, step or bilateral")
+    m.add_argument("--scenario", help="position (default), sine, step or bilateral")
     m.add_argument("--no-quantise", action="store_true", help="ideal sensing instead of the encoder")
     m.add_argument("--json", help="write the runs to this file")
     m.add_argument("--save-series", help="write the time series to this .npz file")
@@ -538,8 +538,15 @@ def _simulate(args) -> int:
 
     from .problems import load_problem
 
-    if bool(args.design or args.from_json) == bool(args.replay):
-        raise ValueError("simulate: give --design (repeatable) or --from FILE, or --replay DIR:INDEX")
+    if args.replay:
+        given = [o for o, v in (("--design", args.design), ("--from", args.from_json), ("PROBLEM", args.problem),
+                                ("--scenario", args.scenario), ("--no-quantise", args.no_quantise)) if v]  # fmt: skip
+        if given:
+            raise UsageError(
+                f"simulate: --replay re-runs the stored sample (its problem, scenario and sensing): not with {given[0]}"
+            )
+    elif not (args.design or args.from_json):
+        raise UsageError("simulate: give --design (repeatable) or --from FILE, or --replay DIR:INDEX")
     check_target(args.json, "--json")
     check_target(args.save_series, "--save-series")
     if args.replay:
@@ -552,7 +559,7 @@ def _simulate(args) -> int:
         loops, args.no_quantise = [loop], not plan.settings.quantise
     else:
         pf = load_problem(args.problem)
-        kind = pf.scenarios.get(args.scenario)
+        kind = pf.scenarios.get(args.scenario or "position")
         loops = _loops(args, pf)
         with Progress("simulate", args.quiet) as bar:
             bar.show(f"{len(loops)} design(s) in the {kind.name} scenario")

@@ -136,6 +136,12 @@ def implausible(problem: Problem, spec: Spec, load: float | None = None) -> list
                 f"nominal.{name} = {nominal:g} is {nominal / actual:.3g} times the plant's {what} = {actual:g}: "
                 "a unit slip?"
             )
+    b = getattr(plant, "b", 0.0)
+    if j is not None and b > 0 and j / b < im.ts:
+        out.append(
+            f"plant.b = {b:g} Nm s/rad: the mechanical time constant j/b = {j / b:.3g} s is shorter than a sampling"
+            f" period (ts = {im.ts:g} s): damping, not inertia, sets the motion (a unit slip?)"
+        )
     if hasattr(plant, "resonance"):
         w_ar, w_r = plant.resonance()
         if w_r >= nyq:

@@ -294,10 +294,11 @@ def noise_figures(loop, check: bool = False) -> NoiseFigures:
     if not loop.is_stable():
         return NoiseFigures(math.inf, math.inf, math.nan, q)
     norms = []
-    for name in ("torque_noise", "noise"):
-        norms.append(max(_h2_polys(loop, name), map_h2(loop, name)) if check else _h2_polys(loop, name))
-    num, den = loop.map_polys("complementary")
-    t_dc = float(np.sum(num) / np.sum(den))  # T at z = 1 (x = 1)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate loop (a pole at z = 0 only...): inf, said
+        for name in ("torque_noise", "noise"):
+            norms.append(max(_h2_polys(loop, name), map_h2(loop, name)) if check else _h2_polys(loop, name))
+        num, den = loop.map_polys("complementary")
+        t_dc = float(np.sum(num) / np.sum(den))  # T at z = 1 (x = 1)
     return NoiseFigures(sigma * norms[0], sigma * norms[1], q / 2 * t_dc, q)
 
 
@@ -384,7 +385,8 @@ def predict(scenario) -> NoisePrediction:
     counts = float(np.mean(speed) * (c1 - c0) * ts / q)
     rate_hz = float(np.max(speed) / q) if speed.size else 0.0
     if not math.isfinite(white.chatter_nm):
-        return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, "unstable loop")
+        note = "the noise maps' H2 norms are not finite (an unstable or degenerate loop); not predicted"
+        return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, note)
     if not np.any(speed > 0):
         note = "standstill: the loop hunts between counts (the error follows the loop, not a motion); not predicted"
         return NoisePrediction(white, None, None, "standstill", None, None, counts, rate_hz, note)

@@ -166,6 +166,12 @@ def test_header_prints_every_value_and_warns_on_implausible_ones(tmp_path):
     assert pd_bandwidth(pf.problem) == pytest.approx(2e4)
     paper = Problem()
     assert implausible(paper, Spec().resolve(paper.implementation), load=0.05) == []
+    # damping whose time constant j/b is under a sampling period: the motor is no inertia at this rate
+    edge = paper.plant.j / paper.implementation.ts  # j/b = ts
+    for b, warned in ((1e6, True), (edge * 1.01, True), (edge * 0.99, False), (0.01, False)):
+        damped = dataclasses.replace(paper, plant=dataclasses.replace(paper.plant, b=b))
+        lines = implausible(damped, Spec().resolve(damped.implementation))
+        assert [w.split()[0] for w in lines] == (["plant.b"] if warned else []), (b, lines)
 
 
 def test_an_infeasible_design_exits_1_and_still_writes(tmp_path, capsys):
