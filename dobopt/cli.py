@@ -679,7 +679,7 @@ def _bound_cmd(args) -> int:
     spec = _spec(pf, args)
     check_target(args.json, "--json")
     try:
-        ns = tuple(int(v) for v in str(args.n).split(","))
+        ns = tuple(dict.fromkeys(int(v) for v in str(args.n).split(",")))  # each length once, in order
     except ValueError:
         raise ValueError(f"--n {args.n!r}: write FIR lengths like 8,16,32") from None
     for n in ns:
@@ -884,6 +884,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))
+        if getattr(args, "family", None):
+            args.family = list(dict.fromkeys(args.family))  # a family given twice is searched and printed once
         commands = {
             "design": _design,
             "simulate": _simulate,

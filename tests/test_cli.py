@@ -317,3 +317,15 @@ def test_a_bug_is_exit_4_with_its_traceback_and_writes_nothing(tmp_path, monkeyp
     assert "Traceback" in err and "IndexError: index 0 is out of bounds" in err
     assert err.rstrip().splitlines()[-1].startswith("dobopt: internal error (IndexError): a bug in dobopt")
     assert not out.exists()
+
+
+def test_a_family_or_fir_length_given_twice_is_done_once(tmp_path):
+    out = tmp_path / "d.json"
+    argv = ["design", "--noise-bound", "-20dB", "--family", "conventional", "--family", "conventional"]
+    assert main([*argv, "--no-simulation", "--quiet", "--json", str(out)]) == 0
+    names = [d["name"] for d in json.loads(out.read_text())["designs"]]
+    assert names.count("conventional") == 1
+    out = tmp_path / "b.json"
+    argv = ["bound", "--noise-bound", "-20dB", "--n", "4,4", "--quiet"]
+    assert main([*argv, "--json", str(out)]) == 0
+    assert [b["n"] for b in json.loads(out.read_text())["bounds"]] == [4]
