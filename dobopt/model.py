@@ -34,9 +34,11 @@ DOB_INPUTS = ("current", "previous")
 TS_RANGE = (1e-7, 0.1)
 MAX_DELAY = 32
 MAX_COUNTS = 2**32
-# The lowest w*ts at which the discrete loop's response is evaluated: z^-1 = exp(-j*w*ts) enters the
-# polynomials through factors (1 - z^-1)^k, whose magnitude (w*ts)^k sinks below the rounding of the
-# coefficients (~1e-16) for k = 2 at w*ts ~ 1e-8 (the response is then 0/0). At 1e-6 it keeps 4 digits.
+# The lowest w*ts at which the discrete loop is evaluated: z^-1 = exp(-j*w*ts) enters through factors
+# (1 - z^-1)^k of magnitude (w*ts)^k, which sink below rounding near w*ts ~ 1e-8 (the response is then
+# 0/0). ``Loop.response`` keeps its exact low-frequency slope down to 3e-8, but the NLP's polynomial
+# forms lose the optimum at 1e-7 (the paper's first-order problem with its band from 1e-7/ts ends
+# "feasible", not "optimal"); at 1e-6 both hold.
 LOWEST_WTS = 1e-6
 
 
