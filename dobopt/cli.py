@@ -879,8 +879,53 @@ def _join_signed(argv: list[str]) -> list[str]:
     return out
 
 
+class _Stdout:
+    """``sys.stdout`` for one command: once the reader is gone (``| head``) or the device is full, the rest of
+    the output is dropped and the command goes on to write its files; ``error`` says what happened."""
+
+    def __init__(self, stream):
+        self.stream, self.error = stream, None
+
+    def write(self, text: str) -> int:
+        if self.error is None:
+            try:
+                return self.stream.write(text)
+            except OSError as exc:
+                self.error = exc
+        return len(text)
+
+    def flush(self) -> None:
+        if self.error is None:
+            try:
+                self.stream.flush()
+            except OSError as exc:
+                self.error = exc
+
+    def __getattr__(self, name: str):
+        return getattr(self.stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dobopt`` console script."""
+    out = _Stdout(sys.stdout)
+    sys.stdout = out
+    try:
+        status = _main(argv)
+        out.flush()
+    finally:
+        sys.stdout = out.stream
+    if out.error is not None:
+        try:  # the interpreter's last flush must not fail again on the same stream
+            os.dup2(os.open(os.devnull, os.O_WRONLY), out.stream.fileno())
+        except (OSError, ValueError, AttributeError):  # not a real file (a test's capture)
+            pass
+        if not isinstance(out.error, BrokenPipeError):  # a closed pipe is the reader's choice; a full disk is not
+            print(f"dobopt: error: the output to stdout was lost: {out.error}", file=sys.stderr)
+            return BAD_INPUT
+    return status
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = _parser().parse_args(_join_signed(argv))

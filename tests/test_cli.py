@@ -329,3 +329,23 @@ def test_a_family_or_fir_length_given_twice_is_done_once(tmp_path):
     argv = ["bound", "--noise-bound", "-20dB", "--n", "4,4", "--quiet"]
     assert main([*argv, "--json", str(out)]) == 0
     assert [b["n"] for b in json.loads(out.read_text())["bounds"]] == [4]
+
+
+@pytest.mark.parametrize("error, status", [(BrokenPipeError, 0), (lambda: OSError(28, "No space left on device"), 2)])
+def test_lost_stdout_still_writes_the_files(tmp_path, monkeypatch, capsys, error, status):
+    """`dobopt design ... --json f | head`: the reader leaves; the design and its JSON are still made. A full
+    device (> /dev/full) loses the printed output: one line says so, exit 2."""
+    import io
+    import sys
+
+    class Gone(io.StringIO):
+        def write(self, text):
+            raise error()
+
+    monkeypatch.setattr(sys, "stdout", Gone())
+    out = tmp_path / "d.json"
+    argv = ["design", "--noise-bound", "-20dB", "--family", "conventional", "--no-simulation", "--json", str(out)]
+    assert main(argv) == status
+    assert json.loads(out.read_text())["designs"][0]["name"] == "conventional"
+    err = capsys.readouterr().err
+    assert err == "" if status == 0 else err.count("\n") == 1 and "the output to stdout was lost" in err
