@@ -54,7 +54,10 @@ __all__ = ["Grid", "Nlp", "RawSolution", "default_grid", "BANDS"]
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 BACKOFF_DB = 1e-3  # the NLP keeps this far inside each dB bound
 STABILITY_FLOOR = 1e-9  # Routh entries of the normalised polynomial must exceed this
-SPARE = 24  # free grid slots per band: the starts' worst frequencies and refinements
+SPARE = 12  # free grid slots per band: the starts' worst frequencies and refinements (at most 9 used, corpus)
+# The epigraph level's start above the start's worst value [dB]: SQP's QPs stall less from 0.01 than from 1 (on
+# the default problem's velocity-based sweep 14 of 62 stalled starts succeed, none is lost); IPOPT's start is kept.
+EPIGRAPH_START_DB = {"sqp": 0.01, "ipopt": 1.0, "fallback": 1.0}
 BANDS = ("disturbance", "noise", "sensitivity")
 CROSSOVERS = ("phase_crossover", "gain_crossover")  # |1+L| >= r there is the gain / phase margin exactly
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
@@ -403,13 +406,14 @@ class Nlp:
         run side by side).
         """
         x0 = [math.log(start[p]) for p in self.free]
-        t0 = float(self._objective_fn(x0, self._p)) + 1.0
+        worst = float(self._objective_fn(x0, self._p))
         kinds = ["sqp"] if self.settings.sqp else []
         kinds += ["ipopt", "fallback"] if self.settings.ipopt_fallback else ["ipopt"]
         iterations, result = 0, None
         for kind in kinds:
             solver = self._solver(kind)
             with self._lock:  # the solver may be shared (``_built``): its stats are those of the last call
+                t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
