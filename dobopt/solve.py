@@ -544,13 +544,17 @@ class Search:
         # the log-parameters of the runs whose refinement ended certified, and of the local optima known
         free = [p for p in self.family.params if p not in self.fixed]
         refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
+
+        def seen(params) -> bool:  # within same_point of a run refined until certified, or of a known local optimum
+            point = np.log([params[p] for p in free])
+            return any(np.max(np.abs(point - other)) <= s.same_point for other in refined)
+
         for k_run in accepted:
             run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
             if run.objective > incumbent + s.agree_db and not margins:
                 break
-            point = np.log([run.params[p] for p in free])
-            if any(np.max(np.abs(point - other)) <= s.same_point for other in refined):
+            if seen(run.params):
                 continue  # a run that ended where an earlier one did: its refinement would repeat that one's
             last = {}
 
@@ -563,8 +567,10 @@ class Search:
                     nlp.set_grid(grid)
                     r = nlp.solve(last["run"].params)
                     iterations += r.iterations
-                    if not r.success:
+                    if not r.success or seen(r.params):  # a refined round that reaches a certified optimum: stop
                         return None
+                    if not margins and r.objective > min((f.value for f in found), default=math.inf) + s.agree_db:
+                        return None  # certify's stop, ahead of its evaluation: what it would add cannot be the best
                 else:
                     r = run
                 last["run"] = r
@@ -589,12 +595,12 @@ class Search:
                 return done, _worst_at(ev)
 
             try:
-                _, done, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
+                end, done, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
             finally:
                 nlp.exact_margins = False
             rounds_used += k
-            if done:
-                refined.append(point)
+            if done:  # where the run ended and where its refinement did
+                refined += [np.log([r.params[p] for p in free]) for r in (run, end)]
 
         # No certified design from any start, or none as good as the best scan point: certify the best scan points
         # (the scan may be right where IPOPT is not; with margin limits the local solves start from the circle and
