@@ -57,7 +57,8 @@ STABILITY_FLOOR = 1e-9  # Routh entries of the normalised polynomial must exceed
 SPARE = 12  # free grid slots per band: the starts' worst frequencies and refinements (at most 9 used, corpus)
 # The epigraph level's start above the start's worst value [dB]: SQP's QPs stall less from 0.01 than from 1 (on
 # the default problem's velocity-based sweep 14 of 62 stalled starts succeed, none is lost); IPOPT's start is kept.
-EPIGRAPH_START_DB = {"sqp": 0.01, "ipopt": 1.0, "fallback": 1.0}
+SQP_KINDS = ("sqp", "sqp_fallback")  # casadi's sqpmethod: a new solver for every start (Nlp._solver)
+EPIGRAPH_START_DB = {"sqp": 0.01, "sqp_fallback": 0.01, "ipopt": 1.0, "fallback": 1.0}
 BANDS = ("disturbance", "noise", "sensitivity")
 CROSSOVERS = ("phase_crossover", "gain_crossover")  # |1+L| >= r there is the gain / phase margin exactly
 _DB = 10.0 / math.log(10.0)  # 10*log10(x) = _DB*log(x)
@@ -376,18 +377,23 @@ class Nlp:
         if kind in self._solvers:  # IPOPT's, built before
             return self._solvers[kind]
         ipopt, sqp = self.settings.ipopt, self.settings.sqp
-        options = {"sqp": sqp, "ipopt": ipopt, "fallback": {**ipopt, **self.settings.ipopt_fallback}}
-        functions = dict(self._sqp_derivatives if kind == "sqp" else self._derivatives)
+        options = {
+            "sqp": sqp,
+            "sqp_fallback": {**sqp, **self.settings.sqp_fallback},
+            "ipopt": ipopt,
+            "fallback": {**ipopt, **self.settings.ipopt_fallback},
+        }
+        functions = dict(self._sqp_derivatives if kind in SQP_KINDS else self._derivatives)
         nlp = functions.pop("nlp", self._nlp)
         with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
-            plugin = "sqpmethod" if kind == "sqp" else "ipopt"
+            plugin = "sqpmethod" if kind in SQP_KINDS else "ipopt"
             solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options[kind], **functions})
-        if kind != "sqp":
+        if kind not in SQP_KINDS:
             self._solvers[kind] = solver
         return solver
 
     def solve(self, start: Mapping[str, float]) -> RawSolution:
-        """One local solve from ``start`` (free parameters, their units): SQP, then IPOPT, then IPOPT's fallback.
+        """One local solve from ``start`` (free parameters, their units): SQP (twice), IPOPT, IPOPT's fallback.
 
         The first solver that succeeds ends it; ``iterations`` counts every
         try. **SQP** (``SolverSettings.sqp``: casadi's ``sqpmethod``, a dense
@@ -396,7 +402,8 @@ class Nlp:
         Hessian's evaluation, where IPOPT adds ~1.5 ms of its sparse KKT
         system (MUMPS). Only its ``Solve_Succeeded`` counts; anything else
         (a start whose line searches all fail, stopped at ``max_iter``) hands
-        the start to IPOPT unchanged. IPOPT's default options use the monotone
+        the start unchanged to the SQP method with a limited-memory Hessian
+        (``SolverSettings.sqp_fallback``), and then to IPOPT. IPOPT's default options use the monotone
         barrier update, the fallback the adaptive one. Monotone is the more
         robust (from a feasible start the adaptive update can end in
         ``Infeasible_Problem_Detected`` or the iteration limit) and, with the
@@ -407,12 +414,15 @@ class Nlp:
         """
         x0 = [math.log(start[p]) for p in self.free]
         worst = float(self._objective_fn(x0, self._p))
-        kinds = ["sqp"] if self.settings.sqp else []
+        kinds = (["sqp", "sqp_fallback"] if self.settings.sqp_fallback else ["sqp"]) if self.settings.sqp else []
         kinds += ["ipopt", "fallback"] if self.settings.ipopt_fallback else ["ipopt"]
         iterations, result = 0, None
         for kind in kinds:
             solver = self._solver(kind)
-            with self._lock:  # the solver may be shared (``_built``): its stats are those of the last call
+            # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
+            # errors on fd 1 whatever its printLevel (a limited-memory QP that cannot be initialised)
+            quiet = _quiet_stdout() if kind in SQP_KINDS else contextlib.nullcontext()
+            with self._lock, quiet:
                 t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
@@ -420,7 +430,8 @@ class Nlp:
             z = np.asarray(out["x"]).ravel()
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
             status = stats["return_status"]
-            success = status in ACCEPTED if kind != "sqp" else bool(stats.get("success")) and status == ACCEPTED[0]
+            sqp_ok = bool(stats.get("success")) and status == ACCEPTED[0]
+            success = sqp_ok if kind in SQP_KINDS else status in ACCEPTED
             result = RawSolution(params, float(z[-1]), status, success, iterations)
             if result.success:
                 break

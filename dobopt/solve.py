@@ -155,6 +155,10 @@ class SolverSettings:
     sqp : mapping
         Options of casadi's ``nlpsol('sqpmethod')``, tried before IPOPT from
         every start (empty: IPOPT alone; ``dobopt.optimize.Nlp.solve``).
+    sqp_fallback : mapping
+        Options on top of ``sqp`` for a second SQP run where the first fails,
+        before IPOPT (empty: none): a limited-memory BFGS Hessian, which
+        finishes most of the starts where the exact Hessian's steps stall.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -173,6 +177,7 @@ class SolverSettings:
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
+    sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
 
     def __post_init__(self):
         counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
@@ -196,6 +201,7 @@ class SolverSettings:
         object.__setattr__(self, "ipopt", dict(self.ipopt))
         object.__setattr__(self, "ipopt_fallback", dict(self.ipopt_fallback))
         object.__setattr__(self, "sqp", dict(self.sqp))
+        object.__setattr__(self, "sqp_fallback", dict(self.sqp_fallback))
 
     def points_per_axis(self, dimension: int) -> int:
         return self.scan_points.get(dimension, 8)

@@ -283,6 +283,31 @@ def test_a_failing_sqp_step_leaves_ipopt_s_result(problem):
     assert cut.evaluation.disturbance_db == pytest.approx(alone.evaluation.disturbance_db, abs=1e-6)
 
 
+def test_the_limited_memory_sqp_finishes_stalled_starts_where_ipopt_does(problem, capfd):
+    """Where the exact-Hessian SQP method stalls (its line search cut to 0.5^10 at every step), the SQP method
+    with a limited-memory Hessian (``SolverSettings.sqp_fallback``) is tried before IPOPT: from the velocity-based
+    scan's slices at -30 dB some starts stall, and where the second SQP run succeeds it ends where IPOPT alone
+    ends from that start. What qpOASES prints where it cannot initialise a QP stays off standard output."""
+    spec = Spec(noise_bound_db=-30.0).resolve(problem.implementation)
+    search = Search(problem, "velocity-based", spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    no_ipopt = {"ipopt": {**SolverSettings().ipopt, "ipopt.max_iter": 0}, "ipopt_fallback": {}}
+    exact = Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(sqp_fallback={}, **no_ipopt))
+    both = Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(**no_ipopt))
+    ipopt = Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(sqp={}))
+    starts = [search.scan.params(i) for i in search.scan.slices(spec, "disturbance", 8)]
+    capfd.readouterr()
+    stalled = [s for s in starts if not exact.solve(s).success]
+    finished = [(s, r) for s in stalled if (r := both.solve(s)).success]
+    assert capfd.readouterr().out == ""
+    assert len(finished) >= 2 and len(finished) < len(stalled) < len(starts), (starts, stalled, finished)
+    for start, r in finished:
+        alone = ipopt.solve(start)
+        assert alone.success and r.objective == pytest.approx(alone.objective, abs=1e-5), (start, r, alone)
+        for p in both.free:
+            assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
+
+
 def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     """qpOASES prints its licence on file descriptor 1 whenever a solver is made; dobopt's output stays clean."""
     from dobopt.solve import SQP_OPTIONS
@@ -314,7 +339,9 @@ def test_a_failed_sqp_start_leaves_the_next_starts_to_sqp(problem):
     search = Search(problem, "velocity-based", spec)
     grid = default_grid(spec, problem.implementation.nyquist)
     sqp = {**SQP_OPTIONS, "max_iter_ls": 3, "beta": 0.8, "max_iter": 50}  # casadi's line search
-    settings = SolverSettings(ipopt={**SolverSettings().ipopt, "ipopt.max_iter": 0}, ipopt_fallback={}, sqp=sqp)
+    settings = SolverSettings(
+        ipopt={**SolverSettings().ipopt, "ipopt.max_iter": 0}, ipopt_fallback={}, sqp=sqp, sqp_fallback={}
+    )
     starts = [search.scan.params(i) for i in search.scan.slices(spec, "disturbance", 8)]
     shared = Nlp(problem, search.family, spec, grid, search.box, settings=settings)
     runs = [shared.solve(start) for start in starts]
