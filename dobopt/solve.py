@@ -155,6 +155,10 @@ class SolverSettings:
     sqp : mapping
         Options of casadi's ``nlpsol('sqpmethod')``, tried before IPOPT from
         every start (empty: IPOPT alone; ``dobopt.optimize.Nlp.solve``).
+    sqp_fallback : mapping
+        Options on top of ``sqp`` for a second SQP run where the first fails,
+        before IPOPT (empty: none): a limited-memory BFGS Hessian, which
+        finishes most of the starts where the exact Hessian's steps stall.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -173,6 +177,7 @@ class SolverSettings:
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
+    sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
 
     def __post_init__(self):
         counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
@@ -196,6 +201,7 @@ class SolverSettings:
         object.__setattr__(self, "ipopt", dict(self.ipopt))
         object.__setattr__(self, "ipopt_fallback", dict(self.ipopt_fallback))
         object.__setattr__(self, "sqp", dict(self.sqp))
+        object.__setattr__(self, "sqp_fallback", dict(self.sqp_fallback))
 
     def points_per_axis(self, dimension: int) -> int:
         return self.scan_points.get(dimension, 8)
@@ -544,13 +550,17 @@ class Search:
         # the log-parameters of the runs whose refinement ended certified, and of the local optima known
         free = [p for p in self.family.params if p not in self.fixed]
         refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
+
+        def seen(params) -> bool:  # within same_point of a run refined until certified, or of a known local optimum
+            point = np.log([params[p] for p in free])
+            return any(np.max(np.abs(point - other)) <= s.same_point for other in refined)
+
         for k_run in accepted:
             run = runs[k_run]
             incumbent = min((f.value for f in found), default=math.inf)
             if run.objective > incumbent + s.agree_db and not margins:
                 break
-            point = np.log([run.params[p] for p in free])
-            if any(np.max(np.abs(point - other)) <= s.same_point for other in refined):
+            if seen(run.params):
                 continue  # a run that ended where an earlier one did: its refinement would repeat that one's
             last = {}
 
@@ -563,8 +573,10 @@ class Search:
                     nlp.set_grid(grid)
                     r = nlp.solve(last["run"].params)
                     iterations += r.iterations
-                    if not r.success:
+                    if not r.success or seen(r.params):  # a refined round that reaches a certified optimum: stop
                         return None
+                    if not margins and r.objective > min((f.value for f in found), default=math.inf) + s.agree_db:
+                        return None  # certify's stop, ahead of its evaluation: what it would add cannot be the best
                 else:
                     r = run
                 last["run"] = r
@@ -589,12 +601,12 @@ class Search:
                 return done, _worst_at(ev)
 
             try:
-                _, done, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
+                end, done, k = refine_until_certified(solve_on, certify, grids[k_run], s.rounds)
             finally:
                 nlp.exact_margins = False
             rounds_used += k
-            if done:
-                refined.append(point)
+            if done:  # where the run ended and where its refinement did
+                refined += [np.log([r.params[p] for p in free]) for r in (run, end)]
 
         # No certified design from any start, or none as good as the best scan point: certify the best scan points
         # (the scan may be right where IPOPT is not; with margin limits the local solves start from the circle and
