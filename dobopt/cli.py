@@ -951,6 +951,12 @@ def _main(argv: list[str] | None) -> int:
         print(f"dobopt: error: {exc}", file=sys.stderr)
         return WORKER_DIED
     except Exception as exc:  # a bug, not the user's input: not exit 1, which a flow reads as "no design meets"
+        if "casadi" in sys.modules:
+            from .optimize import is_interrupt
+
+            if is_interrupt(exc):  # Ctrl-C inside a casadi call outside a local solve
+                print("dobopt: interrupted", file=sys.stderr)
+                return 130
         import traceback
 
         traceback.print_exc()

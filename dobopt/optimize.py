@@ -422,10 +422,12 @@ class Nlp:
             # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
             # errors on fd 1 whatever its printLevel (a limited-memory QP that cannot be initialised)
             quiet = _quiet_stdout() if kind in SQP_KINDS else contextlib.nullcontext()
-            with self._lock, quiet:
+            with self._lock, quiet, interruptible():
                 t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
+            if stats["return_status"] == "NonIpopt_Exception_Thrown":  # casadi's Ctrl-C check inside IPOPT's loop
+                raise KeyboardInterrupt
             iterations += int(stats.get("iter_count", 0))
             z = np.asarray(out["x"]).ravel()
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
@@ -480,6 +482,28 @@ def _sqp_derivatives(nlp: ca.Function, grad_f: ca.Function, jac_g: ca.Function, 
 
 _libc = ctypes.CDLL(None)
 _QUIET = threading.Lock()
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Ctrl-C inside a casadi call is a ``KeyboardInterrupt``, as in Python code.
+
+    casadi checks for the signal in its loops and reports it as a ``RuntimeError`` naming
+    ``KeyboardInterrupt`` (sqpmethod, function calls); inside IPOPT it ends the solve with
+    ``NonIpopt_Exception_Thrown`` instead (``Nlp.solve`` raises on that status), which a search would
+    otherwise take for a failed start and go on.
+    """
+    try:
+        yield
+    except RuntimeError as exc:
+        if is_interrupt(exc):
+            raise KeyboardInterrupt from None
+        raise
+
+
+def is_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` is casadi's report of a Ctrl-C (a ``RuntimeError`` naming ``KeyboardInterrupt``)."""
+    return isinstance(exc, RuntimeError) and "KeyboardInterrupt" in str(exc)
 
 
 @contextlib.contextmanager

@@ -364,3 +364,30 @@ def test_a_local_solve_does_not_depend_on_other_searches_in_the_process(problem)
         other.solve(start)
     again = Nlp(problem, search.family, spec, grid, search.box).solve(starts[0])
     assert (again.params, again.objective, again.iterations) == (first.params, first.objective, first.iterations)
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "sqp"])
+def test_ctrl_c_inside_a_local_solve_is_a_keyboard_interrupt(problem, solver):
+    """casadi catches SIGINT inside its loops: IPOPT then ends with NonIpopt_Exception_Thrown (a search took
+    it for a failed start and went on: Ctrl-C was lost), sqpmethod raises a RuntimeError. Both are a
+    KeyboardInterrupt here, wherever the signal lands in a stream of solves."""
+    import os
+    import signal
+    import threading
+
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, "second-order", spec)
+    settings = SolverSettings(sqp={}) if solver == "ipopt" else SolverSettings(ipopt_fallback={})
+    nlp = Nlp(problem, search.family, spec, default_grid(spec, problem.implementation.nyquist), search.box,
+              settings=settings)  # fmt: skip
+    starts = [search.scan.params(i) for i in search.scan.basins(spec, "disturbance", 4)]
+    nlp.solve(starts[0])  # built: the signal lands in the solves
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for _ in range(300):  # a few seconds of solves: the signal lands in one of them
+                for s in starts:
+                    nlp.solve(s)
+    finally:
+        timer.cancel()
