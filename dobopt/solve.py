@@ -682,6 +682,29 @@ class Search:
             return Solution(Status.SOLVER_FAILURE, {}, None, sol.stats, msg, achievable)
         return self._infeasible(spec, low, sol.stats, sol.message)
 
+    def _least_budget(self, spec: Spec) -> str:
+        """What the encoder budgets could reach: the least chatter and jitter among the scan's points that meet
+        every other limit, certified there (an upper bound on the least this family reaches); "" without budgets."""
+        if spec.chatter_bound is None and spec.jitter_bound is None:
+            return ""
+        others = dataclasses.replace(spec, noise_bound_db=None, chatter_bound=None, jitter_bound=None)
+        ok = np.flatnonzero(self.scan.violation(others, "disturbance") <= 0)
+        out = []
+        for bound, values, name, unit, scale in (
+            (spec.chatter_bound, self.scan.chatter_nm, "chatter", "mNm", 1e3),
+            (spec.jitter_bound, self.scan.jitter_rad, "jitter", "urad", 1e6),
+        ):
+            if bound is None or values is None or not ok.size:
+                continue
+            params = self.scan.params(int(ok[np.argmin(values[ok])]))
+            ev = self.evaluate(params, others)
+            if ev.meets_spec:
+                figure = getattr(ev, f"{name}_{'nm' if name == 'chatter' else 'rad'}")
+                out.append(f"{name} {scale * figure:.4g} {unit} RMS at {_params_text(params)}")
+        if not out:
+            return ""
+        return f"; reachable with the other limits (the scan's least, certified): {', '.join(out)}"
+
     def _infeasible(self, spec: Spec, low: Solution, stats: SolverStats | None, reason: str) -> Solution:
         """The verdict when no design was certified: ``low`` is the least-noisy search's result."""
         achievable = low.achievable_noise_db
@@ -712,14 +735,12 @@ class Search:
             limits.append(f"jitter <= {1e6 * spec.jitter_bound:.4g} urad RMS")
         box = ", ".join(f"{p} in [{lo:.4g}, {hi:.4g}]" for p, (lo, hi) in self.box.items())
         held = ", ".join(f"{p}={v:.4g}" for p, v in self.fixed.items())
-        msg = (
-            f"no design meets {' and '.join(limits)} even without the noise bound "
-            f"(search box {box}{'; fixed ' + held if held else ''})"
-        )
+        without = " even without the noise bound" if spec.noise_bound_db is not None else ""
+        msg = f"no design meets {' and '.join(limits)}{without} (search box {box}{'; fixed ' + held if held else ''})"
         if low.stats is not None and low.stats.scan_feasible == 0:
             msg += f"; no feasible point among {low.stats.scan_points} scan points"
             msg += f" and none from {low.stats.starts} starts"
-            return Solution(Status.INFEASIBLE, {}, None, stats, msg)
+            return Solution(Status.INFEASIBLE, {}, None, stats, msg + self._least_budget(spec))
         msg = f"no certified design ({reason}), though the scan found points within the limits"
         return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg)
 

@@ -296,3 +296,17 @@ def test_report_with_a_chatter_budget_and_no_db_bound():
     assert 0.999 * 20e-3 <= chatter <= 20e-3 * (1 + 1e-9)  # within the budget, and the budget is what limits it
     md = render_markdown(data)
     assert "| noise bound | none (encoder budgets only) |" in md and "black: the noise bound" not in md
+
+
+def test_an_unreachable_budget_says_what_is_reachable():
+    """A chatter budget no design meets: the message names the least chatter the scan's designs reach under
+    the other limits, certified, and that figure (1 % over) is a budget the search then meets."""
+    import re
+
+    problem = Problem()
+    low = Search(problem, "first-order", Spec(noise_bound_db=None, chatter_bound="5uNm")).solve()
+    assert low.status == "infeasible" and "even without the noise bound" not in low.message
+    reached = float(re.search(r"reachable .*: chatter ([0-9.e+-]+) mNm RMS", low.message).group(1)) * 1e-3
+    assert reached > 5e-6
+    met = Search(problem, "first-order", Spec(noise_bound_db=None, chatter_bound=1.01 * reached)).solve()
+    assert met.status in ("optimal", "feasible") and met.evaluation.chatter_nm <= 1.01 * reached
