@@ -41,10 +41,10 @@ _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _FREQ_UNITS = {"rad/s": 1.0, "krad/s": 1e3, "hz": 2 * math.pi, "khz": 2e3 * math.pi}
 
 
-def _split(text: str, name: str) -> tuple[float, str]:
+def _split(text: str, name: str, example: str) -> tuple[float, str]:
     m = re.fullmatch(rf"\s*({_NUMBER})\s*([A-Za-z/]*)\s*", str(text))
     if not m:
-        raise ValueError(f"{name} = {text!r} is not a value: write e.g. -20dB, 3000rad/s, 50Hz")
+        raise ValueError(f"{name} = {text!r} is not a value: write e.g. {example}")
     return float(m.group(1)), m.group(2)
 
 
@@ -52,7 +52,7 @@ def parse_db(text: str | float, name: str = "noise_bound") -> float:
     """Decibels from ``"-20dB"`` (a bare number is taken as dB), in ``DB_RANGE``."""
     if isinstance(text, (int, float)):
         return check_range(name, text, *DB_RANGE)
-    value, unit = _split(text, name)
+    value, unit = _split(text, name, f"-20dB (a level in dB, {DB_RANGE[0]:g} to {DB_RANGE[1]:g})")
     if unit.lower() not in ("db", ""):
         raise ValueError(f"{name} = {text!r}: unit must be dB")
     return check_range(name, value, *DB_RANGE)
@@ -62,7 +62,7 @@ def parse_frequency(text: str | float, name: str = "frequency") -> float:
     """Angular frequency [rad/s] from ``"3000rad/s"``, ``"50Hz"``, ``"2kHz"`` or a number (rad/s)."""
     if isinstance(text, (int, float)):
         return check_range(name, text, 0, math.inf, lo_open=True, hi_open=True)
-    value, unit = _split(text, name)
+    value, unit = _split(text, name, "3000rad/s or 50Hz (a frequency > 0)")
     scale = _FREQ_UNITS.get(unit.lower() if unit else "rad/s")
     if scale is None:
         raise ValueError(f"{name} = {text!r}: unit must be one of rad/s, krad/s, Hz, kHz")
@@ -133,7 +133,7 @@ def parse_ms(text: str | float, name: str = "ms") -> float:
     if isinstance(text, (int, float)):
         value = float(text)
     else:
-        value, unit = _split(text, name)
+        value, unit = _split(text, name, "2.0 or 6dB (a peak > 1)")
         if unit.lower() == "db":
             value = 10 ** (check_range(f"{name} [dB]", value, *DB_RANGE) / 20)
         elif unit:

@@ -1,6 +1,7 @@
 """Bad input gets a ValueError naming the field and the allowed range."""
 
 import math
+import re
 
 import pytest
 
@@ -156,3 +157,14 @@ def test_wrong_parameter_names():
 def test_problem_document_errors_name_the_field(doc, field):
     with pytest.raises(ValueError, match=field):
         parse_problem(doc, "test.toml")
+
+
+def test_a_value_that_is_not_one_is_shown_in_its_own_kind():
+    """One generic 'write e.g. -20dB, 3000rad/s, 50Hz' served dB levels, frequencies and Ms alike."""
+    for parse, example in (
+        (parse_db, "-20dB (a level in dB"),
+        (parse_frequency, "3000rad/s or 50Hz"),
+        (parse_ms, "2.0 or 6dB"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(f"x = 'nan' is not a value: write e.g. {example}")):
+            parse("nan", "x")
