@@ -47,6 +47,17 @@ class _Timed:
         """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many."""
         return duration_steps(f"scenario.{self.name}.duration", self.duration, ts)
 
+    def window(self, name: str, ts: float) -> tuple[int, int]:
+        """The window ``name`` [s] as sample indices; ValueError naming it if it holds no sample at ``ts``."""
+        a, b = getattr(self, name)
+        first, end = _steps(a, ts), _steps(b, ts)
+        if first >= end:
+            raise ValueError(
+                f"scenario.{self.name}.{name} = [{a:g}, {b:g}] s holds no sample at ts = {ts:g} s:"
+                f" make it at least {ts:g} s long"
+            )
+        return first, end
+
 
 @dataclass(frozen=True)
 class PositionScenario(_Timed):
@@ -76,6 +87,13 @@ class PositionScenario(_Timed):
             if not 0 <= a < b <= self.duration:
                 raise ValueError(f"scenario.position.{w} = [{a}, {b}] must satisfy 0 <= start < end <= duration")
 
+    def steps(self, ts: float) -> int:
+        """Samples at ``ts``; ValueError naming the duration if too many, or a window that holds no sample."""
+        n = super().steps(ts)
+        for w in ("error_window", "chatter_window"):
+            self.window(w, ts)
+        return n
+
     def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
         sensing = "quantised" if quantise else "ideal-sensing"
@@ -94,8 +112,8 @@ class PositionScenario(_Timed):
         ts = loop.problem.implementation.ts
         n = self.steps(ts)
         win = Windows(
-            tuple(_steps(t, ts) for t in self.error_window),
-            tuple(_steps(t, ts) for t in self.chatter_window),
+            self.window("error_window", ts),
+            self.window("chatter_window", ts),
             (max(n - _steps(0.5, ts), 0), n),
         )
         load = Disturbance(pulse=(self.load, _steps(self.load_start, ts), _steps(self.load_end, ts)))

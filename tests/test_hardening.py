@@ -233,6 +233,12 @@ def test_extreme_arguments_are_named(argv, field):
         ("[scenario.position]\nduration = 1e6", "position", "scenario.position.duration", "(0, 2000] s"),
         ("[scenario.sine]\nduration = 1e6", "sine", "scenario.sine.duration", "(0, 2000] s"),
         ("[scenario.bilateral]\nsubsteps = 1000", "bilateral", "scenario.bilateral.substeps", "[1, 100]"),
+        (
+            "[scenario.position]\nerror_window = [7.0, 7.0001]",
+            "position",
+            "scenario.position.error_window = [7, 7.0001] s holds no sample",
+            "at least 0.0002 s long",
+        ),
         ("[scenario.bilateral]\nduration = 500", "bilateral", "scenario.bilateral.duration", "(0, 200] s"),
         (
             "[scenario.sine]\nfrequencies_hz = [" + "10.0, " * 101 + "]",
