@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .checks import check_range, check_type
+from .checks import PHYSICAL, check_range, check_type
 from .model import Implementation
 
 __all__ = [
@@ -145,8 +145,8 @@ class Family:
                 + (f"; missing {', '.join(sorted(missing))}" if missing else "")
             )
         nyq = impl.nyquist
-        return {
-            p: check_range(f"{self.name}.{p}", params[p], 0, _LIMITS[p](nyq), lo_open=True, hi_open=True)
+        return {  # from the physical floor (1e-300 wrote a C constant that underflows a float) to the Nyquist limit
+            p: check_range(f"{self.name}.{p}", params[p], PHYSICAL[0], _LIMITS[p](nyq), hi_open=True)
             for p in self.params
         }
 

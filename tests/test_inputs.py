@@ -168,3 +168,10 @@ def test_a_value_that_is_not_one_is_shown_in_its_own_kind():
     ):
         with pytest.raises(ValueError, match=re.escape(f"x = 'nan' is not a value: write e.g. {example}")):
             parse("nan", "x")
+
+
+def test_a_design_parameter_has_one_range_from_the_physical_floor_to_its_nyquist_limit():
+    """g_v = 1e-300 was accepted (and exported as a C float constant that underflows), 1e300 refused."""
+    for g_v in (1e-300, 1e300):
+        with pytest.raises(ValueError, match=re.escape("first-order.g_v = ") + ".*allowed \\[1e-12, 15708\\)"):
+            Loop(Problem(), "first-order", {"g_v": g_v, "g_dis": 1000.0})
