@@ -393,8 +393,9 @@ def design(
         its figures (``rounded``), before the simulation; default: as found.
     workers : int
         Processes for the independent searches (``dobopt.parallel``): the
-        groups of nested families and the reference; with ``validation``,
-        one more process loads numba meanwhile and runs the simulation
+        groups of nested families and the reference; with ``validation``
+        (unless its kernel is compiled ahead of time, ``dobopt.ahead``), one
+        more process loads numba meanwhile and runs the simulation
         (``dobopt.parallel.standby``). The same results as with one, in less
         wall time on several cores. Default 1; the command line uses every
         core.
@@ -439,10 +440,13 @@ def design(
         if progress is not None:
             progress(what, next(started), total)
 
-    from .simulate import prepare
+    from .simulate import prepare, runs_ahead
 
-    ready = functools.partial(prepare, problem) if validation is not None and workers > 1 else None
-    with parallel.standby(ready) as later:  # numba gets ready in a child while the families are solved
+    # numba gets ready in a child while the families are solved, unless the simulation needs none (dobopt.ahead)
+    designs_at_most = len(names) + reference + (len(baselines()) if include_baselines else 0)
+    here = validation is None or runs_ahead(validation, problem, 2 * designs_at_most)  # with ideal-sensing twins
+    ready = functools.partial(prepare, problem) if workers > 1 and not here else None
+    with parallel.standby(ready) as later:
         beside = None
         if reference:  # independent of the families: solved beside them
             beside = functools.partial(

@@ -55,6 +55,7 @@ from .figures import (
     figure_style,
     save_png,
 )
+from .observers import FAMILIES, baselines
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .solve import SolverSettings
@@ -373,10 +374,13 @@ def build_report(
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
     # The simulation after the sweep, in a standby child that loads numba meanwhile: a simulation here would start
-    # numba's thread pool, after which no worker process may be forked (dobopt.parallel).
-    from .simulate import prepare
+    # numba's thread pool, after which no worker process may be forked (dobopt.parallel). Unless its kernel is
+    # compiled ahead of time (dobopt.ahead): then it runs here, without numba.
+    from .simulate import prepare, runs_ahead
 
-    ready = functools.partial(prepare, pf.problem) if workers > 1 else None
+    shown = len(designs.designs) if designs is not None else len(families or FAMILIES) + len(baselines()) + 1
+    here = runs_ahead(kind, pf.problem, shown)
+    ready = functools.partial(prepare, pf.problem) if workers > 1 and not here else None
     with parallel.standby(ready) as later:
         if designs is not None:
             report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")

@@ -14,7 +14,9 @@ quantiser. The load torque is sampled and held, as in the frequency analysis.
 Many scenarios (designs x disturbances x plants) run as one call of a compiled
 kernel (``dobopt.kernels``: numba, cached on disk, compiled once), shared among numba's threads
 with the serial kernel's results bit for bit; a diverging scenario is stopped
-and reported with its time, so NaN or overflow never reaches a result.
+and reported with its time, so NaN or overflow never reaches a result. A batch
+too small for the threads to pay for numba's load (``SERIAL_WORK``) runs in
+the same kernel compiled ahead of time (``dobopt.ahead``), without numba.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import ahead as _ahead
 from ._verbs import callable_module
 from .checks import check_int, check_range, check_type
 from .loop import Loop, feedback_numerator
@@ -43,6 +46,8 @@ __all__ = [
     "tdf2",
     "simulate",
     "prepare",
+    "runs_ahead",
+    "SERIAL_WORK",
     "DIVERGENCE_RAD",
     "MAX_STEPS",
     "duration_steps",
@@ -53,6 +58,10 @@ MAX_STEPS = 10_000_000  # plant steps per simulated scenario: bounds the work (m
 # One threaded batch at a time per process: numba's workqueue threading layer (used where neither TBB nor
 # OpenMP is present) aborts on concurrent launches; a batch that finds it taken runs serially (same results).
 _THREADED = threading.Lock()
+# Scenario-steps (about a second of one core) below which a batch runs serially by default: numba's import and
+# set-up for its threads (~1 s of CPU) would cost more than the threads save. Serially, the kernel compiled ahead
+# of time (``dobopt.ahead``) runs without numba; the results are the same either way.
+SERIAL_WORK = 10_000_000
 
 
 def duration_steps(name: str, duration: float, ts: float, substeps: int = 1) -> int:
@@ -303,7 +312,10 @@ def simulate(
     threads : int, optional
         numba threads the scenarios are shared among, 1 ..
         ``numba.config.NUMBA_NUM_THREADS``; default ``numba.get_num_threads()``
-        (every core unless set lower). The results do not depend on it.
+        (every core unless set lower) for a batch of ``SERIAL_WORK``
+        scenario-steps or more, else 1. One thread runs the kernel compiled
+        ahead of time where it is built (``dobopt.ahead``: no numba loaded).
+        The results do not depend on it.
 
     Returns
     -------
@@ -333,12 +345,10 @@ def simulate(
     check_type("twins", twins, bool, "True or False")
     if twins:
         return _with_twins(scenarios, series, progress, chunk, threads)
-    import numba  # here, not at import: the commands that never simulate do without it
-
-    from .kernels import kernel, kernel_parallel
-
     chunk = check_int("chunk", chunk, 1, 2**31)
-    if threads is not None:
+    if threads is not None and threads != 1:
+        import numba  # here, not at import: the commands that never simulate do without it
+
         threads = check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
     if not scenarios:
         return [], {}
@@ -368,12 +378,12 @@ def simulate(
     cp = _stack([p[2].ravel() for p in plants], (npl,))
     impl = [sc.loop.problem.implementation for sc in scenarios]
     delay = np.array([i.delay for i in impl], dtype=np.int64)
-    quantum = np.array([i.quantum if sc.quantise else 0.0 for i, sc in zip(impl, scenarios, strict=True)])
-    limit = np.array([i.torque_limit for i in impl])
-    ref = np.array([[sc.reference.offset + 0.0, sc.reference.amplitude, sc.reference.omega] for sc in scenarios])
+    quantum = np.array([i.quantum if sc.quantise else 0.0 for i, sc in zip(impl, scenarios, strict=True)], float)
+    limit = np.array([i.torque_limit for i in impl], float)
+    ref = np.array([[sc.reference.offset + 0.0, sc.reference.amplitude, sc.reference.omega] for sc in scenarios], float)
     dist = np.array([[*sc.disturbance.pulse, *sc.disturbance.step, *sc.disturbance.sine] for sc in scenarios], float)
     win = np.array([[*sc.windows.error, *sc.windows.chatter, *sc.windows.steady] for sc in scenarios], np.int64)
-    theta0 = np.array([sc.theta0 for sc in scenarios])
+    theta0 = np.array([sc.theta0 for sc in scenarios], float)
     metrics = np.zeros((len(scenarios), 5))
     index = np.full(len(scenarios), -1, dtype=np.int64)
     for row, i in enumerate(wanted):
@@ -381,24 +391,21 @@ def simulate(
     buf = np.full((len(wanted), 5, steps), np.nan)
     arrays = (ac, bc, cc, dc, ap, bp, cp, delay, quantum, limit, ref, dist)
     step = len(scenarios) if progress is None else chunk
-    previous = numba.get_num_threads()
-    threads = previous if threads is None else threads
-    threaded = threads > 1 and min(step, len(scenarios)) > 1 and _THREADED.acquire(blocking=False)
-    run = kernel_parallel if threaded else kernel
-    numba.set_num_threads(threads)  # this thread's setting, restored below
-    try:
-        for first in range(0, len(scenarios), step):
-            part = slice(first, min(first + step, len(scenarios)))
-            # fmt: off
-            run((*(x[part] for x in arrays), steps, ts, win[part], theta0[part], DIVERGENCE_RAD,
-                 metrics[part], buf, index[part]))
-            # fmt: on
+    parts = [slice(first, min(first + step, len(scenarios))) for first in range(0, len(scenarios), step)]
+    # fmt: off
+    calls = [(*(x[part] for x in arrays), int(steps), float(ts), win[part], theta0[part], float(DIVERGENCE_RAD),
+              metrics[part], buf, index[part]) for part in parts]
+    # fmt: on
+    if threads is None and len(scenarios) * steps < SERIAL_WORK:
+        threads = 1
+    ahead = _ahead.kernel() if threads == 1 and all(_ahead.fits(args) for args in calls) else None
+    if ahead is not None:  # no numba in this process
+        for part, args in zip(parts, calls, strict=True):
+            ahead(args)
             if progress is not None:
                 progress(part.stop, len(scenarios))
-    finally:
-        numba.set_num_threads(previous)
-        if threaded:
-            _THREADED.release()
+    else:
+        _run_numba(calls, parts, threads, progress, len(scenarios))
 
     results = []
     for m in metrics:
@@ -412,11 +419,48 @@ def simulate(
     return results, out
 
 
-def prepare(problem) -> None:
-    """Import numba and load the compiled kernel a simulation of ``problem`` runs: its first run's fixed cost.
+def _run_numba(calls: list[tuple], parts: list[slice], threads: int | None, progress, total: int) -> None:
+    """The batch's kernel calls in numba's kernel, shared among ``threads`` threads (default: numba's)."""
+    import numba
 
-    ~1 s (the import and the kernel's cached machine code), whatever the
-    scenario; ``dobopt.parallel.standby`` pays it in a child beside other work.
+    from .kernels import kernel, kernel_parallel
+
+    previous = numba.get_num_threads()
+    threads = previous if threads is None else threads
+    threaded = threads > 1 and max(p.stop - p.start for p in parts) > 1 and _THREADED.acquire(blocking=False)
+    run = kernel_parallel if threaded else kernel
+    numba.set_num_threads(threads)  # this thread's setting, restored below
+    try:
+        for part, args in zip(parts, calls, strict=True):
+            run(args)
+            if progress is not None:
+                progress(part.stop, total)
+    finally:
+        numba.set_num_threads(previous)
+        if threaded:
+            _THREADED.release()
+
+
+def runs_ahead(kind, problem, runs: int) -> bool:
+    """``runs`` runs of scenario ``kind`` load no numba here: the kernel compiled ahead of time serves them.
+
+    ``kind`` is one of ``dobopt.scenarios.SCENARIOS`` at ``problem``'s
+    sampling period; true when it is a one-axis scenario (the bilateral one has
+    its own kernel, numba's), the batch is below ``SERIAL_WORK`` and the
+    module is built (``dobopt.ahead``). Then no thread starts in this process
+    either, so no standby child need simulate the runs.
+    """
+    if not hasattr(kind, "scenarios"):
+        return False
+    return runs * kind.steps(problem.implementation.ts) < SERIAL_WORK and _ahead.compiled()
+
+
+def prepare(problem) -> None:
+    """Get ready the compiled kernel a small simulation of ``problem`` runs: its first run's fixed cost.
+
+    The kernel compiled ahead of time, built if it is not (~10 s, once), or
+    else numba and its cached kernel (~1 s), whatever the scenario;
+    ``dobopt.parallel.standby`` pays it in a child beside other work.
     """
     loop = Loop(problem, "first-order", {"g_v": 1.0, "g_dis": 1.0})
     simulate([Scenario(loop, 2), Scenario(loop, 2, quantise=False)])

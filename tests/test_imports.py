@@ -21,7 +21,8 @@ TS = 2e-4  # the default sampling period [s]
 # Heavy packages, imported where they are used: python-control (with scipy.signal and matplotlib), the
 # solvers, the simulator's compiler, the report's plotting and the Monte Carlo run's cluster and store.
 HEAVY = ("control", "cvxpy", "casadi", "numba", "matplotlib", "dask", "distributed", "pyarrow", "scipy")
-# What ``dobopt design`` without --bound and the report needs none of (it uses casadi, numba, scipy.linalg).
+# What ``dobopt design`` without --bound and the report needs none of (it uses casadi, scipy.linalg and the
+# simulator's kernel compiled ahead of time, or numba where that cannot be built).
 NOT_FOR_DESIGN = ("control", "cvxpy", "matplotlib", "dask", "distributed", "pyarrow", "scipy.signal", "scipy.optimize")
 
 
@@ -57,10 +58,14 @@ def test_public_names_resolve_lazily_and_completely():
 
 
 def test_design_command_loads_only_what_it_needs():
-    """A whole first-order design with its simulation: no python-control, cvxpy, plotting or dask.
+    """A whole first-order design with its simulation: no python-control, cvxpy, plotting or dask, nor numba.
 
-    One worker, so that the simulation runs in this process too (with more, it runs in a standby child).
+    One worker, so that the simulation runs in this process too (with more and no kernel compiled ahead of
+    time, it runs in a standby child). The kernel compiled ahead of time (``dobopt.ahead``) loads no numba.
     """
+    from dobopt import ahead
+
+    assert ahead.kernel() is not None  # built (by this test if no other did)
     code = f"""
 import contextlib, io, json, sys
 from dobopt.cli import main
@@ -69,16 +74,16 @@ with contextlib.redirect_stdout(out):
     code = main(["design", "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--workers", "1"])
 names = {NOT_FOR_DESIGN!r}
 loaded = {_PACKAGES}
-simulated = "numba" in sys.modules
+numba = sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'llvmlite'))
 import dobopt.montecarlo  # the submodule, loaded before its public name is looked up
 import dobopt
 same = dobopt.montecarlo is sys.modules["dobopt.montecarlo"].montecarlo
-print(json.dumps({{"code": code, "text": out.getvalue(), "loaded": loaded, "simulated": simulated, "same": same}}))
+print(json.dumps({{"code": code, "text": out.getvalue(), "loaded": loaded, "numba": numba, "same": same}}))
 """
     out = _loaded(code)
     assert out["code"] == 0
     assert "first-order" in out["text"] and "sim peak" in out["text"]
-    assert out["simulated"]  # the check covered the simulation too
+    assert out["numba"] == []  # the simulation ran ("sim peak"), in the kernel compiled ahead of time
     assert out["loaded"] == []
     assert out["same"]  # ``dobopt.montecarlo`` is the function, as when __init__ imported it eagerly
 

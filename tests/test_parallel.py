@@ -283,10 +283,21 @@ def test_a_standby_without_preparation_or_fork_runs_here(monkeypatch):
         assert call(os.getpid) == os.getpid()
 
 
-def test_design_simulated_beside_is_the_design_simulated_here():
-    """With workers, numba gets ready in a standby child and simulates there; this process never loads it."""
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled ahead", "numba"])
+def test_design_simulated_beside_is_the_design_simulated_here(compiled):
+    """With workers, this process never loads numba: the kernel compiled ahead of time or a standby child simulates.
+
+    Without the compiled module (as where it cannot be built), numba gets ready in a standby child and
+    simulates there.
+    """
+    from dobopt import ahead
+
+    assert ahead.kernel() is not None  # built, so that both paths are taken
     code = """
         import sys
+        import dobopt.ahead
+        if not COMPILED:  # as where the module cannot be built
+            dobopt.ahead.compiled = dobopt.ahead.kernel = lambda: None
         from dobopt.scenarios import PositionScenario
         r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["conventional"],
                           include_baselines=False, validation=PositionScenario(), workers=WORKERS)
@@ -294,8 +305,9 @@ def test_design_simulated_beside_is_the_design_simulated_here():
         out = {"sim": d.simulation.to_dict() if hasattr(d.simulation, "to_dict") else repr(d.simulation),
                "noise": repr(r.noise), "numba here": "numba" in sys.modules}
         """
+    code = code.replace("COMPILED", str(compiled))
     two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
-    assert two["numba here"] is False and one["numba here"] is True
+    assert two["numba here"] is False and one["numba here"] is not compiled
     assert two["sim"] == one["sim"] and two["noise"] == one["noise"]
 
 

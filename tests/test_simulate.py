@@ -195,3 +195,117 @@ def test_plant_matrices_are_the_numbers_of_plant_state_space(impl):
         sys = control.c2d(plant.state_space(problem.nominal.ktn), problem.implementation.ts, "zoh")
         for ours, theirs in zip(plant_matrices(problem), (sys.A, sys.B, sys.C), strict=True):
             assert np.array_equal(ours, np.asarray(theirs))
+
+
+def _ahead_batch():
+    """Quantised and ideal runs over implementations, plants and designs (one diverges), every load, offsets."""
+    from dobopt import TwoInertiaPlant
+
+    batch = []
+    for impl in ("tustin", "delay2", "previous"):
+        for plant in (Problem().plant, TwoInertiaPlant(current_lag=1e-4, b_load=1e-5)):
+            problem = dataclasses.replace(_problem(IMPLEMENTATIONS[impl]), plant=plant)
+            for family, params in [*DESIGNS.items(), ("first-order", {"g_v": 5000.0, "g_dis": 15000.0})]:
+                sc = PositionScenario(duration=1.0, load_start=0.5, load_end=0.6, error_window=(0.5, 0.8),
+                                      chatter_window=(0.1, 0.5)).scenarios(Loop(problem, family, params))[0][1]
+                batch.append(sc)
+                batch.append(dataclasses.replace(sc, quantise=False, theta0=0.3,
+                                                 disturbance=Disturbance(step=(0.02, 1000), sine=(0.01, 60.0, 0.3))))
+    return batch  # fmt: skip
+
+
+def test_kernel_compiled_ahead_is_numbas_kernel_bit_for_bit(monkeypatch):
+    """The serial kernel compiled ahead of time (no numba loaded) gives numba's kernel's every figure and series."""
+    from dobopt import ahead
+
+    compiled = ahead.kernel()
+    assert compiled is not None, "dobopt.ahead could not build its module: see the .failed file beside it"
+    used = []
+    monkeypatch.setattr(ahead, "kernel", lambda: used.append(1) or compiled)
+    batch = _ahead_batch()
+    wanted = range(len(batch))
+    mine, my_series = simulate(batch, wanted, threads=1)
+    assert used  # the compiled module ran the batch
+    monkeypatch.setattr(ahead, "kernel", lambda: None)  # none built: numba's kernel
+    theirs, their_series = simulate(batch, wanted, threads=1)
+    assert any(r.diverged for r in mine) and not all(r.diverged for r in mine)
+    assert mine == theirs  # exactly equal floats, divergence times included
+    for i in wanted:
+        for name in ("theta", "theta_m", "theta_cmd", "u", "tau_l"):
+            a, b = getattr(my_series[i], name), getattr(their_series[i], name)
+            assert np.array_equal(a, b, equal_nan=True), (i, name)
+
+
+def test_a_small_batch_loads_no_numba_and_a_large_one_threads():
+    """Below SERIAL_WORK scenario-steps the default runs the compiled module: numba is never imported.
+
+    Above it numba's threads share the batch, with the same results.
+    """
+    import json
+    import subprocess
+    import sys
+
+    from dobopt import ahead
+
+    assert ahead.kernel() is not None  # built (by this test if no other did)
+    code = (
+        "import json, sys, dobopt\nfrom dobopt.scenarios import PositionScenario\n"
+        "loop = dobopt.Loop(dobopt.Problem(), 'first-order', {'g_v': 767.2, 'g_dis': 1034.0})\n"
+        "batch = [PositionScenario().scenarios(loop)[0][1], PositionScenario(load=0.1).scenarios(loop)[0][1]]\n"
+        "small = [r.to_dict() for r in dobopt.simulate(batch)[0]]\n"
+        "loaded = 'numba' in sys.modules\n"
+        "sys.modules['dobopt.simulate'].SERIAL_WORK = 2  # as if the batch were large\n"
+        "large = [r.to_dict() for r in dobopt.simulate(batch)[0]]\n"
+        "threads = sys.modules['dobopt.kernels'].kernel_parallel.signatures != []\n"
+        "print(json.dumps([small, loaded, large, threads, sys.modules['numba'].get_num_threads()]))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    small, loaded, large, threads, cores = json.loads(done.stdout.splitlines()[-1])
+    assert loaded is False and threads is (cores > 1)
+    assert small == large and small[0]["peak_error_rad"] < small[1]["peak_error_rad"]  # two runs, not one twice
+
+
+def test_what_the_compiled_module_cannot_read_is_refused():
+    """``fits``: another dtype, dimension, layout or scalar type would be read wrongly by the module."""
+    from dobopt.ahead import KERNEL_ARGS, fits
+
+    good = [
+        np.zeros((1,) * ndim, np.float64 if code == "f8" else np.int64) if ndim else (1.0 if code == "f8" else 1)
+        for code, ndim in KERNEL_ARGS
+    ]
+    assert fits(tuple(good))
+    for i, bad in [(15, np.zeros(1, np.int64)), (0, np.zeros((1, 2, 4))[:, :, ::2]), (0, np.zeros((1, 1))),
+                   (12, np.int64(1)), (13, 1)]:  # fmt: skip
+        args = list(good)
+        args[i] = bad
+        assert not fits(tuple(args)), i
+    assert not fits(tuple(good[:-1]))
+
+
+def test_a_failed_build_is_written_down_and_numbas_kernel_serves(monkeypatch, tmp_path):
+    """Where the module cannot be built (no compiler), the failure is kept beside it and not tried again."""
+    from dobopt import ahead
+
+    def fail(name, path):
+        calls.append(name)
+        raise RuntimeError("no C compiler")
+
+    calls = []
+    loop = Loop(Problem(), "first-order", DESIGNS["first-order"])
+    sc = PositionScenario(duration=0.5, load_start=0.1, load_end=0.2, error_window=(0.1, 0.3),
+                          chatter_window=(0.0, 0.1)).scenarios(loop)[0][1]  # fmt: skip
+    with monkeypatch.context() as patch:
+        patch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+        patch.setattr(ahead, "_build", fail)
+        ahead.kernel.cache_clear()
+        try:
+            assert ahead.kernel() is None and not ahead.compiled()
+            ahead.kernel.cache_clear()
+            assert ahead.kernel() is None and len(calls) == 1  # the .failed file stopped the second try
+            (failed,) = tmp_path.glob("*.failed")
+            assert "RuntimeError: no C compiler" in failed.read_text()
+            with_numba = simulate([sc])[0][0]
+        finally:
+            ahead.kernel.cache_clear()
+    assert ahead.kernel() is not None  # the suite's module again
+    assert with_numba == simulate([sc])[0][0]
