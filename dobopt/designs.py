@@ -18,7 +18,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -113,29 +113,33 @@ def _nested(
     settings: SolverSettings | None,
     workers: int = 1,
     stage: Callable[[str], None] = lambda what: None,
-    beside: Callable[[], Design] | None = None,
+    beside: Sequence[tuple[str, Callable[[], list[Design]]]] = (),
     after: Mapping[str, Callable[[Solution], list[Design]]] | None = None,
-) -> tuple[list[Design], Design | None, list[Design]]:
+    finish: Callable[[Design], Any] = lambda d: d,
+) -> tuple[list, list, list]:
     """Every family's optimum; nested families share results (``dobopt.solve.share_nested``).
 
     A contained family (``conventional`` in ``first-order``) is solved first
     and its optimum is a known design of the family containing it. The groups
     of nested families are independent jobs (``dobopt.parallel``, up to
-    ``workers`` processes), and so is ``beside()`` (the reference design,
-    stage ``"reference"``); ``stage`` is called as each family (and the
-    reference) starts. ``after[name](solution)``, designs that depend on
+    ``workers`` processes), and so is each ``(what, make)`` of ``beside``
+    (``make()``: the reference design, the fixed baselines); ``stage`` is
+    called as each family and each ``what`` starts. ``after[name](solution)``, designs that depend on
     family ``name``'s optimum (the paper's velocity-based baseline on the
     first-order optimum's cut-offs), runs in that family's job once it is
     solved; ``name`` must be contained in no other family (its solution is
-    then final: ``share_nested`` changes only contained families'). Returns
-    the families' designs, ``beside``'s and ``after``'s.
+    then final: ``share_nested`` changes only contained families'). Nested
+    families are all in one group, so each job makes its own group's results
+    consistent and ``finish``es each final design there (rounding, the noise
+    prediction: beside the other jobs). Returns ``finish`` of the families'
+    designs, of ``beside``'s (a list per entry) and of ``after``'s.
     """
     plants = robust.members(problem) if robust is not None else ()
     settings = settings or SolverSettings()
 
     after = after or {}
 
-    def solve_group(group: list[str], tick: Callable[[str], None]) -> tuple[dict[str, Solution], list[Design]]:
+    def solve_group(group: list[str], tick: Callable[[str], None]) -> tuple[dict[str, Any], list]:
         found: dict[str, Solution] = {}
         searches: dict[str, Search] = {}
         then: list[Design] = []
@@ -148,18 +152,21 @@ def _nested(
             found[name] = search.solve(known=known)
             if name in after:
                 then += after[name](found[name])
-        return found, then
+        found = share_nested(found, settings.agree_db)
+        return {n: finish(_from_solution(sol, n, n, "optimal", problem)) for n, sol in found.items()}, [
+            finish(d) for d in then
+        ]
 
-    def solve_beside(tick: Callable[[str], None]) -> Design:
-        tick("reference")
-        return beside()
+    def solve_beside(what: str, make: Callable[[], list[Design]], tick: Callable[[str], None]) -> list:
+        tick(what)
+        return [finish(d) for d in make()]
 
-    jobs = [functools.partial(solve_group, group) for group in nesting_groups(names)]
-    parts = parallel.run([*jobs, solve_beside] if beside is not None else jobs, workers, stage, SEARCH_MODULES)
-    other = parts.pop() if beside is not None else None
-    found = share_nested({n: sol for part, _ in parts for n, sol in part.items()}, settings.agree_db)
-    designs = [_from_solution(found[n], n, n, "optimal", problem) for n in names]
-    return designs, other, [d for _, then in parts for d in then]
+    groups = [functools.partial(solve_group, group) for group in nesting_groups(names)]
+    jobs = groups + [functools.partial(solve_beside, what, make) for what, make in beside]
+    parts = parallel.run(jobs, workers, stage, SEARCH_MODULES)
+    parts, others = parts[: len(groups)], parts[len(groups) :]
+    found = {n: d for part, _ in parts for n, d in part.items()}
+    return [found[n] for n in names], others, [d for _, then in parts for d in then]
 
 
 def _fixed(problem: Problem, name: str, family: str, params: dict, spec: Spec, plants: tuple = ()) -> Design:
@@ -303,13 +310,14 @@ def validate(designs: Iterable[Design], scenario, quantise: bool = True) -> tupl
 
 def noise_predictions(designs: Iterable[Design], scenario) -> tuple:
     """``dobopt.noise.predict`` of every design with parameters in a one-run scenario (None elsewhere)."""
+    return tuple(_prediction(d, scenario) for d in designs)
+
+
+def _prediction(d: Design, scenario):
     from .noise import predict
 
-    out = []
-    for d in designs:
-        runs = scenario.scenarios(d.loop()) if d.params and hasattr(scenario, "scenarios") else []
-        out.append(predict(runs[0][1]) if len(runs) == 1 else None)
-    return tuple(out)
+    runs = scenario.scenarios(d.loop()) if d.params and hasattr(scenario, "scenarios") else []
+    return predict(runs[0][1]) if len(runs) == 1 else None
 
 
 def is_paper_problem(problem: Problem) -> bool:
@@ -326,12 +334,6 @@ def is_paper_problem(problem: Problem) -> bool:
         and problem.controller == Outer()
         and all(getattr(im, f) == getattr(paper, f) for f in ("ts", "method", "delay", "dob_input"))
     )
-
-
-def _validated(designs: list, validation) -> tuple[tuple, tuple]:
-    """``validate`` and ``noise_predictions`` of ``designs`` in ``validation``."""
-    designs = validate(designs, validation)
-    return designs, noise_predictions(designs, validation)
 
 
 def design(
@@ -387,7 +389,8 @@ def design(
         ``"reference"``, in the order they start (side by side with
         ``workers`` > 1), then ``"baselines"`` (the fixed ones: the paper's
         velocity-based baseline, set from the first-order optimum, is solved
-        in that family's stage), ``"rounding"``, ``"simulation"``.
+        in that family's stage), ``"rounding"`` (of the fixed baselines: every
+        other design is rounded in its own stage), ``"simulation"``.
     digits : int, optional
         Report each design at this many significant digits where that keeps
         its figures (``rounded``), before the simulation; default: as found.
@@ -447,18 +450,17 @@ def design(
     here = validation is None or runs_ahead(validation, problem, 2 * designs_at_most)  # with ideal-sensing twins
     ready = functools.partial(prepare, problem) if workers > 1 and not here else None
     with parallel.standby(ready) as later:
-        beside = None
-        if reference:  # independent of the families: solved beside them
-            beside = functools.partial(
-                optimise,
-                problem,
-                PD_ONLY,
-                spec,
-                name=PD_ONLY.name,
-                kind=REFERENCE_KIND,
-                robust=robust,
-                settings=settings,
-            )
+        plants = robust.members(problem) if robust is not None else ()
+        problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
+        beside = []  # independent of the families: solved beside them
+        if reference:
+            pd_only = functools.partial(optimise, problem, PD_ONLY, spec, name=PD_ONLY.name, kind=REFERENCE_KIND,
+                                        robust=robust, settings=settings)  # fmt: skip
+            beside.append(("reference", lambda: [pd_only()]))
+        fixed = [b for b in baselines() if not b.free] if include_baselines else []
+        if fixed:
+            evaluated = [functools.partial(_fixed, problem, b.name, b.family, b.params, spec, plants) for b in fixed]
+            beside.append(("baselines", lambda: [make() for make in evaluated]))
 
         def on_first_order(first: Solution) -> list[Design]:  # the baselines set from the first-order optimum
             if first.evaluation is None or not first.evaluation.meets_spec:
@@ -469,26 +471,27 @@ def design(
                 for b in baselines() if b.free
             ]  # fmt: skip
 
+        def finish(d: Design) -> tuple[Design, Any]:  # each design as soon as it is final: in its job
+            if digits is not None:
+                d = _round(d, problems, spec, digits)
+            return d, _prediction(d, validation) if validation is not None else None
+
         after = {"first-order": on_first_order} if include_baselines else {}
-        designs, reference_design, free = _nested(problem, spec, names, robust, settings, workers, stage, beside, after)
+        done, others, free = _nested(problem, spec, names, robust, settings, workers, stage, beside, after, finish)
+        made = dict(zip((what for what, _ in beside), others, strict=True))
         if include_baselines:
-            stage("baselines")
-            free_by_name = {d.name: d for d in free}
-            plants = robust.members(problem) if robust is not None else ()
-            for b in baselines():
-                if not b.free:
-                    designs.append(_fixed(problem, b.name, b.family, b.params, spec, plants))
-                elif b.name in free_by_name:
-                    designs.append(free_by_name[b.name])
+            if not fixed:
+                stage("baselines")
+            by_name = {d.name: (d, noise) for d, noise in [*free, *made.get("baselines", [])]}
+            done += [by_name[b.name] for b in baselines() if b.name in by_name]
         if reference:
-            designs.append(reference_design)
+            done += made["reference"]
         if digits is not None:
-            stage("rounding")
-            designs = list(rounded(DesignReport(problem, spec, tuple(designs), None, robust), digits).designs)
-        noise = ()
+            stage("rounding")  # done in each design's job, as soon as it was final
+        designs, noise = [d for d, _ in done], tuple(p for _, p in done) if validation is not None else ()
         if validation is not None:
             stage("simulation")
-            designs, noise = later(_validated, designs, validation)
+            designs = later(validate, designs, validation)
     interval = None
     report = DesignReport(problem, spec, tuple(designs), validation, robust, noise=noise)
     if robustness is None:
@@ -548,6 +551,21 @@ def _short(params: Mapping[str, float], digits: int) -> dict[str, float]:
     return {k: float(f"{v:.{digits}g}") for k, v in params.items()}
 
 
+def _round(d: Design, problems: tuple, spec: Spec, digits: int) -> Design:
+    """``d`` at the fewest significant digits from ``digits`` on that keep its figures (``rounded``), else ``d``."""
+    if not d.params or d.evaluation is None:
+        return d
+    for n in range(digits, 18):
+        short = _short(d.params, n)
+        if short == d.params:
+            break
+        ev = evaluate_worst(problems, get_family(d.family), short, spec)
+        same = ev.meets_spec == d.meets_spec and ev.stable == d.evaluation.stable
+        if same and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= ROUNDING_DB:
+            return dataclasses.replace(d, params=short, evaluation=ev, simulation=None)
+    return d
+
+
 def rounded(report: DesignReport, digits: int = PARAM_DIGITS) -> DesignReport:
     """The report with each design's parameters at the fewest significant digits that keep its figures.
 
@@ -563,20 +581,8 @@ def rounded(report: DesignReport, digits: int = PARAM_DIGITS) -> DesignReport:
     digits = check_int("digits", digits, 1, 17)
     plants = report.robust.members(report.problem) if report.robust is not None else ()
     problems = (report.problem, *(dataclasses.replace(report.problem, plant=p) for p in plants))
-    out, changed = list(report.designs), []
-    for i, d in enumerate(report.designs):
-        if not d.params or d.evaluation is None:
-            continue
-        for n in range(digits, 18):
-            short = _short(d.params, n)
-            if short == d.params:
-                break
-            ev = evaluate_worst(problems, get_family(d.family), short, report.spec)
-            same = ev.meets_spec == d.meets_spec and ev.stable == d.evaluation.stable
-            if same and abs(ev.disturbance_db - d.evaluation.disturbance_db) <= ROUNDING_DB:
-                out[i] = dataclasses.replace(d, params=short, evaluation=ev, simulation=None)
-                changed.append(i)
-                break
+    out = [_round(d, problems, report.spec, digits) for d in report.designs]
+    changed = [i for i, (d, was) in enumerate(zip(out, report.designs, strict=True)) if d is not was]
     if report.validation is not None and changed:
         again = validate([out[i] for i in changed], report.validation)
         for i, d in zip(changed, again, strict=True):
