@@ -13,6 +13,10 @@ thread counts set to 1 before numpy is imported) for parts 1-3, this measures
 4. the sweep of 1024 quantised scenarios on 2 numba threads against 1 (``numba.set_num_threads``,
    runs alternated in the same process), checked bit for bit against each other.
 
+A batch below ``dobopt.simulate.SERIAL_WORK`` scenario-steps (every one of parts 1-3 but the
+largest sweeps) runs serially in the kernel compiled ahead of time (``dobopt.ahead``), the same
+machine code numba would run; part 4's batch is larger and runs in numba's kernels.
+
 Run:  /work/venv/bin/python benchmarks/sim_speed.py [--quick]   (fewer repeats, batches 64 and 256)
 Times are medians of wall (time.perf_counter) and CPU time; targets, on wall time, are never asserted."""
 
@@ -38,7 +42,7 @@ import control  # noqa: E402
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dobopt import Loop, Problem  # noqa: E402
+from dobopt import Loop, Problem, ahead  # noqa: E402
 from dobopt.output import align  # noqa: E402
 from dobopt.scenarios import PositionScenario  # noqa: E402
 from dobopt.simulate import Disturbance, Scenario, _kernel, controller_realisation, simulate  # noqa: E402
@@ -147,9 +151,12 @@ def bench_simulator(sc, batches, repeats):
         span = f"{min(peaks):.3f} .. {max(peaks):.3f}"
         rows.append((n, *cells(t, n * sc.steps), f"{t_setup:.3f}", sum(r.diverged for r in res), span))
     print(f"\n1. dobopt.simulate.simulate, position scenario, {sc.steps} steps, quantised, one core")
+    served = "the kernel compiled ahead of time, dobopt.ahead" if ahead.compiled() else (
+        f"numba's kernel, cache {'hit' if hit else 'miss: compiled'}"
+    )
     print(
-        f"first call in this process {first:.3f} s (numba cache {'hit' if hit else 'miss: compiled'}); in a "
-        f"fresh process with an empty NUMBA_CACHE_DIR {cold:.3f} s (cold compile)"
+        f"first call in this process {first:.3f} s ({served}); in a fresh process with an empty NUMBA_CACHE_DIR "
+        f"{cold:.3f} s (cold: the ahead-of-time module built, or numba's kernel compiled where it cannot be)"
     )
     print(align(rows))
     print("steps/s: scenario-steps; Python set-up: controller_realisation + ZOH per scenario, part of simulate()")

@@ -225,3 +225,14 @@ def test_the_outlier_factor_is_the_boundary():
         error[3] = error[0] / np.max(np.abs(error[0])) * factor * OUTLIER_FACTOR * median
         groups = simulation_groups(SimulationData(**{**s.__dict__, "error": error}))
         assert 3 in [i for i, _ in groups[group]]
+
+
+@pytest.mark.parametrize("make", ["bode", "simulation"])
+def test_a_figure_drawn_once_is_the_bytes_savefig_writes(make, tmp_path):
+    """``save_png`` draws once where ``savefig`` lays out in a draw of its own: the PNG is savefig's, byte for byte."""
+    from dobopt.figures import DPI, save_png
+
+    figure = {"bode": lambda: bode_figure(_bode()), "simulation": lambda: simulation_figure(_simulation())}[make]
+    save_png(figure(), tmp_path / "once.png")
+    figure().savefig(tmp_path / "savefig.png", format="png", dpi=DPI, metadata={"Software": None})
+    assert (tmp_path / "once.png").read_bytes() == (tmp_path / "savefig.png").read_bytes()
