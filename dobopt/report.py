@@ -635,23 +635,28 @@ def render_markdown(data: ReportData) -> str:
 def render_report(data: ReportData, directory: str | os.PathLike, workers: int = 1) -> list[str]:
     """Write every file of the report into an existing directory (not atomic); returns their names.
 
-    The figures are drawn side by side in up to ``workers`` processes
-    (``dobopt.parallel``; the same bytes as one after another).
+    The figures and the JSON file are written side by side in up to
+    ``workers`` processes (``dobopt.parallel``; the same bytes as one after
+    another).
     """
     d = Path(directory)
-    figures = [
-        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),  # the longest first
+    parts = [  # the longest first; the JSON file (0.5 s: a 2 MB indented dump) as long as a small figure
+        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),
         functools.partial(draw_bode, data.bode, d / "bode.png"),
+        functools.partial(_write_json, data, d / "report.json"),
         functools.partial(draw_tradeoff, data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db,
                           d / "tradeoff.png"),
         functools.partial(draw_sensitivity, data.bode, d / "sensitivity.png"),
     ]  # fmt: skip
     with figure_style():
-        parallel.run([lambda tick, draw=draw: draw() for draw in figures], workers, preload=FIGURE_MODULES)
-    (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
+        parallel.run([lambda tick, write=write: write() for write in parts], workers, preload=FIGURE_MODULES)
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
     return ["report.html", "report.md", "report.json", *FIGURES]
+
+
+def _write_json(data: ReportData, path: Path) -> None:
+    path.write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
 
 
 def _replaceable(target: Path) -> bool:
