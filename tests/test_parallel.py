@@ -146,6 +146,42 @@ def test_design_in_two_processes_is_the_design_in_one():
     assert labels.index("family conventional") < labels.index("family first-order")
 
 
+def test_rounded_simulated_design_with_baselines_in_two_processes_is_the_design_in_one():
+    """Every design rounded and its noise predicted in its own job, the fixed baselines a job: the serial results."""
+    code = """
+        from dobopt.scenarios import PositionScenario
+        from dobopt.output import json_safe
+        r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["first-order", "conventional"],
+                          include_baselines=True, reference=True, digits=4, validation=PositionScenario(),
+                          workers=WORKERS)
+        out = json_safe({"designs": [{**d.to_dict(), "solve_time_s": None, "stats": None,
+                                      "simulation": d.simulation.to_dict() if d.simulation else None}
+                                     for d in r.designs],
+                         "noise": [n.to_dict() if n is not None else None for n in r.noise]})
+        """
+    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
+    assert [d["name"] for d in one["designs"]] == [
+        "first-order", "conventional", "paper-conventional", "paper-proposed", "paper-butterworth",
+        "paper-velocity-based", "pd-only",
+    ]  # fmt: skip
+    assert two == one
+    rounded = [d for d in one["designs"] if d["params"] and d["kind"] != "baseline"]
+    assert all(len(f"{v:g}") <= 8 for d in rounded for v in d["params"].values())  # short parameters: rounded
+    assert sum(n is not None for n in one["noise"]) >= 5 and one["designs"][0]["simulation"] is not None
+
+
+def test_bound_sweep_in_two_processes_is_the_sweep_in_one():
+    code = """
+        from dobopt.bound import bound_sweep
+        spec = dobopt.Spec(noise_bound_db=-20)
+        nominal = dobopt.design(dobopt.Problem(), spec, ["conventional"], include_baselines=False).designs[0]
+        out = [[b.n, str(b.status), b.bound_db, list(b.q), b.rounds]
+               for b in bound_sweep(dobopt.Problem(), spec, (8, 16), nominal=nominal, workers=WORKERS)]
+        """
+    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
+    assert two == one and [b[0] for b in one] == [8, 16] and all(b[1] == "optimal" for b in one)
+
+
 def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there(tmp_path):
     go = tmp_path / "go"
     out = _fresh(
