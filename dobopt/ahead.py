@@ -24,14 +24,10 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import hashlib
 import importlib.machinery
 import importlib.util
 import os
-import platform
-import shutil
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -73,12 +69,14 @@ def fits(args: tuple) -> bool:
 
 def _name() -> str | None:
     """The module's name for this source and these versions (None: numba or llvmlite not found)."""
+    import hashlib
+
     parts = [
         Path(__file__).with_name("kernels.py").read_bytes(),
         repr(KERNEL_ARGS).encode(),
         np.__version__.encode(),
         sys.version.encode(),
-        platform.machine().encode(),
+        importlib.machinery.EXTENSION_SUFFIXES[0].encode(),  # the interpreter's ABI and platform
     ]
     for package in ("numba", "llvmlite"):  # their version files: importlib.metadata costs 50 ms
         spec = importlib.util.find_spec(package)
@@ -118,6 +116,8 @@ def compiled() -> bool:
 
 def _build(name: str, path: Path) -> None:
     """Compile ``dobopt.kernels.kernel`` for ``KERNEL_ARGS`` into ``path`` (written whole, then moved in)."""
+    import shutil
+    import tempfile
     import warnings
 
     from numba import types
