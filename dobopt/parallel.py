@@ -11,9 +11,10 @@ of this process: only the wall time changes.
 Processes are forked only where that is safe: where ``fork`` exists, from a
 process that is not a daemon (a pool's worker may not have children), runs
 no other thread (a fork copies locks another thread may hold) and has not
-started numba's thread pool (GNU OpenMP terminates a forked child; any
-simulation starts it). Otherwise, and for one worker or one job, the jobs run
-here, in order.
+started numba's thread pool (GNU OpenMP terminates a forked child; a
+simulation shared among numba's threads starts it, a small one run by the
+kernel compiled ahead of time does not: ``dobopt.ahead``). Otherwise, and
+for one worker or one job, the jobs run here, in order.
 
 The children ignore Ctrl-C: an interrupt, an error in a job or a dead child
 stops every child at once and is raised here (``WorkerDied`` for a child that
