@@ -60,7 +60,6 @@ what firmware bounds, and ``convergence`` says so.
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 import warnings
@@ -447,9 +446,6 @@ def bound(
     return _bound(problem, spec, n, nom, clock, dict(solver_options or {}), chatter)
 
 
-_BOUND_MODULES = ("scipy.linalg", "scipy.signal")  # each bound's certification and H2 norms
-
-
 def _chatter_budget(spec: Spec, chatter_bound: float | None) -> float | None:
     """The chatter budget [N*m RMS]: the argument, else the spec's field (once ``Spec`` has one)."""
     if chatter_bound is None:
@@ -579,17 +575,12 @@ def bound_sweep(
     nominal: Any = None,
     solver_options: Mapping[str, Any] | None = None,
     chatter_bound: float | None = None,
-    workers: int = 1,
 ) -> tuple[Bound, ...]:
     """``bound`` for each FIR length in ``ns``, around one nominal.
 
-    Parameters as for ``bound``; the lengths are independent jobs in up to
-    ``workers`` processes (``dobopt.parallel``: the same results as one
-    after another), the longest first. ``solve_time_s`` of each Bound
-    excludes resolving the nominal.
+    Parameters as for ``bound``. ``solve_time_s`` of each Bound excludes
+    resolving the nominal.
     """
-    from . import parallel
-
     ns = list(ns)
     for n in ns:
         check_int("ns: n", n, 1, MAX_FIR)
@@ -597,15 +588,7 @@ def bound_sweep(
     spec = spec.resolve(problem.implementation)
     nom = nominal_controller(problem, spec, nominal)
     options = dict(solver_options or {})
-
-    def job(n: int, tick) -> Bound:
-        return _bound(problem, spec, n, nom, time.perf_counter(), options, chatter)
-
-    order = sorted(range(len(ns)), key=lambda i: -ns[i])  # the cost grows with n
-    # what every job imports (chatter_rms: scipy.signal, 0.7 s), once here instead of in each
-    done = parallel.run([functools.partial(job, int(ns[i])) for i in order], workers, preload=_BOUND_MODULES)
-    found = dict(zip(order, done, strict=True))
-    return tuple(found[i] for i in range(len(ns)))
+    return tuple(_bound(problem, spec, int(n), nom, time.perf_counter(), options, chatter) for n in ns)
 
 
 # -- convergence in N ------------------------------------------------------------

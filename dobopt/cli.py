@@ -681,7 +681,7 @@ def _bound_cmd(args) -> int:
         families = list(found.designs)
         conv = families[1] if families[1].meets_spec else None
         bar.show(f"bound over all LTI controllers, FIR N in {','.join(map(str, ns))}")
-        bounds = bound_sweep(pf.problem, spec, ns, nominal=conv, workers=workers)
+        bounds = bound_sweep(pf.problem, spec, ns, nominal=conv)
     rows = [
         ("N", "status", "bound dB", "order", "noise dB", "Ms dB", "chatter mNm", "jitter urad", "time s")
         + tuple(f"gap {d.name} dB" for d in families)

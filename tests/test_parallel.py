@@ -170,18 +170,6 @@ def test_rounded_simulated_design_with_baselines_in_two_processes_is_the_design_
     assert sum(n is not None for n in one["noise"]) >= 5 and one["designs"][0]["simulation"] is not None
 
 
-def test_bound_sweep_in_two_processes_is_the_sweep_in_one():
-    code = """
-        from dobopt.bound import bound_sweep
-        spec = dobopt.Spec(noise_bound_db=-20)
-        nominal = dobopt.design(dobopt.Problem(), spec, ["conventional"], include_baselines=False).designs[0]
-        out = [[b.n, str(b.status), b.bound_db, list(b.q), b.rounds]
-               for b in bound_sweep(dobopt.Problem(), spec, (8, 16), nominal=nominal, workers=WORKERS)]
-        """
-    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
-    assert two == one and [b[0] for b in one] == [8, 16] and all(b[1] == "optimal" for b in one)
-
-
 def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there(tmp_path):
     go = tmp_path / "go"
     out = _fresh(
