@@ -55,6 +55,7 @@ from .figures import (
     figure_style,
     save_png,
 )
+from .observers import FAMILIES, baselines
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .solve import SolverSettings
@@ -373,10 +374,13 @@ def build_report(
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
     # The simulation after the sweep, in a standby child that loads numba meanwhile: a simulation here would start
-    # numba's thread pool, after which no worker process may be forked (dobopt.parallel).
-    from .simulate import prepare
+    # numba's thread pool, after which no worker process may be forked (dobopt.parallel). Unless its kernel is
+    # compiled ahead of time (dobopt.ahead): then it runs here, without numba.
+    from .simulate import prepare, runs_ahead
 
-    ready = functools.partial(prepare, pf.problem) if workers > 1 else None
+    shown = len(designs.designs) if designs is not None else len(families or FAMILIES) + len(baselines()) + 1
+    here = runs_ahead(kind, pf.problem, shown)
+    ready = functools.partial(prepare, pf.problem) if workers > 1 and not here else None
     with parallel.standby(ready) as later:
         if designs is not None:
             report = check_type("designs", designs, DesignReport, "a dobopt.designs.DesignReport")
@@ -631,23 +635,28 @@ def render_markdown(data: ReportData) -> str:
 def render_report(data: ReportData, directory: str | os.PathLike, workers: int = 1) -> list[str]:
     """Write every file of the report into an existing directory (not atomic); returns their names.
 
-    The figures are drawn side by side in up to ``workers`` processes
-    (``dobopt.parallel``; the same bytes as one after another).
+    The figures and the JSON file are written side by side in up to
+    ``workers`` processes (``dobopt.parallel``; the same bytes as one after
+    another).
     """
     d = Path(directory)
-    figures = [
-        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),  # the longest first
+    parts = [  # the longest first; the JSON file (0.5 s: a 2 MB indented dump) as long as a small figure
+        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),
         functools.partial(draw_bode, data.bode, d / "bode.png"),
+        functools.partial(_write_json, data, d / "report.json"),
         functools.partial(draw_tradeoff, data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db,
                           d / "tradeoff.png"),
         functools.partial(draw_sensitivity, data.bode, d / "sensitivity.png"),
     ]  # fmt: skip
     with figure_style():
-        parallel.run([lambda tick, draw=draw: draw() for draw in figures], workers, preload=FIGURE_MODULES)
-    (d / "report.json").write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
+        parallel.run([lambda tick, write=write: write() for write in parts], workers, preload=FIGURE_MODULES)
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
     return ["report.html", "report.md", "report.json", *FIGURES]
+
+
+def _write_json(data: ReportData, path: Path) -> None:
+    path.write_text(json.dumps(json_safe(data.to_dict()), indent=1) + "\n", encoding="utf-8")
 
 
 def _replaceable(target: Path) -> bool:

@@ -146,6 +146,30 @@ def test_design_in_two_processes_is_the_design_in_one():
     assert labels.index("family conventional") < labels.index("family first-order")
 
 
+def test_rounded_simulated_design_with_baselines_in_two_processes_is_the_design_in_one():
+    """Every design rounded and its noise predicted in its own job, the fixed baselines a job: the serial results."""
+    code = """
+        from dobopt.scenarios import PositionScenario
+        from dobopt.output import json_safe
+        r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["first-order", "conventional"],
+                          include_baselines=True, reference=True, digits=4, validation=PositionScenario(),
+                          workers=WORKERS)
+        out = json_safe({"designs": [{**d.to_dict(), "solve_time_s": None, "stats": None,
+                                      "simulation": d.simulation.to_dict() if d.simulation else None}
+                                     for d in r.designs],
+                         "noise": [n.to_dict() if n is not None else None for n in r.noise]})
+        """
+    two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
+    assert [d["name"] for d in one["designs"]] == [
+        "first-order", "conventional", "paper-conventional", "paper-proposed", "paper-butterworth",
+        "paper-velocity-based", "pd-only",
+    ]  # fmt: skip
+    assert two == one
+    rounded = [d for d in one["designs"] if d["params"] and d["kind"] != "baseline"]
+    assert all(len(f"{v:g}") <= 8 for d in rounded for v in d["params"].values())  # short parameters: rounded
+    assert sum(n is not None for n in one["noise"]) >= 5 and one["designs"][0]["simulation"] is not None
+
+
 def test_a_standby_gets_ready_in_another_process_and_runs_the_call_there(tmp_path):
     go = tmp_path / "go"
     out = _fresh(
@@ -283,10 +307,21 @@ def test_a_standby_without_preparation_or_fork_runs_here(monkeypatch):
         assert call(os.getpid) == os.getpid()
 
 
-def test_design_simulated_beside_is_the_design_simulated_here():
-    """With workers, numba gets ready in a standby child and simulates there; this process never loads it."""
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled ahead", "numba"])
+def test_design_simulated_beside_is_the_design_simulated_here(compiled):
+    """With workers, this process never loads numba: the kernel compiled ahead of time or a standby child simulates.
+
+    Without the compiled module (as where it cannot be built), numba gets ready in a standby child and
+    simulates there.
+    """
+    from dobopt import ahead
+
+    assert ahead.kernel() is not None  # built, so that both paths are taken
     code = """
         import sys
+        import dobopt.ahead
+        if not COMPILED:  # as where the module cannot be built
+            dobopt.ahead.compiled = dobopt.ahead.kernel = lambda: None
         from dobopt.scenarios import PositionScenario
         r = dobopt.design(dobopt.Problem(), dobopt.Spec(noise_bound_db=-20), ["conventional"],
                           include_baselines=False, validation=PositionScenario(), workers=WORKERS)
@@ -294,8 +329,9 @@ def test_design_simulated_beside_is_the_design_simulated_here():
         out = {"sim": d.simulation.to_dict() if hasattr(d.simulation, "to_dict") else repr(d.simulation),
                "noise": repr(r.noise), "numba here": "numba" in sys.modules}
         """
+    code = code.replace("COMPILED", str(compiled))
     two, one = (_fresh(code.replace("WORKERS", str(w))) for w in (2, 1))
-    assert two["numba here"] is False and one["numba here"] is True
+    assert two["numba here"] is False and one["numba here"] is not compiled
     assert two["sim"] == one["sim"] and two["noise"] == one["noise"]
 
 
