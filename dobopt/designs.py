@@ -428,12 +428,15 @@ def design(
     if plant is not None:
         problem = dataclasses.replace(problem, plant=plant)
     spec = (spec or Spec()).resolve(problem.implementation)
+    if isinstance(families, str):
+        raise TypeError(f"families must be a list of family names, got str {families!r} (write [{families!r}])")
     names = list(families) if families is not None else list(FAMILIES)
     for n in names:
         get_family(n)
-    for p in spec.bounds:
-        if not any(p in FAMILIES[n].params for n in names):
-            raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
+    if robust is not None:
+        check_type("robust", robust, RobustSet, "a dobopt.robust.RobustSet")
+    if settings is not None:
+        check_type("settings", settings, SolverSettings, "a dobopt.SolverSettings")
     if include_baselines is None:
         include_baselines = is_paper_problem(problem)
     total = len(names) + reference + include_baselines + (digits is not None) + (validation is not None)

@@ -553,9 +553,6 @@ def tradeoff(
         raise ValueError("tradeoff: give at least one family")
     for n in names:
         get_family(n)
-    for p in spec.bounds:
-        if not any(p in FAMILIES[n].params for n in names):
-            raise ValueError(f"bounds.{p}: no selected family has a parameter {p!r}")
     if limit_n is not None:
         limit_n = check_int("limit_n", limit_n, 1, MAX_FIR)
     total, done = len(names) * len(bounds), [0]

@@ -293,9 +293,14 @@ def test_options_that_cannot_both_apply_or_cannot_be_evaluated(argv, words):
     assert_refused(argv, *words)
 
 
-def test_bounds_name_a_parameter_of_some_family(tmp_path):
+def test_bounds_name_a_parameter_of_some_family_and_apply_to_the_families_that_have_it(tmp_path, capsys):
     path = write_toml(tmp_path, '[bounds]\ng_vv = ["10rad/s", "5000rad/s"]\n')
     assert_refused(["design", path, "--noise-bound", "-20dB"], "bounds.g_vv", "no family has", "g_v, g_dis, k1")
+    # a box for second-order's k1 while only conventional is designed or swept: not an error (it was)
+    path = write_toml(tmp_path, "[bounds]\nk1 = [1, 1e6]\n", "k1.toml")
+    assert main(["design", str(path), "--noise-bound", "-20dB", "--family", "conventional", "--no-simulation"]) == 0
+    assert main(["tradeoff", str(path), "--noise-bounds=-20dB:-10dB:10dB", "--family", "conventional"]) == 0
+    assert "conventional dB" in capsys.readouterr().out
 
 
 def test_library_work_limits():
@@ -397,6 +402,9 @@ LOOP_PARAMS = {"g_v": 500.0, "g_dis": 1000.0}
         (lambda: RobustSet(plants=5), TypeError, "robust.plants"),
         (lambda: dobopt.get_family(["first-order"]), TypeError, "family"),
         (lambda: dobopt.problems.parse_problem([]), TypeError, "data"),
+        (lambda: dobopt.design(families="conventional"), TypeError, "families must be a list of family names"),
+        (lambda: dobopt.design(families=["conventional"], robust="x"), TypeError, "robust must be"),
+        (lambda: dobopt.design(families=["conventional"], settings="x"), TypeError, "settings must be"),
     ],
 )
 def test_library_misuse_names_the_argument(call, error, name):
