@@ -134,5 +134,7 @@ def test_bad_input_names_the_field():
         tradeoff(Problem(), Spec(), "-20dB", ["fourth-order"])
     with pytest.raises(ValueError, match="at least one family"):
         tradeoff(Problem(), Spec(), "-20dB", [])
-    with pytest.raises(ValueError, match="bounds.k1"):
-        tradeoff(Problem(), Spec(bounds={"k1": (1.0, 10.0)}), "-20dB", ["first-order"])
+    with pytest.raises(ValueError, match="bounds.k3: no family has a parameter 'k3'"):
+        tradeoff(Problem(), Spec(bounds={"k3": (1.0, 10.0)}), "-20dB", ["first-order"])
+    # a box of a family not swept (second-order's k1) applies where it can, as a problem file's [bounds] does:
+    # tests/test_hardening.py::test_bounds_name_a_parameter_of_some_family_and_apply_to_the_families_that_have_it
