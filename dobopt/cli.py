@@ -9,6 +9,7 @@ meets the spec and 1 when none does (``EXIT_STATUS``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -880,11 +881,13 @@ def _join_signed(argv: list[str]) -> list[str]:
 
 
 class _Stdout:
-    """``sys.stdout`` for one command: once the reader is gone (``| head``) or the device is full, the rest of
-    the output is dropped and the command goes on to write its files; ``error`` says what happened."""
+    """``sys.stdout`` for one command: once the reader is gone (``| head``), the device is full or stdout is
+    closed (``>&-``), the rest of the output is dropped and the command goes on to write its files; ``error``
+    says what happened."""
 
     def __init__(self, stream):
-        self.stream, self.error = stream, None
+        self.stream = stream
+        self.error = None if stream is not None else OSError("stdout is closed")
 
     def write(self, text: str) -> int:
         if self.error is None:
@@ -901,6 +904,9 @@ class _Stdout:
             except OSError as exc:
                 self.error = exc
 
+    def isatty(self) -> bool:
+        return self.error is None and self.stream.isatty()
+
     def __getattr__(self, name: str):
         return getattr(self.stream, name)
 
@@ -915,13 +921,13 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         sys.stdout = out.stream
     if out.error is not None:
-        try:  # the interpreter's last flush must not fail again on the same stream
-            os.dup2(os.open(os.devnull, os.O_WRONLY), out.stream.fileno())
-        except (OSError, ValueError, AttributeError):  # not a real file (a test's capture)
-            pass
+        if out.stream is not None:
+            with contextlib.suppress(OSError, ValueError, AttributeError):  # not a real file: a test's capture
+                null = os.open(os.devnull, os.O_WRONLY)  # the interpreter's last flush must not fail again
+                os.dup2(null, out.stream.fileno())
+                os.close(null)
         if not isinstance(out.error, BrokenPipeError):  # a closed pipe is the reader's choice; a full disk is not
-            print(f"dobopt: error: the output to stdout was lost: {out.error}", file=sys.stderr)
-            return BAD_INPUT
+            print(f"dobopt: warning: the printed output was lost ({out.error}); files were written", file=sys.stderr)
     return status
 
 
@@ -941,7 +947,12 @@ def _main(argv: list[str] | None) -> int:
             "montecarlo": _montecarlo,
         }
         return commands[args.command](args)
-    except (UsageError, ValueError) as exc:
+    except UsageError as exc:
+        print(f"dobopt: error: {exc}", file=sys.stderr)
+        return BAD_INPUT
+    except ValueError as exc:
+        if not _raised_in_dobopt(exc):  # numpy's, scipy's, casadi's: not a value the user gave, a bug
+            return _internal_error(exc)
         print(f"dobopt: error: {exc}", file=sys.stderr)
         return BAD_INPUT
     except KeyboardInterrupt:
@@ -957,12 +968,25 @@ def _main(argv: list[str] | None) -> int:
             if is_interrupt(exc):  # Ctrl-C inside a casadi call outside a local solve
                 print("dobopt: interrupted", file=sys.stderr)
                 return 130
-        import traceback
+        return _internal_error(exc)
 
-        traceback.print_exc()
-        why = f"internal error ({type(exc).__name__}): a bug in dobopt; please report it with the traceback above"
-        print(f"dobopt: {why}", file=sys.stderr)
-        return INTERNAL_ERROR
+
+def _raised_in_dobopt(exc: BaseException) -> bool:
+    """Whether the innermost frame of ``exc`` is dobopt's own (where every check of the user's values raises)."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is None or tb.tb_frame.f_globals.get("__name__", "").split(".")[0] == "dobopt"
+
+
+def _internal_error(exc: BaseException) -> int:
+    """A bug: its traceback (a worker's too, as a note), then one line; exit status 4."""
+    import traceback
+
+    traceback.print_exception(exc)
+    why = f"internal error ({type(exc).__name__}): a bug in dobopt; please report it with the traceback above"
+    print(f"dobopt: {why}", file=sys.stderr)
+    return INTERNAL_ERROR
 
 
 if __name__ == "__main__":

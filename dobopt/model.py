@@ -42,9 +42,14 @@ MAX_COUNTS = 2**32
 LOWEST_WTS = 1e-6
 
 
-def below_band(lo: float, nyquist: float) -> float:
-    """Where the grids for |S| and the margins begin: two decades below the band ``lo``, not below ``LOWEST_WTS``."""
-    return max(lo / 100, LOWEST_WTS * nyquist / math.pi)
+def lowest_frequency(nyquist: float) -> float:
+    """The lowest frequency [rad/s] the discrete loop is evaluated at: ``LOWEST_WTS / ts``."""
+    return LOWEST_WTS * nyquist / math.pi
+
+
+def below_band(lo: float, nyquist: float, factor: float = 100.0) -> float:
+    """Where a grid for |S| and the margins begins: ``lo / factor``, not below ``lowest_frequency``."""
+    return max(lo / factor, lowest_frequency(nyquist))
 
 
 def _positive(obj, *names: str, prefix: str) -> None:

@@ -90,13 +90,14 @@ well above it. At constant speed the cause shows (``benchmarks/noise_model.py
 87 % of the jitter power at ``w_c/2``, 7 times the white model and 12 times
 the count-rate model. This is period doubling: a jitter ``a*cos`` at
 ``w_c/2`` shifts the sawtooth's phase, and the error's component at
-``w_c/2`` it makes, through ``theta/eps``, sustains it wherever
+``w_c/2`` it makes, through ``theta/eps``, can sustain it only where
 ``|T(w_c/2)| > 1`` (a balance over two count periods, ``a = T(w_c/2)*N(a,
 phase)``, gives 0.130 q^2 against 0.112 simulated); where ``|T(w_c/2)| < 1``
-(``m >= 3``) there is none. Between, the jitter is neither locked to the count
-rate nor to half of it (at ``m`` = 1-1.5 the balance exists but the loop does
-not settle on it; at ``m`` = 6-12 the jitter is a broad band under ``T``'s
-peak, 0.5-4 times the count-rate model). So the error near and below ``2*w_T``
+(``m >= 3``) there is none. That is necessary, not sufficient: at ``m`` =
+0.5-1.5, where ``|T(w_c/2)| > 1`` and the balance exists too, the loop does not
+settle on it (under 3 % of the power at ``w_c/2``), and elsewhere the jitter is
+locked to neither the count rate nor half of it (at ``m`` = 6-12 a broad band
+under ``T``'s peak, 0.5-4 times the count-rate model). So the error near and below ``2*w_T``
 is a nonlinear oscillation of the loop, not a filtered sawtooth: no linear map
 of a given error predicts it. A describing
 function of the quantiser at the count rate (per instant of the window, the

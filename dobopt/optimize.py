@@ -43,7 +43,7 @@ import numpy as np
 
 from .loop import bilinear_char_poly, char_poly, controller_polys, plant_polys
 from .memo import memoise
-from .model import Problem
+from .model import Problem, below_band
 from .noise import budget_ratios
 from .observers import Family
 from .poly import routh_column
@@ -92,7 +92,7 @@ def default_grid(spec: Spec, nyquist: float, n_disturbance=16, n_noise=32, n_sen
     return Grid(
         np.geomspace(lo, hi, n_disturbance),
         np.geomspace(nlo, nhi, n_noise),
-        np.geomspace(lo / 10, nyquist, n_sensitivity),
+        np.geomspace(below_band(lo, nyquist, 10.0), nyquist, n_sensitivity),
     )
 
 
@@ -420,8 +420,9 @@ class Nlp:
         for kind in kinds:
             solver = self._solver(kind)
             # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
-            # errors on fd 1 whatever its printLevel (a limited-memory QP that cannot be initialised)
-            quiet = _quiet_stdout() if kind in SQP_KINDS else contextlib.nullcontext()
+            # errors on fd 1 whatever its printLevel where a limited-memory QP cannot be initialised: only that
+            # run is silenced (the redirect is process-wide: a library user's other threads lose output meanwhile)
+            quiet = _quiet_stdout() if kind == "sqp_fallback" else contextlib.nullcontext()
             with self._lock, quiet, interruptible():
                 t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)

@@ -79,13 +79,21 @@ def _can_fork() -> bool:
     return numba_threads is None or getattr(numba_threads, "_is_initialized", True) is False
 
 
+def _with_origin(exc: BaseException, where: str) -> BaseException:
+    """``exc`` with the child's own traceback as a note: re-raised in the parent, it would show only the parent's."""
+    import traceback
+
+    exc.add_note(f"raised in {where}, a worker process:\n" + "".join(traceback.format_tb(exc.__traceback__)).rstrip())
+    return exc
+
+
 def _child(job: Callable, i: int, messages) -> None:
     """Run job ``i`` in a forked child; its ticks, its result or its error go to ``messages``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
     try:
         result = ("done", i, job(lambda *values: messages.put(("tick", values))))
     except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
-        result = ("error", i, exc)
+        result = ("error", i, _with_origin(exc, f"job {i}"))
     try:  # the queue pickles in a thread of its own, where a failure would be lost: try it here first
         pickle.loads(ForkingPickler.dumps(result))
     except Exception:  # noqa: BLE001
@@ -192,7 +200,7 @@ def _standby(prepare: Callable[[], None], conn, other_end, parent: int) -> None:
     try:
         result = ("done", fn(*args))
     except BaseException as exc:  # noqa: BLE001  (every failure goes to the parent, which raises it)
-        result = ("error", exc)
+        result = ("error", _with_origin(exc, "the standby"))
     try:
         pickle.loads(pickle.dumps(result))  # what the parent could not rebuild would be a confusing error there
     except Exception as exc:  # noqa: BLE001

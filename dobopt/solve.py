@@ -684,7 +684,8 @@ class Search:
 
     def _least_budget(self, spec: Spec) -> str:
         """What the encoder budgets could reach: the least chatter and jitter among the scan's points that meet
-        every other limit, certified there (an upper bound on the least this family reaches); "" without budgets."""
+        every other limit, certified there (an upper bound on the least this family reaches; with both budgets,
+        each without the other: two designs, not one that meets both); "" without budgets."""
         if spec.chatter_bound is None and spec.jitter_bound is None:
             return ""
         others = dataclasses.replace(spec, noise_bound_db=None, chatter_bound=None, jitter_bound=None)
@@ -703,7 +704,8 @@ class Search:
                 out.append(f"{name} {scale * figure:.4g} {unit} RMS at {_params_text(params)}")
         if not out:
             return ""
-        return f"; reachable with the other limits (the scan's least, certified): {', '.join(out)}"
+        alone = " (each alone)" if len(out) > 1 else ""
+        return f"; reachable with the other limits{alone} (the scan's least, certified): {', '.join(out)}"
 
     def _infeasible(self, spec: Spec, low: Solution, stats: SolverStats | None, reason: str) -> Solution:
         """The verdict when no design was certified: ``low`` is the least-noisy search's result."""

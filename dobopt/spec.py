@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 
 from .checks import check_pair, check_range, check_type
-from .model import LOWEST_WTS, Implementation
+from .model import LOWEST_WTS, Implementation, lowest_frequency
 from .observers import FAMILIES
 
 __all__ = [
@@ -250,7 +250,7 @@ class Spec:
         """Check the bands against the Nyquist frequency and fill in its value."""
         nyq = impl.nyquist
         lo, hi = self.disturbance_band
-        floor = LOWEST_WTS / impl.ts
+        floor = lowest_frequency(nyq)
         for name, edge in (("disturbance_band", lo), ("noise_band", self.noise_band[0])):
             if edge < floor:
                 raise ValueError(

@@ -331,10 +331,10 @@ def test_a_family_or_fir_length_given_twice_is_done_once(tmp_path):
     assert [b["n"] for b in json.loads(out.read_text())["bounds"]] == [4]
 
 
-@pytest.mark.parametrize("error, status", [(BrokenPipeError, 0), (lambda: OSError(28, "No space left on device"), 2)])
-def test_lost_stdout_still_writes_the_files(tmp_path, monkeypatch, capsys, error, status):
-    """`dobopt design ... --json f | head`: the reader leaves; the design and its JSON are still made. A full
-    device (> /dev/full) loses the printed output: one line says so, exit 2."""
+@pytest.mark.parametrize("error", [BrokenPipeError, lambda: OSError(28, "No space left on device"), None])
+def test_lost_stdout_still_writes_the_files(tmp_path, monkeypatch, capsys, error):
+    """`dobopt design ... --json f | head`: the reader leaves; the design and its JSON are still made, exit status
+    as usual. A full device (> /dev/full) or a closed stdout (>&-) loses the printed output: one warning says so."""
     import io
     import sys
 
@@ -342,10 +342,24 @@ def test_lost_stdout_still_writes_the_files(tmp_path, monkeypatch, capsys, error
         def write(self, text):
             raise error()
 
-    monkeypatch.setattr(sys, "stdout", Gone())
+    monkeypatch.setattr(sys, "stdout", Gone() if error else None)
     out = tmp_path / "d.json"
     argv = ["design", "--noise-bound", "-20dB", "--family", "conventional", "--no-simulation", "--json", str(out)]
-    assert main(argv) == status
+    assert main(argv) == 0
     assert json.loads(out.read_text())["designs"][0]["name"] == "conventional"
     err = capsys.readouterr().err
-    assert err == "" if status == 0 else err.count("\n") == 1 and "the output to stdout was lost" in err
+    if error is BrokenPipeError:
+        assert err == ""
+    else:
+        assert err.count("\n") == 1 and err.startswith("dobopt: warning: the printed output was lost (")
+
+def test_a_value_error_from_inside_numpy_is_a_bug_not_bad_input(monkeypatch, capsys):
+    """Bad input raises ValueError from dobopt's own checks; one from numpy (a broadcast) is a bug: exit 4."""
+    import numpy as np
+
+    import dobopt.designs
+
+    monkeypatch.setattr(dobopt.designs, "design", lambda *a, **k: np.broadcast_to(np.zeros(2), (3,)))
+    assert main(["design", "--noise-bound", "-20dB", "--quiet"]) == 4
+    assert "internal error (ValueError)" in capsys.readouterr().err
+    assert main(["design", "--noise-bound", "-20dB", "--ms", "0.5", "--quiet"]) == 2  # a value: dobopt's check

@@ -381,3 +381,19 @@ def test_cli_dead_worker_is_one_line_and_exit_3(monkeypatch, capsys):
     assert cli.main(["design", "--noise-bound", "-20dB", "--no-simulation", "-q"]) == 3
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["dobopt: error: a worker process died (signal 9): killed, or out of memory?"]
+
+
+def test_a_worker_s_error_carries_its_own_traceback():
+    """Re-raised in the parent, a child's exception would show only the parent's frames; a note has the child's."""
+    out = _fresh(
+        """
+        def bad(tick):
+            return {}["missing"]
+        try:
+            parallel.run([bad, bad], 2)
+        except KeyError as exc:
+            out = {"notes": getattr(exc, "__notes__", []), "here": os.getpid()}
+        """
+    )
+    notes = "\n".join(out["notes"])
+    assert "raised in job" in notes and ", in bad" in notes  # the child's frame (the script has no source lines)
