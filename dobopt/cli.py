@@ -25,6 +25,7 @@ from .checks import MAX_FIR, check_int
 from .output import align, check_target, comparison_rows, design_text, fmt, json_safe, prose, write_atomic
 from .parallel import WorkerDied
 from .progress import Progress
+from .spec import DEFAULT_NOISE_BOUNDS
 
 __all__ = ["main", "EXIT_STATUS", "MEETS", "NONE_MEETS", "BAD_INPUT", "INTERNAL_ERROR"]
 
@@ -134,7 +135,8 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="write an HTML and Markdown report with figures")
     _add_problem(r)
     _add_spec(r)
-    r.add_argument("--noise-bounds", default="-40dB:0dB:2dB", help="trade-off sweep LO:HI:STEP (default -40dB:0dB:2dB)")
+    sweep = f"trade-off sweep LO:HI:STEP (default {DEFAULT_NOISE_BOUNDS})"
+    r.add_argument("--noise-bounds", default=DEFAULT_NOISE_BOUNDS, help=sweep)
     r.add_argument("--family", **families)
     _add_baselines(r)
     r.add_argument("--wide", action="store_true", help="every column in the printed table")
@@ -147,7 +149,7 @@ def _parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("tradeoff", help="best low-band suppression against the noise bound, per family")
     _add_problem(t)
-    t.add_argument("--noise-bounds", help="LO:HI:STEP or a list (default -40dB:0dB:2dB)")
+    t.add_argument("--noise-bounds", help=f"LO:HI:STEP or a list (default {DEFAULT_NOISE_BOUNDS})")
     t.add_argument("--chatter-bounds", help="sweep the encoder chatter budget instead, log-spaced: 1mNm:50mNm:8")
     _add_spec(t, noise_bound=False)
     t.add_argument("--family", **families)
@@ -540,8 +542,9 @@ def _simulate(args) -> int:
     from .problems import load_problem
 
     if args.replay:
-        given = [o for o, v in (("--design", args.design), ("--from", args.from_json), ("PROBLEM", args.problem),
-                                ("--scenario", args.scenario), ("--no-quantise", args.no_quantise)) if v]  # fmt: skip
+        given = [o for o, v in (("--design", args.design), ("--from", args.from_json), ("--pick", args.pick),
+                                ("PROBLEM", args.problem), ("--scenario", args.scenario),
+                                ("--no-quantise", args.no_quantise)) if v]  # fmt: skip
         if given:
             raise UsageError(
                 f"simulate: --replay re-runs the stored sample (its problem, scenario and sensing): not with {given[0]}"
@@ -799,7 +802,7 @@ def _tradeoff_cmd(args) -> int:
         bounds = parse_chatter_bounds(args.chatter_bounds, "--chatter-bounds")
         args.noise_bound = None if "noise_bound" in pf.settings else "none"  # a file's dB bound is held
     else:
-        bounds = parse_noise_bounds(args.noise_bounds or "-40dB:0dB:2dB")
+        bounds = parse_noise_bounds(args.noise_bounds or DEFAULT_NOISE_BOUNDS)
         args.noise_bound = None  # the sweep sets it
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")

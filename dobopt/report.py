@@ -59,7 +59,7 @@ from .observers import FAMILIES, baselines
 from .output import check_writable, comparison_rows, fmt, json_safe, output_path, params_text
 from .problems import ProblemFile, load_problem, problem_to_dict
 from .solve import SolverSettings
-from .spec import Spec
+from .spec import DEFAULT_NOISE_BOUNDS, Spec
 from .tradeoff import Tradeoff, parse_noise_bounds, tradeoff
 
 __all__ = [
@@ -78,7 +78,6 @@ __all__ = [
 FIGURES = ("bode.png", "sensitivity.png", "tradeoff.png", "simulation.png")
 MANIFEST = ".dobopt-manifest"  # lists what the writer put in a directory it may later replace
 BODE_POINTS = 1000
-DEFAULT_BOUNDS = "-40dB:0dB:2dB"
 MEAN_WINDOW_S = 1e-2  # moving mean of the plotted torque reference [s]
 _DIGITS = 8  # significant digits of figure data in report.json
 
@@ -316,7 +315,7 @@ def build_report(
     problem_file: ProblemFile | str | os.PathLike | None = None,
     spec: Spec | None = None,
     *,
-    bounds_db: str | Iterable[float] = DEFAULT_BOUNDS,
+    bounds_db: str | Iterable[float] = DEFAULT_NOISE_BOUNDS,
     families: Iterable[str] | None = None,
     include_baselines: bool | None = None,
     quantise: bool = True,

@@ -34,6 +34,7 @@ __all__ = [
 ]
 
 CHANNELS = ("position", "torque")
+DEFAULT_NOISE_BOUNDS = "-40dB:0dB:2dB"  # the trade-off sweep's bounds unless given (tradeoff, report)
 DB_RANGE = (-400.0, 400.0)  # any level or margin in dB: finite, and 10**(dB/20) too
 POLE_RADIUS_RANGE = (1e-3, 1.0)  # [lo, hi): radius**-order stays finite in the stability constraint
 

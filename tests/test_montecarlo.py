@@ -166,7 +166,7 @@ def test_cli_run_writes_summary_figure_and_replays_a_sample(reference, cluster, 
     (run,) = json.loads((tmp_path / "r.json").read_text())["runs"]
     assert run["peak_error_rad"] == worst["peak_error_rad"] and run["chatter_nm"] == worst["chatter_nm"]
     capsys.readouterr()
-    for extra in (["--scenario", "sine"], ["--no-quantise"], [str(path)], ["--design", DESIGN_ARG]):
+    for extra in (["--scenario", "sine"], ["--no-quantise"], [str(path)], ["--design", DESIGN_ARG], ["--pick", "x"]):
         # the stored sample has its own problem, scenario and sensing: an option that cannot apply is an error
         assert main(["simulate", "--replay", f"{out}:{worst['sample']}", *extra]) == 2
         assert f"not with {extra[0] if extra[0].startswith('--') else 'PROBLEM'}" in capsys.readouterr().err
