@@ -460,8 +460,15 @@ class _ClosedLoop:
         return out
 
     def response(self, omega) -> Maps:
-        """All closed-loop maps at ``omega`` [rad/s]."""
-        return Maps(np.asarray(omega, float), *self.map_values(omega, MAP_NAMES))  # Maps' fields in this order
+        """All closed-loop maps at ``omega`` [rad/s], finite and > 0 (ValueError otherwise: at 0 the maps are
+        0/0 in their factors; above Nyquist a discrete loop's maps repeat)."""
+        try:
+            w = np.asarray(omega, float)
+        except (TypeError, ValueError):
+            raise TypeError(f"omega must be frequencies in rad/s, got {type(omega).__name__} {omega!r}") from None
+        if not np.all(np.isfinite(w) & (w > 0)):
+            raise ValueError("omega must be finite and > 0 [rad/s]: at 0 the maps are 0/0 (take a small frequency)")
+        return Maps(w, *self.map_values(w, MAP_NAMES))  # Maps' fields in this order
 
     def map_values(self, omega, names: Sequence[str], where: Sequence | None = None) -> tuple[np.ndarray, ...]:
         """Some maps of ``response`` at ``omega`` [rad/s], computing only what they need.

@@ -145,8 +145,8 @@ class Family:
                 + (f"; missing {', '.join(sorted(missing))}" if missing else "")
             )
         nyq = impl.nyquist
-        return {  # from the physical floor (1e-300 wrote a C constant that underflows a float) to the Nyquist limit
-            p: check_range(f"{self.name}.{p}", params[p], PHYSICAL[0], _LIMITS[p](nyq), hi_open=True)
+        return {  # the physical range (1e-300 wrote a C constant that underflows a float), at most the Nyquist limit
+            p: check_range(f"{self.name}.{p}", params[p], PHYSICAL[0], min(_LIMITS[p](nyq), PHYSICAL[1]), hi_open=True)
             for p in self.params
         }
 

@@ -380,6 +380,7 @@ def test_a_non_utf8_problem_file_is_named(tmp_path):
 # -- item 7: library misuse ----------------------------------------------------------
 
 LOOP_PARAMS = {"g_v": 500.0, "g_dis": 1000.0}
+VELOCITY_1E300 = {"g_v": 1e3, "g_disv": 1e2, "d": 1e300}  # d had no upper limit: numpy's "infs or NaNs" error
 
 
 @pytest.mark.parametrize(
@@ -402,6 +403,9 @@ LOOP_PARAMS = {"g_v": 500.0, "g_dis": 1000.0}
         (lambda: RobustSet(plants=5), TypeError, "robust.plants"),
         (lambda: dobopt.get_family(["first-order"]), TypeError, "family"),
         (lambda: dobopt.problems.parse_problem([]), TypeError, "data"),
+        (lambda: Loop(Problem(), "first-order", LOOP_PARAMS).response(0.0), ValueError, "omega must be finite and > 0"),
+        (lambda: Loop(Problem(), "first-order", LOOP_PARAMS).response("100rad/s"), TypeError, "omega must be"),
+        (lambda: Loop(Problem(), "velocity-based", VELOCITY_1E300), ValueError, "velocity-based.d = 1e+300"),
         (lambda: dobopt.design(families="conventional"), TypeError, "families must be a list of family names"),
         (lambda: dobopt.design(families=["conventional"], robust="x"), TypeError, "robust must be"),
         (lambda: dobopt.design(families=["conventional"], settings="x"), TypeError, "settings must be"),
