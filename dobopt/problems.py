@@ -99,6 +99,10 @@ def load_problem(path: str | Path | None = None) -> ProblemFile:
     if path is None:
         return ProblemFile(Problem(), {}, DEFAULT_PROBLEM_NAME)
     p = Path(check_type("path", path, (str, os.PathLike), "a file name (str or path) or None"))
+    if str(path) == "":
+        raise ValueError("problem file '': give a file name (or none, for the built-in problem)")
+    if p.exists() and not p.is_dir() and not p.is_file():  # a FIFO would block the read, a device never end
+        raise ValueError(f"problem file {str(p)!r}: not a regular file")
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:

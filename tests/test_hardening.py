@@ -763,3 +763,12 @@ def test_generated_library_calls(data):
     with no_work(), pytest.raises((TypeError, ValueError)) as info:
         call(value)
     assert name in str(info.value), (value, str(info.value))
+
+
+def test_a_problem_file_that_is_no_file_is_refused_at_once(tmp_path):
+    """A FIFO blocked the read forever; /dev/null and '' were taken as the paper's problem or a directory."""
+    fifo = tmp_path / "p.toml"
+    os.mkfifo(fifo)
+    assert_refused(["design", str(fifo), "--noise-bound", "-20dB"], "p.toml", "not a regular file")
+    assert_refused(["design", "/dev/null", "--noise-bound", "-20dB"], "/dev/null", "not a regular file")
+    assert_refused(["design", "", "--noise-bound", "-20dB"], "problem file ''", "give a file name")
