@@ -356,7 +356,8 @@ def _count_rate_power(loop, name: str, rate: np.ndarray, q: float, h2: float) ->
     w = (rate[:, None] * m[None, :]).ravel()
     angle = np.mod(w * ts, 2 * math.pi)  # aliasing: the map is periodic on the unit circle
     omega = np.where(angle > math.pi, 2 * math.pi - angle, angle) / ts
-    g2 = np.abs(getattr(loop.response(np.maximum(omega, 1e-12)), name)) ** 2
+    (values,) = loop.map_values(np.maximum(omega, 1e-12), [name])  # the one map (response computes all seven)
+    g2 = np.abs(values) ** 2
     weights = q**2 / (2 * math.pi**2 * m.astype(float) ** 2)
     exact = float(np.mean(g2.reshape(rate.size, HARMONICS) @ weights))
     tail = q**2 / 12.0 - float(weights.sum())  # the harmonics beyond: white
