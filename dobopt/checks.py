@@ -65,7 +65,9 @@ def check_physical(name: str, value, zero: bool = False) -> float:
 
 def check_int(name: str, value, lo: int, hi: int) -> int:
     """Return ``value`` as int if it is an integer in ``[lo, hi]``, else raise ValueError naming the range."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):  # 2000.0, "1", true: a type slip
+        raise ValueError(f"{name} = {_short(value)} is not an integer: allowed integers in [{lo}, {hi}]")
+    if not lo <= value <= hi:
         raise ValueError(f"{name} = {_short(value)} is out of range: allowed integers in [{lo}, {hi}]")
     return int(value)
 

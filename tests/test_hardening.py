@@ -366,6 +366,8 @@ def test_bilateral_memory_does_not_grow_with_the_steps():
         ("[scenario.sine]\nsettle = true", ["scenario.sine.settle", "not a number"]),
         ("[scenario.bilateral]\nstep_time = true", ["scenario.bilateral.step_time", "not a number"]),
         ('[implementation]\nmethod = ["tustin"]', ["implementation.method"]),
+        ("[implementation]\ncounts_per_rev = 2000.0", ["implementation.counts_per_rev = 2000.0 is not an integer"]),
+        ("[implementation]\ndelay = true", ["implementation.delay = True is not an integer", "[0, 32]"]),
     ],
 )
 def test_wrongly_typed_values_name_the_field(tmp_path, text, names):
