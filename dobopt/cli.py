@@ -919,7 +919,10 @@ def main(argv: list[str] | None = None) -> int:
     out = _Stdout(sys.stdout)
     sys.stdout = out
     try:
-        status = _main(argv)
+        try:
+            status = _main(argv)
+        except SystemExit as exc:  # --help, --version: their text is output too
+            status = exc.code if isinstance(exc.code, int) else 0
         out.flush()
     finally:
         sys.stdout = out.stream
@@ -930,7 +933,7 @@ def main(argv: list[str] | None = None) -> int:
                 os.dup2(null, out.stream.fileno())
                 os.close(null)
         if not isinstance(out.error, BrokenPipeError):  # a closed pipe is the reader's choice; a full disk is not
-            print(f"dobopt: warning: the printed output was lost ({out.error}); files were written", file=sys.stderr)
+            print(f"dobopt: warning: the printed output was lost ({out.error})", file=sys.stderr)
     return status
 
 

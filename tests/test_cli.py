@@ -363,3 +363,19 @@ def test_a_value_error_from_inside_numpy_is_a_bug_not_bad_input(monkeypatch, cap
     assert main(["design", "--noise-bound", "-20dB", "--quiet"]) == 4
     assert "internal error (ValueError)" in capsys.readouterr().err
     assert main(["design", "--noise-bound", "-20dB", "--ms", "0.5", "--quiet"]) == 2  # a value: dobopt's check
+
+
+def test_help_is_output_too(monkeypatch, capsys):
+    """--help returns 0 from main (no SystemExit past it), and a help that could not be printed is said."""
+    import io
+    import sys
+
+    assert main(["--help"]) == 0 and "exit status:" in capsys.readouterr().out
+
+    class Full(io.StringIO):
+        def write(self, text):
+            raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(sys, "stdout", Full())
+    assert main(["design", "--help"]) == 0
+    assert capsys.readouterr().err.startswith("dobopt: warning: the printed output was lost (")
