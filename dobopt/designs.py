@@ -450,7 +450,7 @@ def design(
 
     # numba gets ready in a child while the families are solved, unless the simulation needs none (dobopt.ahead)
     designs_at_most = len(names) + reference + (len(baselines()) if include_baselines else 0)
-    here = validation is None or runs_ahead(validation, problem, 2 * designs_at_most)  # with ideal-sensing twins
+    here = validation is None or runs_ahead(validation, problem, designs_at_most)
     ready = functools.partial(prepare, problem) if workers > 1 and not here else None
     with parallel.standby(ready) as later:
         plants = robust.members(problem) if robust is not None else ()

@@ -442,8 +442,9 @@ def _run_numba(calls: list[tuple], parts: list[slice], threads: int | None, prog
             _THREADED.release()
 
 
-def runs_ahead(kind, problem, runs: int) -> bool:
-    """``runs`` runs of scenario ``kind`` load no numba here: the kernel compiled ahead of time serves them.
+def runs_ahead(kind, problem, designs: int) -> bool:
+    """Validating ``designs`` designs in scenario ``kind`` (each with its ideal-sensing twin, ``validate``) loads
+    no numba here: the kernel compiled ahead of time serves them.
 
     ``kind`` is one of ``dobopt.scenarios.SCENARIOS`` at ``problem``'s
     sampling period; true when it is a one-axis scenario (the bilateral one has
@@ -453,7 +454,8 @@ def runs_ahead(kind, problem, runs: int) -> bool:
     """
     if not hasattr(kind, "scenarios"):
         return False
-    return runs * kind.steps(problem.implementation.ts) < SERIAL_WORK and _ahead.compiled()
+    per_design = sum(sc.steps for _, sc in kind.scenarios(Loop(problem, "first-order", {"g_v": 1.0, "g_dis": 1.0})))
+    return 2 * designs * per_design < SERIAL_WORK and _ahead.compiled()
 
 
 def prepare(problem) -> None:

@@ -309,3 +309,17 @@ def test_a_failed_build_is_written_down_and_numbas_kernel_serves(monkeypatch, tm
             ahead.kernel.cache_clear()
     assert ahead.kernel() is not None  # the suite's module again
     assert with_numba == simulate([sc])[0][0]
+
+
+def test_runs_ahead_counts_every_run_of_a_validation_with_its_twin(monkeypatch):
+    """The sine scenario runs each design at 6 frequencies, and validate adds an ideal-sensing twin to each:
+    the batch that decides numba or not is 12 runs a design, not 1 (report used to count 1)."""
+    import dobopt.simulate as sim
+
+    monkeypatch.setattr(sim._ahead, "compiled", lambda: True)
+    problem, kind = Problem(), SineScenario()
+    runs = kind.scenarios(Loop(problem, "first-order", {"g_v": 500.0, "g_dis": 1000.0}))
+    per_design = 2 * sum(sc.steps for _, sc in runs)
+    assert len(runs) == 6
+    most = (sim.SERIAL_WORK - 1) // per_design  # the most designs whose batch stays below SERIAL_WORK
+    assert sim.runs_ahead(kind, problem, most) and not sim.runs_ahead(kind, problem, most + 1)
