@@ -17,7 +17,10 @@ exact theta/eps, and the describing function below), and the mean of the
 quantiser's error by direction of motion; the spectra of jitter, error and
 ideal sawtooth while the count rate is 1.5-3.5 w_T; then a tried model, the
 quantiser's describing function at the count rate (``_balance``), against
-the simulator on the paper's designs and two seeded random sets.
+the simulator on the paper's designs and two seeded random sets; and the
+last, quasi-static: the exact error loop at constant speed where the count
+rate is below 4 w_T (``quasi_static_jitter``), with the error loop's jitter
+over the white model's at fast constant speeds.
 
 Run:  .venv/bin/python benchmarks/noise_model.py [--quick | --diagnose]
 """
@@ -362,6 +365,72 @@ def constant_speed(loop, multiples=(0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0,
     return rows
 
 
+def error_loop_at_constant_speed(loop, rates: np.ndarray, periods: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance [q, q^2] of theta(quantised) - theta(ideal) at the constant count rates ``rates`` [rad/s].
+
+    The exact error loop, vectorised over the rates: ``d = -T*eps`` (the
+    closed loop's theta/eps, no feedthrough) with ``eps = floor(theta_i +
+    d) - (theta_i + d)`` [q] on the ideal angle ``theta_i = rate*t/2pi``;
+    0.2 s to settle, then ``periods`` count periods (at least 0.5 s).
+    """
+    ts = loop.problem.implementation.ts
+    cl = loop.closed_loop()
+    a, b, c = np.asarray(cl.A), np.asarray(cl.B)[:, 1], np.asarray(cl.C)[0]
+    if float(np.asarray(cl.D)[0, 1]) != 0.0:
+        raise RuntimeError("theta/eps has a feedthrough: the recursion below assumes none")
+    settle = int(0.2 / ts)
+    stop = settle + np.ceil(np.maximum(periods * 2 * np.pi / rates, 0.5) / ts).astype(int)
+    x = np.zeros((a.shape[0], rates.size))
+    total, squares = np.zeros(rates.size), np.zeros(rates.size)
+    step = rates * ts / (2 * np.pi)  # counts per sample
+    for k in range(int(stop.max())):
+        d = c @ x
+        theta = 0.37 + step * k + d
+        eps = np.floor(theta) - theta
+        x = a @ x + b[:, None] * eps
+        on = (k >= settle) & (k < stop)
+        total += np.where(on, d, 0.0)
+        squares += np.where(on, d * d, 0.0)
+    mean = total / (stop - settle)
+    return mean, squares / (stop - settle) - mean**2
+
+
+QUASI_STATIC_CUT = 4.0  # count rate / w_T below which the constant-speed error loop is used
+
+
+def quasi_static_jitter(sc) -> float:
+    """Jitter fluctuation [rad RMS]: the constant-speed error loop where the count rate is below
+    ``QUASI_STATIC_CUT * w_T`` (its mean follows the direction of motion), the count-rate model's
+    lines above (mean q/2), averaged over the window's velocity."""
+    loop = sc.loop
+    q = loop.problem.implementation.quantum
+    w_t = _peak_frequency(loop)
+    rates = np.geomspace(w_t / 64, QUASI_STATIC_CUT * w_t, 24)
+    mean, var = error_loop_at_constant_speed(loop, rates)
+    v = window_velocity(sc)
+    rate = 2 * np.pi * np.abs(v) / q
+    at = np.clip(np.log(np.maximum(rate, 1e-300)), np.log(rates[0]), np.log(rates[-1]))
+    mu = np.interp(at, np.log(rates), mean)
+    mu = np.where(v >= 0, mu, 1.0 - mu)  # the error of the reverse motion is -eps - q: the mean mirrors about q/2
+    square = np.interp(at, np.log(rates), var) + mu**2
+    h2 = noise_figures(loop).jitter_rad / noise_rms(loop.problem)
+    fast = rate > rates[-1]
+    for i in np.flatnonzero(fast):  # per instant: the same lines the count-rate model averages
+        square[i] = _count_rate_power(loop, "noise", rate[i : i + 1], 1.0, h2) + 0.25
+    mu = np.where(fast, 0.5, mu)
+    return q * float(np.sqrt(max(np.mean(square) - np.mean(mu) ** 2, 0.0)))
+
+
+def fast_constant_speed(loop, counts_per_sample=(0.5, 4.2)) -> float:
+    """RMS jitter of the constant-speed error loop over a fine grid of 0.5-4.2 counts per sample, over the white
+    model's (where the count rate is far above ``T``'s band and aliased over the whole circle)."""
+    ts = loop.problem.implementation.ts
+    delta = np.linspace(*counts_per_sample, 200) + 1.234e-3
+    _, var = error_loop_at_constant_speed(loop, delta * 2 * np.pi / ts, periods=2000)
+    h2 = noise_figures(loop).jitter_rad / noise_rms(loop.problem)
+    return float(np.sqrt(np.mean(var) / (h2**2 / 12)))
+
+
 def diagnose() -> None:
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores)")
     print("where the jitter comes from: by count rate / frequency of |T|'s peak (window share), the")
@@ -402,6 +471,32 @@ def diagnose() -> None:
             f"{r[:, 1].max():.3f}, without the bias {r[:, 2].min():.3f} .. {r[:, 2].max():.3f}; no balance in"
             f" {r[:, 3].min():.2f} .. {r[:, 3].max():.2f} of the window"
         )
+    quasi_static_section()
+
+
+def quasi_static_section() -> None:
+    """The quasi-static model against the count-rate model, and the fast motion's constant-speed figure."""
+    print(
+        f"\ntried: quasi-static, the constant-speed error loop below {QUASI_STATIC_CUT:g} w_T and the count-rate"
+        " lines above (pred/sim jitter, against the count-rate model)"
+    )
+    for what, cases in (("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))):
+        rows, clock = [], time.process_time()
+        for _label, loop, kind in cases:
+            pred, sim = _run(loop, kind)
+            if pred.jitter_rad is not None:
+                sc = (kind or PositionScenario()).scenarios(loop)[0][1]
+                rows.append([x / sim.encoder_jitter_rad for x in (pred.jitter_rad, quasi_static_jitter(sc))])
+        r = np.array(rows)
+        print(
+            f"  {what} ({len(rows)}, {time.process_time() - clock:.0f} s CPU): count-rate model"
+            f" {r[:, 0].min():.3f} .. {r[:, 0].max():.3f}, quasi-static {r[:, 1].min():.3f} .. {r[:, 1].max():.3f}"
+        )
+    print("\nfast motion: the constant-speed error loop at 0.5-4.2 counts per sample over the white model, 2^17 counts")
+    problem = Problem(implementation=Implementation(counts_per_rev=2**17))
+    for family, params in PAPER_DESIGNS:
+        ratio = fast_constant_speed(Loop(problem, family, params))
+        print(f"  {family} " + ",".join(f"{k}={v:g}" for k, v in params.items()) + f": {ratio:.3f}")
 
 
 def _paper_cases():

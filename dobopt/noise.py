@@ -121,9 +121,22 @@ noise on each harmonic, independent of it and iterated to a fixed point,
 moves the prediction by under 3 %: what matters is the jitter's
 correlation with the error it comes from. No indicator tried (peak of
 ``|T|``, share of the power where ``|T| > 1``, jitter in counts) separates
-the cases off by more than 15 %. The jitter prediction is therefore stated
-with its measured band (``dobopt simulate`` prints it), and a jitter
-*budget* bounds the white model (exact H2, like the chatter's).
+the cases off by more than 15 %. The last model tried is quasi-static
+(``benchmarks/noise_model.py --diagnose``): where the count rate is below
+``4*w_T`` the exact error loop at that constant speed (``d = -T*eps``, ``eps
+= floor(theta_i + d) - theta_i - d``, its mean following the direction of
+motion), interpolated over 24 speeds, above it the count-rate lines. It
+fixes the slow passages: the paper's four designs at 2000 counts come within
+6 % (0.94-1.03), but not the fast motion, where the lines sweep the circle
+and every model above is the white one: there the error loop itself makes
+the jitter 0.80-0.84 of the white model even at constant speed (0.5-4.2
+counts per sample, 2^17 counts), while over the paper's scenario (its sweep
+and reversals) the simulated jitter is 0.87-1.14 of the white model by
+design. Over all resolutions it gives 0.92-1.16 on the paper's designs and
+0.85-1.32 on the random axes (the count-rate model: 0.92-1.25 and
+0.82-1.41), at 3-15 s of CPU per design in numpy. The jitter prediction is
+therefore stated with its measured band (``dobopt simulate`` prints it), and
+a jitter *budget* bounds the white model (exact H2, like the chatter's).
 """
 
 from __future__ import annotations

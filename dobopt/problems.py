@@ -75,6 +75,8 @@ def parse_problem(data: dict, source: str = "<dict>") -> ProblemFile:
             raise ValueError(f"{source}: unknown key {name}.{', '.join(bad)}; allowed: {', '.join(sorted(names))}")
         parts[name] = cls(**table)
     settings = dict(data.get("spec", {}))
+    if "bounds" in data and "bounds" in settings:
+        raise ValueError(f"{source}: the search box is given twice, as [bounds] and as spec.bounds: give one")
     if "bounds" in data:
         settings["bounds"] = data["bounds"]
     bad = sorted(set(settings) - set(SPEC_KEYS))
@@ -115,6 +117,11 @@ def load_problem(path: str | Path | None = None) -> ProblemFile:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"problem file {str(p)!r}: malformed TOML ({exc})") from None
+    if not data:  # likely the wrong file: the built-in problem is what no file at all gives
+        raise ValueError(
+            f"problem file {str(p)!r}: no tables in it; write [plant], [implementation], ... (as in problems/),"
+            " or give no file for the built-in problem"
+        )
     try:
         return parse_problem(data, str(p))
     except ValueError as exc:

@@ -774,3 +774,17 @@ def test_a_problem_file_that_is_no_file_is_refused_at_once(tmp_path):
     assert_refused(["design", str(fifo), "--noise-bound", "-20dB"], "p.toml", "not a regular file")
     assert_refused(["design", "/dev/null", "--noise-bound", "-20dB"], "/dev/null", "not a regular file")
     assert_refused(["design", "", "--noise-bound", "-20dB"], "problem file ''", "give a file name")
+
+
+def test_an_empty_problem_file_and_a_box_given_twice_are_refused(tmp_path):
+    """An empty file (or one of comments) silently meant the paper's problem; [bounds] beside spec.bounds won
+    silently over it."""
+    for text in ("", "# only a comment\n"):
+        empty = tmp_path / "empty.toml"
+        empty.write_text(text)
+        assert_refused(["design", str(empty), "--noise-bound", "-20dB"], "empty.toml", "no tables")
+    twice = tmp_path / "twice.toml"
+    twice.write_text('[spec]\nbounds = {g_v = [10, 500]}\n[bounds]\ng_v = [100, 5000]\n')
+    assert_refused(["design", str(twice), "--noise-bound", "-20dB"], "twice.toml", "[bounds]", "spec.bounds")
+    with pytest.raises(ValueError, match="no tables"):
+        load_problem(empty)
