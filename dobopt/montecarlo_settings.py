@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .checks import check_range
-from .model import Problem
+from .model import MAX_DELAY, Problem
 from .plants import Plant, TwoInertiaPlant
 from .scenarios import SCENARIOS, PositionScenario, StepScenario
 
@@ -40,7 +40,7 @@ VARIABLES = {
     "friction": ("Nm s/rad", (0.0, math.inf, False), "viscous friction (b; b_motor of a two-inertia plant)"),
     "stiffness": ("Nm/rad", (0.0, math.inf, True), "shaft stiffness of a two-inertia plant"),
     "damping": ("Nm s/rad", (0.0, math.inf, False), "shaft damping of a two-inertia plant"),
-    "delay": ("samples", (0.0, 1000.0, False), "computation delay, rounded to whole samples"),
+    "delay": ("samples", (0.0, float(MAX_DELAY), False), "computation delay, rounded to whole samples"),
     "load": ("Nm", (-math.inf, math.inf, True), "the scenario's load torque"),
     "load_time": ("s", (-math.inf, math.inf, True), "shift of the load's onset (and the error window)"),
     "encoder_offset": ("counts", (-math.inf, math.inf, True), "where the encoder's zero lies"),

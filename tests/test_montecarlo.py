@@ -240,6 +240,10 @@ BAD = {
         "montecarlo.j_ratio: bounds [1.1, 1.5] exclude the nominal 1",
     ),
     "uniform excludes the nominal": ('delay = {distribution = "uniform", low = 1, high = 2}', "montecarlo.delay"),
+    "delay beyond the implementation's": (
+        'delay = {distribution = "uniform", low = 0, high = 100}',
+        "montecarlo.delay: low, high [0, 100] leave the allowed range [0, 32]",
+    ),
     "unknown quantity": ('inertia = {distribution = "uniform", low = 0.8, high = 1.2}', "montecarlo.inertia"),
     "no shaft": ('stiffness = {distribution = "uniform", low = 1, high = 2}', "montecarlo.stiffness"),
     "ratio not positive": ('j_ratio = {distribution = "normal", std = 0.1}', "montecarlo.j_ratio"),
