@@ -269,6 +269,7 @@ def test_robust_toml_forms():
         ("[robust]\nratio = [0.5, 2.0]\n", r"robust.ratio must be a table"),
         ('[robust]\nkt_ratio = [1.0, 1.1]\n[[robust.plant]]\nmodel = "inertia"\n', r"either explicit plants or"),
         ('[[robust.plant]]\nmodel = "belt"\n', r"robust.plant\[0\]: plant.model = 'belt' is unknown"),
+        ('[[robust.plant]]\nmodel = "inertia"\nj = 3e-5\n[[robust.plant]]\n', r"robust.plant\[1\] is empty"),
     ):
         with pytest.raises(ValueError, match=match):
             parse(extra).robust.members(base.problem)
