@@ -115,12 +115,25 @@ class BilateralScenario:
         check_range(f"{p}.step_time", self.step_time, 0, self.duration, hi_open=True)
         if self.steady >= self.duration:
             raise ValueError(f"{p}.steady must be shorter than the duration")
+        if self.window >= self.duration - self.step_time:  # the window opens at contact, after the step
+            raise ValueError(
+                f"{p}.window = {self.window:g} s must be shorter than duration - step_time ="
+                f" {self.duration - self.step_time:g} s (it opens at contact, after the operator's step)"
+            )
         object.__setattr__(self, "substeps", check_int(f"{p}.substeps", self.substeps, 1, MAX_SUBSTEPS))
         if len(self.initial_velocity) != 2:
             raise ValueError(f"{p}.initial_velocity must be [master, slave]")
 
     def steps(self, ts: float) -> int:
-        """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many."""
+        """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many.
+
+        Also refuses a reaction-observer cut-off at or above the Nyquist frequency ``pi/ts``.
+        """
+        if self.g_reac >= math.pi / ts:
+            raise ValueError(
+                f"scenario.bilateral.g_reac = {self.g_reac:g} rad/s must be below the Nyquist frequency"
+                f" {math.pi / ts:.1f} rad/s (ts = {ts:g} s)"
+            )
         return duration_steps("scenario.bilateral.duration", self.duration, ts, self.substeps)
 
     def torque_model(self) -> tuple[float, float, float, float]:

@@ -240,6 +240,8 @@ def test_extreme_arguments_are_named(argv, field):
             "at least 0.0002 s long",
         ),
         ("[scenario.bilateral]\nduration = 500", "bilateral", "scenario.bilateral.duration", "(0, 200] s"),
+        ("[scenario.bilateral]\nwindow = 10.0", "bilateral", "scenario.bilateral.window", "duration - step_time"),
+        ("[scenario.bilateral]\ng_reac = 1e9", "bilateral", "scenario.bilateral.g_reac", "Nyquist frequency 15708.0"),
         (
             "[scenario.sine]\nfrequencies_hz = [" + "10.0, " * 101 + "]",
             "sine",
