@@ -295,7 +295,7 @@ def _simulate(report: DesignReport, kind, quantise: bool) -> tuple[DesignReport,
     n_mean = max(int(round(MEAN_WINDOW_S / ts)), 1)
     data = SimulationData(
         scenario=kind.name,
-        description=kind.describe(),
+        description=kind.describe(quantise),
         quantised=quantise,
         time=series[0].time[window],
         names=tuple(d.name for d in shown),

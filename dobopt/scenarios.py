@@ -97,11 +97,15 @@ class PositionScenario(_Timed):
     def describe(self, quantise: bool = True) -> str:
         """One line saying what the figures of a run mean."""
         sensing = "quantised" if quantise else "ideal-sensing"
+        window = f"{self.chatter_window[0]:g}-{self.chatter_window[1]:g}"
         return (
             f"{sensing} position control, {self.load:g} Nm load for {self.load_start:g} <= t < {self.load_end:g} s;"
             f" peak/RMS error of the true angle over {self.error_window[0]:g}-{self.error_window[1]:g} s;"
-            f" chatter = RMS torque noise over {self.chatter_window[0]:g}-{self.chatter_window[1]:g} s"
-            " (sample-to-sample change of u / sqrt 2; the encoder's own, against an ideal-sensing run, is apart)"
+            + (
+                f" the encoder's chatter and jitter over {window} s, against the same run with ideal sensing"
+                if quantise
+                else f" chatter = RMS torque noise over {window} s (sample-to-sample change of u / sqrt 2)"
+            )
         )
 
     def run(self, loops: Sequence[Loop], quantise: bool = True, series: bool = False):

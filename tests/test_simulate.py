@@ -323,3 +323,20 @@ def test_runs_ahead_counts_every_run_of_a_validation_with_its_twin(monkeypatch):
     assert len(runs) == 6
     most = (sim.SERIAL_WORK - 1) // per_design  # the most designs whose batch stays below SERIAL_WORK
     assert sim.runs_ahead(kind, problem, most) and not sim.runs_ahead(kind, problem, most + 1)
+
+
+
+def test_the_position_scenario_says_which_chatter_its_table_shows(capsys):
+    """Quantised, simulate's first table has no chatter column (the encoder's table, against an ideal-sensing twin,
+    has the figure the spec bounds) and the note says so; with ideal sensing its chatter column is the
+    sample-to-sample figure the note describes."""
+    from dobopt.cli import main
+
+    for flags, has_column in (([], False), (["--no-quantise"], True)):
+        assert main(["simulate", "--design", "first-order:g_v=500,g_dis=1200", *flags]) == 0
+        out = capsys.readouterr().out
+        header = out.splitlines()[1]
+        note = next(line for line in out.splitlines() if line.startswith("sim: "))
+        assert ("chatter" in header) == has_column, header
+        assert ("sample-to-sample" in note) == has_column, note
+        assert ("against the same run with ideal sensing" in note) == (not has_column), note
