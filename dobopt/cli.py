@@ -252,6 +252,28 @@ def _implied(report) -> str | None:
     )
 
 
+def _searched_notes(report) -> list[str]:
+    """What the certificate does not say of the searched designs: an optimum on the search box's edge (the box's,
+    not the family's), and a validation run above a chatter or jitter budget (the budgets bound the white model)."""
+    from .noise import budget_overruns
+    from .observers import FAMILIES
+    from .solve import search_box
+
+    lines = []
+    for d in report.designs:
+        family = FAMILIES.get(d.family)
+        if d.kind != "optimal" or not d.meets_spec or family is None:
+            continue
+        if edges := family.at_edges(d.params, search_box(family, report.problem, report.spec)):
+            lines.append(f"{d.name}: optimal within the search box only, at {', '.join(edges)}; widen [bounds]")
+        if over := budget_overruns(report.spec, d.simulation, report.problem.implementation.quantum):
+            lines.append(
+                f"{d.name}: the validation run measures {'; '.join(over)} (!): budgets bound the white model"
+                " (exact H2), and on this motion the encoder's error is not white (the noise model says where it is)"
+            )
+    return lines
+
+
 def _summary(report, baselines_asked: bool | None = None) -> str:
     from .designs import is_paper_problem
 
@@ -273,6 +295,7 @@ def _summary(report, baselines_asked: bool | None = None) -> str:
         if pred is not None and pred.validity != "white":
             lines.append(f"noise model for {d.name}: {pred.note}")
             break
+    lines += _searched_notes(report)
     ref = report.reference
     if ref is not None and ref.evaluation is not None:
         sim = ref.simulation

@@ -159,6 +159,7 @@ __all__ = [
     "predict",
     "window_velocity",
     "noise_columns",
+    "budget_overruns",
     "HARMONICS",
     "AGREE",
     "MIN_COUNTS",
@@ -462,4 +463,27 @@ def noise_columns(prediction: NoisePrediction | None, sim) -> dict[str, float | 
             jitter_sim_rad=sim.encoder_jitter_rad,
             offset_sim_rad=sim.encoder_offset_rad,
         )
+    return out
+
+
+def budget_overruns(spec, sim, quantum: float) -> list[str]:
+    """What a validation run measured above the spec's budgets: one phrase per budget exceeded.
+
+    The budgets bound the white model (exact H2); ``sim`` is a ``SimResult``
+    with its ``encoder_*`` figures (or None: nothing to say). ``"jitter 659.5
+    urad = 0.21 counts RMS, 2.62x the budget 251.3 urad"`` and the like.
+    """
+    out = []
+    for name, bound, measured in (
+        ("chatter", spec.chatter_bound, getattr(sim, "encoder_chatter_nm", None)),
+        ("jitter", spec.jitter_bound, getattr(sim, "encoder_jitter_rad", None)),
+    ):
+        if bound is None or measured is None or not measured > bound:
+            continue
+        if name == "chatter":
+            figure, limit = f"{1e3 * measured:.4g} mNm RMS", f"{1e3 * bound:.4g} mNm"
+        else:
+            figure = f"{1e6 * measured:.4g} urad = {measured / quantum:.3g} counts RMS"
+            limit = f"{1e6 * bound:.4g} urad"
+        out.append(f"{name} {figure}, {measured / bound:.2f}x the budget {limit}")
     return out

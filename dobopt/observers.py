@@ -150,6 +150,21 @@ class Family:
             for p in self.params
         }
 
+    def at_edges(self, params: Mapping[str, float], box: Mapping[str, tuple[float, float]]) -> list[str]:
+        """Phrases naming each parameter of ``params`` that sits on an edge of the search ``box``.
+
+        An optimum there is the box's, not the family's: ``["g_v = 7854 rad/s
+        (upper edge)", ...]``. "On" is within 1e-3 (relative): designs are
+        rounded to 4 digits, which moves them up to 5e-4 (outside, too).
+        """
+        out = []
+        for p, (lo, hi) in box.items():
+            v = params.get(p)
+            for edge, side in ((lo, "lower"), (hi, "upper")):
+                if v is not None and abs(v - edge) <= 1e-3 * abs(edge):
+                    out.append(f"{p} = {v:.4g} {self.units(p)} ({side} edge)")
+        return out
+
     def check_bounds(self, bounds: Mapping[str, tuple[float, float]], impl: Implementation) -> None:
         """Validate a search box: 0 < lo <= hi < the parameter's Nyquist limit."""
         nyq = impl.nyquist

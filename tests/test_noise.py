@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import control
@@ -310,3 +311,22 @@ def test_an_unreachable_budget_says_what_is_reachable():
     assert reached > 5e-6
     met = Search(problem, "first-order", Spec(noise_bound_db=None, chatter_bound=1.01 * reached)).solve()
     assert met.status in ("optimal", "feasible") and met.evaluation.chatter_nm <= 1.01 * reached
+
+
+def test_design_says_where_the_validation_run_exceeds_a_budget_and_where_an_optimum_is_the_box(tmp_path, capsys):
+    """A jitter budget bounds the white model; on the paper's slow motion the loop hunts and the simulated jitter is
+    2.6x it: the design says so, with the measured ratio. An optimum on the search box's edge is said too."""
+    path = tmp_path / "d.json"
+    argv = ["design", "--noise-bound", "none", "--family", "first-order", "--no-baselines", "--json", str(path)]
+    assert main([*argv, "--jitter-bound", "0.08count"]) == 0
+    out = capsys.readouterr().out
+    (d,) = [x for x in json.loads(path.read_text())["designs"] if x["name"] == "first-order"]
+    budget = 0.08 * Problem().implementation.quantum
+    assert d["jitter_rad"] <= budget * (1 + 1e-9) < d["jitter_sim_rad"]  # certified, yet exceeded in simulation
+    (line,) = [x for x in out.splitlines() if x.startswith("first-order: the validation run measures jitter")]
+    assert f"{d['jitter_sim_rad'] / budget:.2f}x the budget {1e6 * budget:.4g} urad" in line
+    box = search_box(get_family("first-order"), Problem(), Spec(noise_bound_db=None, jitter_bound=budget))
+    (edge,) = [p for p, (lo, hi) in box.items() if math.isclose(d["params"][p], hi, rel_tol=1e-3)]
+    assert f"first-order: optimal within the search box only, at {edge} = " in out
+    assert main([*argv, "--jitter-bound", "10count"]) == 0  # loose: met in simulation, nothing said
+    assert "validation run measures" not in capsys.readouterr().out
