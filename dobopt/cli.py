@@ -464,7 +464,14 @@ def _parse_design(text: str, problem):
                 params[name] = float(value)
             except ValueError:
                 raise ValueError(f"--design {name} = {value!r} is not a number") from None
-    return Loop(problem, fam, params)
+    loop = Loop(problem, fam, params)  # names and ranges first
+    for a, b in fam.ordering:
+        if params[a] > params[b]:
+            raise ValueError(
+                f"--design {text!r}: {fam.name} needs {a} <= {b} ({a} = {params[a]:g} > {b} = {params[b]:g});"
+                " first-order takes any g_dis"
+            )
+    return loop
 
 
 def _loops(args, pf) -> list:

@@ -790,3 +790,12 @@ def test_an_empty_problem_file_and_a_box_given_twice_are_refused(tmp_path):
     assert_refused(["design", str(twice), "--noise-bound", "-20dB"], "twice.toml", "[bounds]", "spec.bounds")
     with pytest.raises(ValueError, match="no tables"):
         load_problem(empty)
+
+
+def test_a_conventional_design_outside_its_family_is_refused(tmp_path):
+    """conventional is g_dis <= g_v; g_dis above it was simulated and exported under that name without a word."""
+    bad = "conventional:g_v=600,g_dis=1000"
+    assert_refused(["simulate", "--design", bad], "--design", "g_dis <= g_v", "g_dis = 1000 > g_v = 600")
+    assert_refused(["export", "--design", bad, "-o", str(tmp_path / "k.c")], "g_dis <= g_v")
+    assert not (tmp_path / "k.c").exists()
+    assert run(["simulate", "--design", "conventional:g_v=600,g_dis=600", "--no-quantise"])[0] == 0  # the edge
