@@ -837,6 +837,8 @@ def _tradeoff_cmd(args) -> int:
     spec = _spec(pf, args, need_bound=False)
     check_target(args.json, "--json")
     check_target(args.png, "--png")
+    if args.png is not None and not str(args.png).lower().endswith(".png"):  # PNG bytes under another name mislead
+        raise ValueError(f"--png {args.png!r}: the figure is PNG; name the file *.png")
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     sweep = {"chatter_bounds": bounds} if chatter else {"bounds_db": bounds}

@@ -799,3 +799,9 @@ def test_a_conventional_design_outside_its_family_is_refused(tmp_path):
     assert_refused(["export", "--design", bad, "-o", str(tmp_path / "k.c")], "g_dis <= g_v")
     assert not (tmp_path / "k.c").exists()
     assert run(["simulate", "--design", "conventional:g_v=600,g_dis=600", "--no-quantise"])[0] == 0  # the edge
+
+
+def test_tradeoff_png_must_be_named_png(tmp_path):
+    """PNG bytes were written under x.jpg."""
+    assert_refused(["tradeoff", "--png", str(tmp_path / "x.jpg")], "--png", "*.png")
+    assert not (tmp_path / "x.jpg").exists()
