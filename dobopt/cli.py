@@ -776,10 +776,11 @@ def _report(args) -> int:
     from .header import header
     from .observers import FAMILIES, PD_ONLY
     from .problems import load_problem
-    from .report import write_report
+    from .report import check_out_dir, write_report
 
     pf = load_problem(args.problem)
     spec = _spec(pf, args)
+    check_out_dir(args.out, "--out")  # before the header: a refused run prints one line
     if args.limit_n is not None:
         check_int("--limit-n", args.limit_n, 1, MAX_FIR)
     workers = _workers(args)

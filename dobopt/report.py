@@ -70,6 +70,7 @@ __all__ = [
     "write_report",
     "render_report",
     "write_directory_atomic",
+    "check_out_dir",
     "save_png",  # from dobopt.figures, kept here for existing callers
     "FIGURES",
     "MANIFEST",
@@ -670,7 +671,7 @@ def _replaceable(target: Path) -> bool:
     return entries <= listed | {MANIFEST}
 
 
-def _check_out_dir(out_dir: str | os.PathLike, option: str) -> Path:
+def check_out_dir(out_dir: str | os.PathLike, option: str) -> Path:
     """The absolute target (symlinks followed) if a report may go there; ValueError naming the option otherwise.
 
     The current directory and its ancestors are refused: replacing one would
@@ -707,7 +708,7 @@ def write_directory_atomic(out_dir: str | os.PathLike, build: Callable[[Path], o
     or holds exactly what an earlier run of this writer put there (listed in
     its ``.dobopt-manifest``), so a mistyped ``--out`` never deletes other files.
     """
-    target = _check_out_dir(out_dir, option)
+    target = check_out_dir(out_dir, option)
     parent = target.parent
     tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{target.name}.", suffix=".tmp"))
     try:
@@ -763,7 +764,7 @@ def write_report(
     >>> sorted(p.name for p in Path("report").iterdir() if not p.name.startswith("."))  # doctest: +SKIP
     ['bode.png', 'report.html', 'report.json', 'report.md', 'sensitivity.png', 'simulation.png', 'tradeoff.png']
     """
-    _check_out_dir(out_dir, "--out")  # refuse before the work, not after
+    check_out_dir(out_dir, "--out")  # refuse before the work, not after
     data = build_report(problem_file, spec, **options)
     write_directory_atomic(out_dir, lambda d: render_report(data, d, options.get("workers", 1)))
     return data

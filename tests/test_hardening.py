@@ -805,3 +805,9 @@ def test_tradeoff_png_must_be_named_png(tmp_path):
     """PNG bytes were written under x.jpg."""
     assert_refused(["tradeoff", "--png", str(tmp_path / "x.jpg")], "--png", "*.png")
     assert not (tmp_path / "x.jpg").exists()
+
+
+def test_a_refused_report_directory_prints_nothing_but_the_error(tmp_path):
+    """The problem's header was printed before the error: a refused run is one line on stderr and nothing else."""
+    code, out, err = run(["report", "--out", tmp_path / "missing" / "r", "--noise-bound", "-20dB"])
+    assert (code, out) == (2, "") and err.count("\n") == 1 and "--out" in err and "does not exist" in err
