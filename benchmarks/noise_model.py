@@ -475,22 +475,26 @@ def diagnose() -> None:
 
 
 def quasi_static_section() -> None:
-    """The quasi-static model against the count-rate model, and the fast motion's constant-speed figure."""
+    """The quasi-static model against the count-rate model (the paper's designs per encoder, the random axes), and
+    the fast motion's constant-speed figure beside the scenario's simulated jitter over the white model."""
     print(
         f"\ntried: quasi-static, the constant-speed error loop below {QUASI_STATIC_CUT:g} w_T and the count-rate"
-        " lines above (pred/sim jitter, against the count-rate model)"
+        " lines above (pred/sim jitter, against the count-rate model and the white model)"
     )
-    for what, cases in (("paper's designs", _paper_cases()), ("random axes, seed 3", _random_cases(seed=3))):
+    sets = [(f"paper's designs, {c} counts", _paper_cases((c,))) for c in (2000, 2**14, 2**17)]
+    for what, cases in [*sets, ("random axes, seed 3", _random_cases(seed=3))]:
         rows, clock = [], time.process_time()
         for _label, loop, kind in cases:
             pred, sim = _run(loop, kind)
             if pred.jitter_rad is not None:
                 sc = (kind or PositionScenario()).scenarios(loop)[0][1]
-                rows.append([x / sim.encoder_jitter_rad for x in (pred.jitter_rad, quasi_static_jitter(sc))])
+                figures = (pred.jitter_rad, quasi_static_jitter(sc), pred.white.jitter_rad)
+                rows.append([x / sim.encoder_jitter_rad for x in figures])
         r = np.array(rows)
         print(
             f"  {what} ({len(rows)}, {time.process_time() - clock:.0f} s CPU): count-rate model"
-            f" {r[:, 0].min():.3f} .. {r[:, 0].max():.3f}, quasi-static {r[:, 1].min():.3f} .. {r[:, 1].max():.3f}"
+            f" {r[:, 0].min():.3f} .. {r[:, 0].max():.3f}, quasi-static {r[:, 1].min():.3f} .. {r[:, 1].max():.3f},"
+            f" white {r[:, 2].min():.3f} .. {r[:, 2].max():.3f}"
         )
     print("\nfast motion: the constant-speed error loop at 0.5-4.2 counts per sample over the white model, 2^17 counts")
     problem = Problem(implementation=Implementation(counts_per_rev=2**17))
@@ -499,8 +503,8 @@ def quasi_static_section() -> None:
         print(f"  {family} " + ",".join(f"{k}={v:g}" for k, v in params.items()) + f": {ratio:.3f}")
 
 
-def _paper_cases():
-    for counts in (2000, 2**14, 2**17):
+def _paper_cases(resolutions=(2000, 2**14, 2**17)):
+    for counts in resolutions:
         problem = Problem(implementation=Implementation(counts_per_rev=counts))
         for family, params in PAPER_DESIGNS:
             yield f"paper {counts} {family}", Loop(problem, family, params), None

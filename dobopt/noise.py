@@ -127,16 +127,16 @@ the cases off by more than 15 %. The last model tried is quasi-static
 = floor(theta_i + d) - theta_i - d``, its mean following the direction of
 motion), interpolated over 24 speeds, above it the count-rate lines. It
 fixes the slow passages: the paper's four designs at 2000 counts come within
-6 % (0.94-1.03), but not the fast motion, where the lines sweep the circle
-and every model above is the white one: there the error loop itself makes
-the jitter 0.80-0.84 of the white model even at constant speed (0.5-4.2
-counts per sample, 2^17 counts), while over the paper's scenario (its sweep
-and reversals) the simulated jitter is 0.87-1.14 of the white model by
-design. Over all resolutions it gives 0.92-1.16 on the paper's designs and
-0.85-1.32 on the random axes (the count-rate model: 0.92-1.25 and
-0.82-1.41), at 3-15 s of CPU per design in numpy. The jitter prediction is
-therefore stated with its measured band (``dobopt simulate`` prints it), and
-a jitter *budget* bounds the white model (exact H2, like the chatter's).
+7 % (0.935-1.005; the count-rate model 0.975-1.19), but not the fast motion,
+where the lines sweep the circle and every model above is the white one:
+there the error loop itself makes the jitter 0.80-0.84 of the white model
+even at constant speed (0.5-4.2 counts per sample, 2^17 counts), while over
+the paper's scenario at 2^17 counts (its sweep and reversals) the simulated
+jitter is 0.87-1.14 of the white model by design. Over all resolutions it
+gives 0.92-1.16 on the paper's designs and 0.85-1.32 on the random axes (the
+count-rate model: 0.92-1.25 and 0.82-1.41), at 3-15 s of CPU per design in
+numpy. The jitter prediction is therefore stated with its measured band
+(``dobopt simulate`` prints it), and a jitter *budget* bounds the white model (exact H2, like the chatter's).
 """
 
 from __future__ import annotations
@@ -163,6 +163,7 @@ __all__ = [
     "HARMONICS",
     "AGREE",
     "MIN_COUNTS",
+    "OVERRUN",
     "VALIDITY",
 ]
 
@@ -170,6 +171,7 @@ HARMONICS = 64  # harmonics of the count rate evaluated exactly; beyond, white
 AGREE = 0.05  # white and count-rate models within this (relative): the white model holds
 HUNTING = 0.8  # count-rate chatter below this fraction of the white: the loop hunts, nothing predicted
 MIN_COUNTS = 20.0  # counts crossed in the window below which nothing is predicted
+OVERRUN = 0.10  # a validation run this far above a budget is said (budget_overruns): beyond the chatter model's 8 %
 _TIME_POINTS = 512  # velocity samples over the window in the count-rate model
 VALIDITY = ("white", "count-rate", "hunting", "standstill", "too few counts")
 
@@ -467,23 +469,26 @@ def noise_columns(prediction: NoisePrediction | None, sim) -> dict[str, float | 
 
 
 def budget_overruns(spec, sim, quantum: float) -> list[str]:
-    """What a validation run measured above the spec's budgets: one phrase per budget exceeded.
+    """What a validation run measured above the spec's budgets: one phrase per budget exceeded by over ``OVERRUN``.
 
-    The budgets bound the white model (exact H2); ``sim`` is a ``SimResult``
-    with its ``encoder_*`` figures (or None: nothing to say). ``"jitter 659.5
-    urad = 0.21 counts RMS, 2.62x the budget 251.3 urad"`` and the like.
+    The budgets bound the white model (exact H2), so a design on its budget
+    measures within the model's accuracy of it, either side (chatter within
+    8 % where a model holds): only more than ``OVERRUN`` above is said.
+    ``sim`` is a ``SimResult`` with its ``encoder_*`` figures (or None:
+    nothing to say). ``"jitter 659.5 urad = 0.21 counts RMS, 2.62x the budget
+    251.3 urad"`` and the like.
     """
     out = []
     for name, bound, measured in (
         ("chatter", spec.chatter_bound, getattr(sim, "encoder_chatter_nm", None)),
         ("jitter", spec.jitter_bound, getattr(sim, "encoder_jitter_rad", None)),
     ):
-        if bound is None or measured is None or not measured > bound:
+        if bound is None or measured is None or not measured > bound * (1 + OVERRUN):
             continue
         if name == "chatter":
             figure, limit = f"{1e3 * measured:.4g} mNm RMS", f"{1e3 * bound:.4g} mNm"
         else:
             figure = f"{1e6 * measured:.4g} urad = {measured / quantum:.3g} counts RMS"
             limit = f"{1e6 * bound:.4g} urad"
-        out.append(f"{name} {figure}, {measured / bound:.2f}x the budget {limit}")
+        out.append(f"{name} {figure}, {measured / bound:.3g}x the budget {limit}")
     return out
