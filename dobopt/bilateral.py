@@ -115,14 +115,17 @@ class BilateralScenario:
         check_range(f"{p}.step_time", self.step_time, 0, self.duration, hi_open=True)
         if self.steady >= self.duration:
             raise ValueError(f"{p}.steady must be shorter than the duration")
-        if self.window >= self.duration - self.step_time:  # the window opens at contact, after the step
-            raise ValueError(
-                f"{p}.window = {self.window:g} s must be shorter than duration - step_time ="
-                f" {self.duration - self.step_time:g} s (it opens at contact, after the operator's step)"
-            )
         object.__setattr__(self, "substeps", check_int(f"{p}.substeps", self.substeps, 1, MAX_SUBSTEPS))
         if len(self.initial_velocity) != 2:
             raise ValueError(f"{p}.initial_velocity must be [master, slave]")
+        at_rest = self.contact > 0 and not any(self.initial_velocity)
+        opens = self.step_time if at_rest else 0.0  # from rest short of the object, contact follows the step
+        if self.window >= self.duration - opens:
+            raise ValueError(
+                f"{p}.window = {self.window:g} s must be shorter than the run after the earliest contact,"
+                f" {self.duration - opens:g} s (duration {self.duration:g} s"
+                + (f" - step_time {self.step_time:g} s)" if opens else ")")
+            )
 
     def steps(self, ts: float) -> int:
         """Samples of the scenario at ``ts``; ValueError naming the duration and its range if too many.
@@ -141,8 +144,8 @@ class BilateralScenario:
         a2 = self.arm**2
         return self.k_operator * a2, self.d_operator * a2, self.k_environment * a2, self.d_environment * a2
 
-    def describe(self, quantise: bool = True) -> str:
-        """One line saying what the figures of a run mean."""
+    def describe(self, quantise: bool = True, twins: bool = False) -> str:
+        """One line saying what the figures of a run mean (no ideal-sensing twin runs here: ``twins`` is unused)."""
         sensing = "quantised" if quantise else "ideal-sensing"
         return (
             f"{sensing} bilateral control, operator target {self.target:g} rad, object at {self.contact:g} rad;"

@@ -259,22 +259,25 @@ def _searched_notes(report) -> list[str]:
     from .observers import FAMILIES
     from .solve import search_box
 
-    lines = []
+    lines, impl = [], report.problem.implementation
     for d in report.designs:
         family = FAMILIES.get(d.family)
         if d.kind != "optimal" or not d.meets_spec or family is None:
             continue
-        if edges := family.at_edges(d.params, search_box(family, report.problem, report.spec)):
-            lines.append(f"{d.name}: optimal within the search box only, at {', '.join(edges)}; widen [bounds]")
-        if over := budget_overruns(report.spec, d.simulation, report.problem.implementation.quantum):
+        if edges := family.at_edges(d.params, search_box(family, report.problem, report.spec), impl):
+            widen = "; widen [bounds] to look beyond" if any(w for _, w in edges) else ""
+            lines.append(f"{d.name}: on the search box's edge, at {', '.join(e for e, _ in edges)}{widen}")
+        if over := budget_overruns(report.spec, d.simulation, impl.quantum):
             lines.append(
-                f"{d.name}: the validation run measures {'; '.join(over)} (!): budgets bound the white model"
-                " (exact H2), and on this motion the encoder's error is not white (the noise model says where it is)"
+                f"{d.name}: the validation run measures {'; '.join(over)} (!): the budgets bound the white model"
+                " (exact H2), which this motion's encoder error does not follow"
             )
     return lines
 
 
-def _summary(report, baselines_asked: bool | None = None) -> str:
+def _summary(report, baselines_asked: bool | None = None, sim_note: str | None = None) -> str:
+    """The notes under the design table; ``sim_note`` says what the simulation's figures are where the caller
+    ran it (the report), else the validation scenario's description."""
     from .designs import is_paper_problem
 
     lines = []
@@ -322,7 +325,8 @@ def _summary(report, baselines_asked: bool | None = None) -> str:
     )
     lines.append("the design column pastes into --design of simulate and export; or --json FILE, then --from FILE")
     if report.validation is not None:
-        lines.append(f"sim: {report.validation.describe()}")
+        twins = any(getattr(d.simulation, "encoder_chatter_nm", None) is not None for d in report.designs)
+        lines.append(f"sim: {sim_note or report.validation.describe(True, twins)}")
     if report.robust is not None:
         r = report.robust
         lines.append(
@@ -465,12 +469,7 @@ def _parse_design(text: str, problem):
             except ValueError:
                 raise ValueError(f"--design {name} = {value!r} is not a number") from None
     loop = Loop(problem, fam, params)  # names and ranges first
-    for a, b in fam.ordering:
-        if params[a] > params[b]:
-            raise ValueError(
-                f"--design {text!r}: {fam.name} needs {a} <= {b} ({a} = {params[a]:g} > {b} = {params[b]:g});"
-                " first-order takes any g_dis"
-            )
+    fam.check_ordering(params, f"--design {text!r}")
     return loop
 
 
@@ -626,7 +625,7 @@ def _simulate(args) -> int:
     sensing = "ideal sensing" if args.no_quantise else f"quantised, {impl.counts_per_rev} counts/rev"
     print(f"problem: {pf.source}; scenario: {kind.name} ({sensing}, Ts = {impl.ts * 1e3:g} ms)")
     print(align(rows, 2))
-    print(prose(f"sim: {kind.describe(not args.no_quantise)}"))
+    print(prose(f"sim: {kind.describe(not args.no_quantise, bool(encoder))}"))
     if encoder:
         print()
         print(_encoder_table(encoder))
@@ -812,7 +811,7 @@ def _report(args) -> int:
         )
     print(_table(data.designs, wide=args.wide))
     print()
-    print(_summary(data.designs, _baselines(args)))
+    print(_summary(data.designs, _baselines(args), data.simulation.description if data.simulation else None))
     print(f"report: {os.path.join(args.out, 'report.html')} (and report.md, report.json, figures)")
     return MEETS if data.designs.best is not None else NONE_MEETS
 

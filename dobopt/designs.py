@@ -643,7 +643,7 @@ def design_from_file(path: str | os.PathLike, pick: str | None = None) -> FileDe
     params = entry["params"]
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in params.values()):
         raise ValueError(f"{where}: design {name!r} has a parameter that is not a finite number")
-    get_family(entry["family"])
+    get_family(entry["family"]).check_ordering(params, f"{where}: design {name!r}")
     problem = data.get("problem") if isinstance(data.get("problem"), dict) else None
     source = data.get("problem_source") if isinstance(data.get("problem_source"), str) else None
     return FileDesign(name, entry["family"], {k: float(v) for k, v in params.items()}, source, problem)

@@ -117,6 +117,19 @@ class Family:
         """``params`` meet the family's orderings."""
         return all(params[a] <= params[b] for a, b in self.ordering)
 
+    def check_ordering(self, params: Mapping[str, float], where: str) -> None:
+        """ValueError naming ``where`` if ``params`` break an ordering by more than a 4-digit rounding (1e-3).
+
+        For designs a user or a file gives (a search keeps its orderings as
+        constraints): ``conventional:g_v=600,g_dis=1000`` is not conventional.
+        """
+        for a, b in self.ordering:
+            if a in params and b in params and params[a] > params[b] * (1 + 1e-3):
+                raise ValueError(
+                    f"{where}: {self.name} needs {a} <= {b} ({a} = {params[a]:g} > {b} = {params[b]:g});"
+                    " first-order takes any g_dis"
+                )
+
     def units(self, name: str) -> str:
         """Unit of a parameter."""
         return _UNITS[name]
@@ -150,19 +163,29 @@ class Family:
             for p in self.params
         }
 
-    def at_edges(self, params: Mapping[str, float], box: Mapping[str, tuple[float, float]]) -> list[str]:
-        """Phrases naming each parameter of ``params`` that sits on an edge of the search ``box``.
+    def at_edges(
+        self, params: Mapping[str, float], box: Mapping[str, tuple[float, float]], impl: Implementation
+    ) -> list[tuple[str, bool]]:
+        """Each parameter of ``params`` on an edge of the search ``box``: ``(phrase, widenable)``.
 
-        An optimum there is the box's, not the family's: ``["g_v = 7854 rad/s
-        (upper edge)", ...]``. "On" is within 1e-3 (relative): designs are
-        rounded to 4 digits, which moves them up to 5e-4 (outside, too).
+        An optimum there is the box's, not the family's: ``("g_v = 7854 rad/s
+        (upper edge)", True)``; an upper edge at the parameter's Nyquist limit
+        cannot be widened. "On" is within 1e-3 (relative): designs are rounded
+        to 4 digits, which moves them up to 5e-4 (outside, too). A parameter
+        pinned by the box (``lo == hi``) is the user's choice: not listed.
         """
         out = []
         for p, (lo, hi) in box.items():
             v = params.get(p)
-            for edge, side in ((lo, "lower"), (hi, "upper")):
-                if v is not None and abs(v - edge) <= 1e-3 * abs(edge):
-                    out.append(f"{p} = {v:.4g} {self.units(p)} ({side} edge)")
+            if v is None or lo == hi:
+                continue
+            side = next((side for edge, side in ((lo, "lower"), (hi, "upper")) if abs(v - edge) <= 1e-3 * edge), None)
+            if side is None:
+                continue
+            limit = _LIMITS[p](impl.nyquist)
+            stuck = side == "upper" and hi >= limit * (1 - 1e-3)
+            where = f"{side} edge, its Nyquist limit" if stuck else f"{side} edge"
+            out.append((f"{p} = {v:.4g} {self.units(p)} ({where})", not stuck))
         return out
 
     def check_bounds(self, bounds: Mapping[str, tuple[float, float]], impl: Implementation) -> None:

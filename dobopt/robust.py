@@ -341,8 +341,10 @@ def parse_robust(table: dict, source: str = "<dict>") -> RobustSet:
         plants = table["plant"]
         if not isinstance(plants, list) or not all(isinstance(p, Mapping) for p in plants):
             raise ValueError(f"{source}: robust.plant must be [[robust.plant]] tables, each like [plant]")
-        empty = [i for i, p in enumerate(plants) if not p]
-        if empty:  # an empty table would silently be the default plant, not the variant meant
-            raise ValueError(f"{source}: robust.plant[{empty[0]}] is empty; give its keys as in [plant] (j, kt, ...)")
         values["plants"] = tuple(plant_from_table(p, f"{source}: robust.plant[{i}]") for i, p in enumerate(plants))
+        empty = [i for i, p in enumerate(plants) if not set(p) - {"model"}]
+        if empty:  # a table of no parameters would silently be a default plant, not the variant meant
+            raise ValueError(
+                f"{source}: robust.plant[{empty[0]}] gives no parameters; give them as in [plant] (j, kt, ...)"
+            )
     return RobustSet(**values)

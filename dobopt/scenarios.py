@@ -94,8 +94,9 @@ class PositionScenario(_Timed):
             self.window(w, ts)
         return n
 
-    def describe(self, quantise: bool = True) -> str:
-        """One line saying what the figures of a run mean."""
+    def describe(self, quantise: bool = True, twins: bool = False) -> str:
+        """One line saying what the figures of a run mean; ``twins``: the run had an ideal-sensing twin, so its
+        chatter is the encoder's (against the twin), not the sample-to-sample figure."""
         sensing = "quantised" if quantise else "ideal-sensing"
         window = f"{self.chatter_window[0]:g}-{self.chatter_window[1]:g}"
         return (
@@ -103,7 +104,7 @@ class PositionScenario(_Timed):
             f" peak/RMS error of the true angle over {self.error_window[0]:g}-{self.error_window[1]:g} s;"
             + (
                 f" the encoder's chatter and jitter over {window} s, against the same run with ideal sensing"
-                if quantise
+                if twins
                 else f" chatter = RMS torque noise over {window} s (sample-to-sample change of u / sqrt 2)"
             )
         )
@@ -149,8 +150,8 @@ class SineScenario(_Timed):
         if not 0 <= self.settle < self.duration:
             raise ValueError("scenario.sine: need 0 <= settle < duration")
 
-    def describe(self, quantise: bool = True) -> str:
-        """One line saying what the figures of a run mean."""
+    def describe(self, quantise: bool = True, twins: bool = False) -> str:
+        """One line saying what the figures of a run mean (``twins``: as for the position scenario; no chatter here)."""
         sensing = "quantised" if quantise else "ideal-sensing"
         return (
             f"{sensing}, sinusoidal load {self.load:g} Nm at {', '.join(f'{f:g}' for f in self.frequencies_hz)} Hz;"
@@ -195,8 +196,8 @@ class StepScenario(_Timed):
         if not 0 <= self.start < self.duration - self.steady:
             raise ValueError("scenario.step: need 0 <= start < duration - steady")
 
-    def describe(self, quantise: bool = True) -> str:
-        """One line saying what the figures of a run mean."""
+    def describe(self, quantise: bool = True, twins: bool = False) -> str:
+        """One line saying what the figures of a run mean (``twins``: as for the position scenario; no chatter here)."""
         sensing = "quantised" if quantise else "ideal-sensing"
         return (
             f"{sensing}, load step {self.load:g} Nm at {self.start:g} s; peak/RMS error after it;"

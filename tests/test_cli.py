@@ -274,8 +274,14 @@ def test_tradeoff_and_report_commands(tmp_path, capsys):
         "--out",
         str(rep),
     ]
+    capsys.readouterr()
     assert main(args) == 0
     assert (rep / "report.html").exists() and (rep / "report.md").exists()
+    # the report simulates without an ideal-sensing twin: its chatter is the sample-to-sample figure, said so in
+    # the summary and in report.md alike
+    (note,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("sim: ")]
+    assert "sample-to-sample" in note and "against the same run with ideal sensing" not in note
+    assert note[len("sim: ") :] in (rep / "report.md").read_text()
     assert main(["tradeoff", "--noise-bounds", "-30dBx"]) == 2
 
 

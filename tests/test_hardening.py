@@ -240,7 +240,7 @@ def test_extreme_arguments_are_named(argv, field):
             "at least 0.0002 s long",
         ),
         ("[scenario.bilateral]\nduration = 500", "bilateral", "scenario.bilateral.duration", "(0, 200] s"),
-        ("[scenario.bilateral]\nwindow = 10.0", "bilateral", "scenario.bilateral.window", "duration - step_time"),
+        ("[scenario.bilateral]\nwindow = 10.0", "bilateral", "scenario.bilateral.window", "after the earliest contact"),
         ("[scenario.bilateral]\ng_reac = 1e9", "bilateral", "scenario.bilateral.g_reac", "Nyquist frequency 15708.0"),
         (
             "[scenario.sine]\nfrequencies_hz = [" + "10.0, " * 101 + "]",
@@ -799,6 +799,10 @@ def test_a_conventional_design_outside_its_family_is_refused(tmp_path):
     assert_refused(["export", "--design", bad, "-o", str(tmp_path / "k.c")], "g_dis <= g_v")
     assert not (tmp_path / "k.c").exists()
     assert run(["simulate", "--design", "conventional:g_v=600,g_dis=600", "--no-quantise"])[0] == 0  # the edge
+    path = tmp_path / "d.json"  # a design file edited by hand
+    entry = {"name": "conventional", "family": "conventional", "status": "optimal", "meets_spec": True}
+    path.write_text(json.dumps({"designs": [{**entry, "params": {"g_v": 600.0, "g_dis": 1000.0}}]}))
+    assert_refused(["simulate", "--from", path, "--pick", "conventional"], "--from", "conventional", "g_dis <= g_v")
 
 
 def test_tradeoff_png_must_be_named_png(tmp_path):

@@ -163,6 +163,8 @@ def test_cli_run_writes_summary_figure_and_replays_a_sample(reference, cluster, 
     assert (out / "distributions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     worst = summary["worst"][0]
     assert main(["simulate", "--replay", f"{out}:{worst['sample']}", "--json", str(tmp_path / "r.json")]) == 0
+    (note,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("sim: ")]
+    assert "sample-to-sample" in note  # a replay has no ideal-sensing twin: its chatter column is that figure
     (run,) = json.loads((tmp_path / "r.json").read_text())["runs"]
     assert run["peak_error_rad"] == worst["peak_error_rad"] and run["chatter_nm"] == worst["chatter_nm"]
     capsys.readouterr()

@@ -327,6 +327,24 @@ def test_design_says_where_the_validation_run_exceeds_a_budget_and_where_an_opti
     assert f"{d['jitter_sim_rad'] / budget:.2f}x the budget {1e6 * budget:.4g} urad" in line
     box = search_box(get_family("first-order"), Problem(), Spec(noise_bound_db=None, jitter_bound=budget))
     (edge,) = [p for p, (lo, hi) in box.items() if math.isclose(d["params"][p], hi, rel_tol=1e-3)]
-    assert f"first-order: optimal within the search box only, at {edge} = " in out
+    assert f"first-order: on the search box's edge, at {edge} = " in out
     assert main([*argv, "--jitter-bound", "10count"]) == 0  # loose: met in simulation, nothing said
     assert "validation run measures" not in capsys.readouterr().out
+    # a binding chatter budget: the run measures within the model's accuracy of it (1.00x), which is no overrun
+    assert main([*argv, "--chatter-bound", "5mNm"]) == 0
+    out = capsys.readouterr().out
+    (d,) = [x for x in json.loads(path.read_text())["designs"] if x["name"] == "first-order"]
+    assert d["chatter_nm"] == pytest.approx(5e-3, rel=1e-3) and d["chatter_sim_nm"] > 5e-3  # binding, and above
+    assert "validation run measures" not in out
+
+
+def test_a_parameter_pinned_by_the_box_is_not_an_edge(tmp_path, capsys):
+    """[bounds] g_v = [500, 500] pins g_v: the user's choice, not an edge to widen; g_dis free inside the box."""
+    path = tmp_path / "pinned.toml"
+    path.write_text('[bounds]\ng_v = ["500rad/s", "500rad/s"]\n')
+    argv = ["design", str(path), "--noise-bound", "-20dB", "--family", "first-order", "--no-baselines", "--json"]
+    assert main([*argv, str(tmp_path / "d.json")]) == 0
+    out = capsys.readouterr().out
+    (d,) = [x for x in json.loads((tmp_path / "d.json").read_text())["designs"] if x["name"] == "first-order"]
+    assert d["params"]["g_v"] == 500.0 and 10.0 * 1.001 < d["params"]["g_dis"] < 7853.0
+    assert "search box's edge" not in out

@@ -267,9 +267,10 @@ def test_robust_toml_forms():
         ("[robust]\nsamples = 20\n[robust.ratio]\nj_load = [0.5, 2.0]\nstiffness = [0.5, 2.0]\n", r"400 plants"),
         ("[robust]\nj_ratios = [0.5, 2.0]\n", r"unknown key robust.j_ratios; \[robust\] takes .*\[robust.ratio\]"),
         ("[robust]\nratio = [0.5, 2.0]\n", r"robust.ratio must be a table"),
-        ('[robust]\nkt_ratio = [1.0, 1.1]\n[[robust.plant]]\nmodel = "inertia"\n', r"either explicit plants or"),
+        ('[robust]\nkt_ratio = [1.0, 1.1]\n[[robust.plant]]\nj = 3e-5\n', r"either explicit plants or"),
         ('[[robust.plant]]\nmodel = "belt"\n', r"robust.plant\[0\]: plant.model = 'belt' is unknown"),
-        ('[[robust.plant]]\nmodel = "inertia"\nj = 3e-5\n[[robust.plant]]\n', r"robust.plant\[1\] is empty"),
+        ('[[robust.plant]]\nmodel = "inertia"\nj = 3e-5\n[[robust.plant]]\n', r"robust.plant\[1\] gives no parameters"),
+        ('[[robust.plant]]\nmodel = "two-inertia"\n', r"robust.plant\[0\] gives no parameters"),
     ):
         with pytest.raises(ValueError, match=match):
             parse(extra).robust.members(base.problem)
