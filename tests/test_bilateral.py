@@ -184,3 +184,14 @@ def test_design_of_the_bilateral_problem_validates_every_row(tmp_path, capsys):
     assert rows["pd-only"]["sim_diverged"] is False
     # the observer holds the contact closer than the PD loop alone: |theta_m - theta_s| after contact
     assert 0 < rows["first-order"]["sim_peak_error_rad"] < rows["pd-only"]["sim_peak_error_rad"]
+
+
+def test_the_window_must_fit_after_the_earliest_contact():
+    """From rest short of the object, contact follows the operator's step: the window must fit after it; with the
+    object at the start (or moving at t = 0) contact can come at once, so the whole run is the limit."""
+    with pytest.raises(ValueError, match=r"window = 0.97 s must be shorter than the run after the earliest contact"):
+        BilateralScenario(window=0.97)  # duration 1 s, step at 0.05 s
+    assert BilateralScenario(window=0.97, contact=0.0).window == 0.97
+    assert BilateralScenario(window=0.97, initial_velocity=(0.0, 1.0)).window == 0.97
+    with pytest.raises(ValueError, match="after the earliest contact, 1 s"):
+        BilateralScenario(window=1.0, contact=0.0)
