@@ -715,16 +715,18 @@ class Search:
             return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg, achievable)
         if achievable is not None and spec.noise_bound_db is not None:
             channel = "theta/eps" if spec.noise_channel == "position" else "u/eps"
+            edges = [e for e, _ in self.family.at_edges(low.params, self.box, self.problem.implementation)]
             msg = (
-                f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.ms:.3g}: "
-                f"the tightest {channel} bound this family achieves is {achievable:.2f} dB"
-                f" (at {_params_text(low.params)})"
+                f"noise bound {spec.noise_bound_db:g} dB is not reachable with |S| <= {spec.ms:g}: "
+                f"the tightest {channel} bound this family achieves in the search box is {achievable:.2f} dB"
+                f" (at {_params_text(low.params)}"
+                + (f"; on the box's edge, {', '.join(edges)}: a wider [bounds] may reach further)" if edges else ")")
             )
             if stats is not None and reason == "below achievable":
                 stats = dataclasses.replace(stats, source=reason)
             ev = judge(low.evaluation, spec)
             return Solution(Status.INFEASIBLE, low.params, ev, stats, msg, achievable)
-        limits = [f"|S| <= {spec.ms:.3g}", "stability"]
+        limits = [f"|S| <= {spec.ms:g}", "stability"]
         if spec.gain_margin_db is not None:
             limits.append(f"gain margin >= {spec.gain_margin_db:g} dB")
         if spec.phase_margin_deg is not None:

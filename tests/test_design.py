@@ -128,6 +128,9 @@ def test_infeasible_spec_reports_the_achievable_bound(problem):
     # asking for what is achievable (plus a little) succeeds
     ok = optimise(problem, "first-order", Spec(noise_bound_db=achievable + 0.05))
     assert ok.status == Status.OPTIMAL and ok.meets_spec
+    # the achievable design lies on the search box's edge (g_dis at its lower end): the message says the box caps it
+    assert d.params["g_dis"] == pytest.approx(10.0, rel=1e-3)
+    assert "on the box's edge, g_dis = 10 rad/s (lower edge): a wider [bounds] may reach further" in d.message
 
 
 def test_infeasible_margin_says_why(problem):

@@ -114,7 +114,7 @@ def test_unreachable_bounds_are_infeasible_with_the_achievable_bound():
     assert math.isnan(c.disturbance_db[0]) and c.params[0] == {}
     assert -80.0 < c.achievable_noise_db < -30.0
     assert c.source[1] == "below achievable"  # known unreachable: not solved again
-    assert "the tightest theta/eps bound this family achieves" in c.messages[1]
+    assert "the tightest theta/eps bound this family achieves in the search box" in c.messages[1]
 
 
 def test_to_dict_is_json_and_can_leave_timing_out(sweep):
