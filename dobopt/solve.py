@@ -682,30 +682,45 @@ class Search:
             return Solution(Status.SOLVER_FAILURE, {}, None, sol.stats, msg, achievable)
         return self._infeasible(spec, low, sol.stats, sol.message)
 
-    def _least_budget(self, spec: Spec) -> str:
-        """What the encoder budgets could reach: the least chatter and jitter among the scan's points that meet
-        every other limit, certified there (an upper bound on the least this family reaches; with both budgets,
-        each without the other: two designs, not one that meets both); "" without budgets."""
-        if spec.chatter_bound is None and spec.jitter_bound is None:
-            return ""
-        others = dataclasses.replace(spec, noise_bound_db=None, chatter_bound=None, jitter_bound=None)
-        ok = np.flatnonzero(self.scan.violation(others, "disturbance") <= 0)
+    def _reachable(self, spec: Spec) -> str:
+        """What each limit could reach with the others: for every limit of ``spec``, the best value among the scan's
+        points that meet all the other limits (not the noise bound), certified there; "" where none is found.
+
+        A limit is listed only where it alone stands in the way at some scan
+        point. Each figure is an upper bound on the best this family reaches,
+        and each is its own design: two limits listed are not met by one.
+        """
+        base = dataclasses.replace(spec, noise_bound_db=None)
+        scan = self.scan
+        limits = [  # (name, the spec without this limit, the scan's figure to minimise, whether the spec sets it)
+            ("|S|", {"ms": 1e12}, scan.ms_db, True),
+            ("gain margin", {"gain_margin_db": None}, -scan.gain_margin_db, spec.gain_margin_db is not None),
+            (
+                "phase margin",
+                {"phase_margin_deg": None},
+                -np.abs(scan.phase_margin_deg),
+                spec.phase_margin_deg is not None,
+            ),
+            ("pole radius", {"pole_radius": None}, scan.pole_radius, spec.pole_radius is not None),
+            ("chatter", {"chatter_bound": None}, scan.chatter_nm, spec.chatter_bound is not None),
+            ("jitter", {"jitter_bound": None}, scan.jitter_rad, spec.jitter_bound is not None),
+        ]
         out = []
-        for bound, values, name, unit, scale in (
-            (spec.chatter_bound, self.scan.chatter_nm, "chatter", "mNm", 1e3),
-            (spec.jitter_bound, self.scan.jitter_rad, "jitter", "urad", 1e6),
-        ):
-            if bound is None or values is None or not ok.size:
+        for name, relax, values, given in limits:
+            if not given or values is None:
                 continue
-            params = self.scan.params(int(ok[np.argmin(values[ok])]))
+            others = dataclasses.replace(base, **relax)
+            ok = np.flatnonzero((scan.violation(others, "disturbance") <= 0) & ~np.isnan(values))
+            if not ok.size:
+                continue
+            params = scan.params(int(ok[np.argmin(values[ok])]))
             ev = self.evaluate(params, others)
             if ev.meets_spec:
-                figure = getattr(ev, f"{name}_{'nm' if name == 'chatter' else 'rad'}")
-                out.append(f"{name} {scale * figure:.4g} {unit} RMS at {_params_text(params)}")
+                out.append(f"{name} {_limit_figure(name, ev)} at {_params_text(params)}")
         if not out:
             return ""
         alone = " (each alone)" if len(out) > 1 else ""
-        return f"; reachable with the other limits{alone} (the scan's least, certified): {', '.join(out)}"
+        return f"; reachable with the other limits{alone} (the scan's best, certified): {', '.join(out)}"
 
     def _infeasible(self, spec: Spec, low: Solution, stats: SolverStats | None, reason: str) -> Solution:
         """The verdict when no design was certified: ``low`` is the least-noisy search's result."""
@@ -744,7 +759,7 @@ class Search:
         if low.stats is not None and low.stats.scan_feasible == 0:
             msg += f"; no feasible point among {low.stats.scan_points} scan points"
             msg += f" and none from {low.stats.starts} starts"
-            return Solution(Status.INFEASIBLE, {}, None, stats, msg + self._least_budget(spec))
+            return Solution(Status.INFEASIBLE, {}, None, stats, msg + self._reachable(spec))
         msg = f"no certified design ({reason}), though the scan found points within the limits"
         return Solution(Status.SOLVER_FAILURE, {}, None, stats, msg)
 
@@ -792,6 +807,19 @@ def _worst_at(figures, i: int | None = None) -> dict[str, np.ndarray]:
 
 def _params_text(params: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
+
+
+def _limit_figure(name: str, ev: Evaluation) -> str:
+    """One certified figure of ``ev`` in the units its limit is written in (``Search._reachable``)."""
+    if name == "|S|":
+        return f"{10 ** (ev.ms_db / 20):.4g} ({ev.ms_db:.2f} dB)"
+    if name == "gain margin":
+        return f"{ev.gain_margin_db:.2f} dB"
+    if name == "phase margin":
+        return f"{abs(ev.phase_margin_deg):.1f} deg"
+    if name == "pole radius":
+        return f"{ev.pole_radius:.4g}"
+    return f"{1e3 * ev.chatter_nm:.4g} mNm RMS" if name == "chatter" else f"{1e6 * ev.jitter_rad:.4g} urad RMS"
 
 
 def certified_solve(

@@ -394,3 +394,33 @@ def test_ctrl_c_inside_a_local_solve_is_a_keyboard_interrupt(problem, solver):
                     nlp.solve(s)
     finally:
         timer.cancel()
+
+
+@pytest.mark.filterwarnings("ignore:stability_margins. Falling back to 'frd'")  # python-control's own choice
+@pytest.mark.parametrize(
+    "limits, name",
+    [({"ms": 1.0001}, "|S|"), ({"gain_margin_db": 100.0}, "gain margin"), ({"pole_radius": 0.1}, "pole radius")],
+)
+def test_an_unreachable_limit_says_what_it_reaches(problem, limits, name):
+    """No design meets |S| <= 1.0001 (or a 100 dB gain margin, or poles within 0.1): the verdict names what that
+    limit reaches with the others, at a design whose figure a dense frequency grid confirms."""
+    import re
+
+    d = optimise(problem, "first-order", Spec(noise_bound_db=-20.0, **limits))
+    assert d.status == Status.INFEASIBLE
+    found = re.search(rf"reachable with the other limits \(the scan's best, certified\): {re.escape(name)} (\S+)"
+                      r".* at g_v=(\S+), g_dis=(\S+?)(?:,|$)", d.message)  # fmt: skip
+    assert found, d.message
+    figure, g_v, g_dis = (float(x) for x in found.groups())
+    loop = Loop(problem, "first-order", {"g_v": g_v, "g_dis": g_dis})
+    w = np.geomspace(1e-2, loop.problem.implementation.nyquist, 200_000)
+    peak = float(np.max(np.abs(loop.response(w).sensitivity)))
+    assert loop.is_stable() and peak <= 2.0  # meets the spec's other limits (the default |S| <= 2)
+    if name == "|S|":
+        assert peak == pytest.approx(figure, rel=2e-3) and 1.0001 < figure
+    elif name == "pole radius":
+        assert max(abs(loop.closed_loop_poles())) == pytest.approx(figure, rel=1e-3) and figure > 0.1
+    else:  # python-control's margins at every phase crossover: the upper one (gain may rise that much)
+        gms = control.stability_margins(loop.loop_gain(), returnall=True)[0]
+        upper = 20 * np.log10(max(g for g in np.atleast_1d(gms) if g > 1))
+        assert upper == pytest.approx(figure, abs=0.02) and figure < 100.0
