@@ -399,7 +399,12 @@ def test_ctrl_c_inside_a_local_solve_is_a_keyboard_interrupt(problem, solver):
 @pytest.mark.filterwarnings("ignore:stability_margins. Falling back to 'frd'")  # python-control's own choice
 @pytest.mark.parametrize(
     "limits, name",
-    [({"ms": 1.0001}, "|S|"), ({"gain_margin_db": 100.0}, "gain margin"), ({"pole_radius": 0.1}, "pole radius")],
+    [
+        ({"ms": 1.0001}, "|S|"),
+        ({"gain_margin_db": 100.0}, "gain margin"),
+        ({"pole_radius": 0.1}, "pole radius"),
+        ({"chatter_bound": 5e-6}, "chatter"),
+    ],
 )
 def test_an_unreachable_limit_says_what_it_reaches(problem, limits, name):
     """No design meets |S| <= 1.0001 (or a 100 dB gain margin, or poles within 0.1): the verdict names what that
@@ -420,6 +425,14 @@ def test_an_unreachable_limit_says_what_it_reaches(problem, limits, name):
         assert peak == pytest.approx(figure, rel=2e-3) and 1.0001 < figure
     elif name == "pole radius":
         assert max(abs(loop.closed_loop_poles())) == pytest.approx(figure, rel=1e-3) and figure > 0.1
+    elif name == "chatter":  # [mNm]: q/sqrt(12) times the H2 norm of u/eps, from python-control's impulse response
+        cl = loop.closed_loop()  # inputs [tau_l, eps], outputs [theta, u]
+        pulse = np.zeros(200_000)
+        pulse[0] = 1.0  # a unit sample, spelt out (python-control's discrete impulse is scaled by 1/dt)
+        _, y = control.forced_response(cl[1, 1], T=np.arange(pulse.size) * cl.dt, U=pulse)
+        q = problem.implementation.quantum
+        assert 1e3 * q / np.sqrt(12) * np.sqrt(np.sum(np.square(y))) == pytest.approx(figure, rel=1e-3)
+        assert figure > 5e-3
     else:  # python-control's margins at every phase crossover: the upper one (gain may rise that much)
         gms = control.stability_margins(loop.loop_gain(), returnall=True)[0]
         upper = 20 * np.log10(max(g for g in np.atleast_1d(gms) if g > 1))
