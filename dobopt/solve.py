@@ -76,7 +76,7 @@ class Status(StrEnum):
 
 
 # What a search imports on first use (``import dobopt`` stays light): imported once before workers are forked.
-SEARCH_MODULES = ("dobopt.optimize", "scipy.linalg")
+SEARCH_MODULES = ("dobopt.optimize",)
 
 IPOPT_OPTIONS = {
     "ipopt.print_level": 0,

@@ -12,18 +12,21 @@ import sys
 import control
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 import dobopt
 from dobopt import Implementation, Problem
 from dobopt.plants import TwoInertiaPlant
 
 TS = 2e-4  # the default sampling period [s]
+EPS = np.finfo(float).eps
+ZOH_EPS = 32  # numpy's and scipy's ZOH exponentials: apart by at most this many eps of the largest entry (20 seen)
 # Heavy packages, imported where they are used: python-control (with scipy.signal and matplotlib), the
 # solvers, the simulator's compiler, the report's plotting and the Monte Carlo run's cluster and store.
 HEAVY = ("control", "cvxpy", "casadi", "numba", "matplotlib", "dask", "distributed", "pyarrow", "scipy")
-# What ``dobopt design`` without --bound and the report needs none of (it uses casadi, scipy.linalg and the
+# What ``dobopt design`` without --bound and the report needs none of (it uses casadi, numpy and the
 # simulator's kernel compiled ahead of time, or numba where that cannot be built).
-NOT_FOR_DESIGN = ("control", "cvxpy", "matplotlib", "dask", "distributed", "pyarrow", "scipy.signal", "scipy.optimize")
+NOT_FOR_DESIGN = ("control", "cvxpy", "matplotlib", "dask", "distributed", "pyarrow", "scipy")
 
 
 def _loaded(code: str) -> dict:
@@ -108,16 +111,54 @@ PLANTS = {
 
 @pytest.mark.parametrize("name", PLANTS)
 def test_plant_numbers_are_python_controls(name):
-    """The realisation, the ZOH and the transfer functions, bit for bit those of control.c2d and control.ss2tf."""
+    """The realisation and the ZOH those of control.c2d (to ZOH_EPS), the transfer functions control.ss2tf's.
+
+    The ZOH's exponential is numpy's (``dobopt.model.expm``), not scipy's: the two agree to about 1 eps of
+    the largest entry, not bit for bit. The transfer functions are ``control.ss2tf`` of the same matrices,
+    bit for bit.
+    """
     problem = PLANTS[name]
     sys_c = problem.plant.state_space(problem.nominal.ktn)
     for discrete in (True, False) if not sys_c.dt else (True,):
         ours = problem.plant_realisation(discrete)
         ref = control.c2d(sys_c, problem.implementation.ts, "zoh") if discrete and not sys_c.dt else sys_c
-        for m in "ABCD":
+        for m in "AB":
+            theirs = getattr(ref, m)
+            assert_allclose(getattr(ours, m), theirs, rtol=0, atol=ZOH_EPS * EPS * np.abs(theirs).max(), err_msg=m)
+        for m in "CD":
             assert np.array_equal(getattr(ours, m), getattr(ref, m)), m
         assert ours.dt == ref.dt
         cols = ((slice(0, 1), 1.0), (slice(1, 2), -1.0))  # theta/u and theta/(-tau_l)
         for (num, den), (col, sign) in zip(problem.plant_polys(discrete), cols, strict=True):
-            tf = control.ss2tf(control.ss(ref.A, sign * ref.B[:, col], ref.C, sign * ref.D[:, col], ref.dt))
+            tf = control.ss2tf(control.ss(ours.A, sign * ours.B[:, col], ours.C, sign * ours.D[:, col], ours.dt))
             assert np.array_equal(num, tf.num[0][0]) and np.array_equal(den, tf.den[0][0])
+
+
+def test_expm_is_scipys_over_the_corpus():
+    """numpy's matrix exponential of every corpus plant's ZOH matrix, at ts and ts/4, is scipy's to ZOH_EPS."""
+    from scipy.linalg import expm as scipy_expm
+
+    from dobopt.corpus import random_problems, resonant_problems
+    from dobopt.model import expm
+
+    cases = [cp.problem for cp in (*random_problems(50, 2026), *resonant_problems(20))]
+    for problem in cases:
+        sys_c = problem.plant.realisation(problem.nominal.ktn)
+        n, m = sys_c.B.shape
+        em = np.vstack((np.hstack((sys_c.A, sys_c.B)), np.zeros((m, n + m))))
+        for dt in (problem.implementation.ts, problem.implementation.ts / 4):
+            theirs = scipy_expm(dt * em)
+            assert_allclose(expm(dt * em), theirs, rtol=0, atol=ZOH_EPS * EPS * np.abs(theirs).max())
+
+
+def test_expm_of_an_inertia_is_the_closed_form():
+    """A rigid inertia's ZOH is the exact series (the matrix is nilpotent): every entry to 4 eps."""
+    from dobopt.model import expm
+
+    rng = np.random.default_rng(13)
+    for _ in range(500):
+        j, kt, ts = 10 ** rng.uniform(-6, -2), 10 ** rng.uniform(-1.5, 0.5), 10 ** rng.uniform(-5, -2)
+        em = np.zeros((4, 4))
+        em[0, 1], em[1, 2], em[1, 3] = 1.0, kt / j, -1.0 / j
+        exact = np.array([[1.0, ts, kt * ts**2 / (2 * j), -(ts**2) / (2 * j)], [0.0, 1.0, kt * ts / j, -ts / j]])
+        assert_allclose(expm(ts * em)[:2], exact, rtol=4 * EPS, atol=0)

@@ -184,7 +184,7 @@ def test_start_at_an_offset_is_at_rest(kind):
 
 @pytest.mark.parametrize("impl", IMPLEMENTATIONS)
 def test_plant_matrices_are_the_numbers_of_plant_state_space(impl):
-    """The simulator's fast ZOH gives bit for bit what python-control's c2d gives."""
+    """The simulator's ZOH is python-control's c2d (numpy's exponential, scipy's there): to 32 eps of the largest."""
     import control
 
     from dobopt import TwoInertiaPlant
@@ -194,7 +194,7 @@ def test_plant_matrices_are_the_numbers_of_plant_state_space(impl):
         problem = dataclasses.replace(_problem(IMPLEMENTATIONS[impl]), plant=plant)
         sys = control.c2d(plant.state_space(problem.nominal.ktn), problem.implementation.ts, "zoh")
         for ours, theirs in zip(plant_matrices(problem), (sys.A, sys.B, sys.C), strict=True):
-            assert np.array_equal(ours, np.asarray(theirs))
+            assert_allclose(ours, theirs, rtol=0, atol=32 * np.finfo(float).eps * np.abs(theirs).max())
 
 
 def _ahead_batch():
