@@ -161,7 +161,10 @@ def _nested(
         tick(what)
         return [finish(d) for d in make()]
 
-    groups = [functools.partial(solve_group, group) for group in nesting_groups(names)]
+    # A group's searches run one after another: the group with the most free parameters over its families
+    # starts first (conventional + first-order, 4, takes longer than second-order alone, 3), beside's last.
+    nested = sorted(nesting_groups(names), key=lambda group: -sum(len(get_family(n).params) for n in group))
+    groups = [functools.partial(solve_group, group) for group in nested]
     jobs = groups + [functools.partial(solve_beside, what, make) for what, make in beside]
     parts = parallel.run(jobs, workers, stage, SEARCH_MODULES)
     parts, others = parts[: len(groups)], parts[len(groups) :]
@@ -390,16 +393,18 @@ def design(
         ``workers`` > 1), then ``"baselines"`` (the fixed ones: the paper's
         velocity-based baseline, set from the first-order optimum, is solved
         in that family's stage), ``"rounding"`` (of the fixed baselines: every
-        other design is rounded in its own stage), ``"simulation"``.
+        other design is rounded in its own stage), ``"simulation"`` (each
+        design's is run in its stage, unless numba must run them: ``workers``).
     digits : int, optional
         Report each design at this many significant digits where that keeps
         its figures (``rounded``), before the simulation; default: as found.
     workers : int
         Processes for the independent searches (``dobopt.parallel``): the
-        groups of nested families and the reference; with ``validation``
-        (unless its kernel is compiled ahead of time, ``dobopt.ahead``), one
-        more process loads numba meanwhile and runs the simulation
-        (``dobopt.parallel.standby``). The same results as with one, in less
+        groups of nested families and the reference. With ``validation``,
+        each design is simulated in its search's process by the kernel
+        compiled ahead of time (``dobopt.ahead``); where that cannot serve,
+        one more process loads numba meanwhile and simulates them all at the
+        end (``dobopt.parallel.standby``). The same results as with one, in less
         wall time on several cores. Default 1; the command line uses every
         core.
 
@@ -477,7 +482,11 @@ def design(
         def finish(d: Design) -> tuple[Design, Any]:  # each design as soon as it is final: in its job
             if digits is not None:
                 d = _round(d, problems, spec, digits)
-            return d, _prediction(d, validation) if validation is not None else None
+            if validation is None:
+                return d, None
+            if here:  # the kernel compiled ahead of time runs it: beside the other jobs, not after them
+                d = validate([d], validation)[0]
+            return d, _prediction(d, validation)
 
         after = {"first-order": on_first_order} if include_baselines else {}
         done, others, free = _nested(problem, spec, names, robust, settings, workers, stage, beside, after, finish)
@@ -493,8 +502,8 @@ def design(
             stage("rounding")  # done in each design's job, as soon as it was final
         designs, noise = [d for d, _ in done], tuple(p for _, p in done) if validation is not None else ()
         if validation is not None:
-            stage("simulation")
-            designs = later(validate, designs, validation)
+            stage("simulation")  # done in each design's job where the kernel compiled ahead of time runs it
+            designs = designs if here else later(validate, designs, validation)
     interval = None
     report = DesignReport(problem, spec, tuple(designs), validation, robust, noise=noise)
     if robustness is None:

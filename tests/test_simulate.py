@@ -323,3 +323,25 @@ def test_runs_ahead_counts_every_run_of_a_validation_with_its_twin(monkeypatch):
     assert len(runs) == 6
     most = (sim.SERIAL_WORK - 1) // per_design  # the most designs whose batch stays below SERIAL_WORK
     assert sim.runs_ahead(kind, problem, most) and not sim.runs_ahead(kind, problem, most + 1)
+
+
+def test_designs_simulated_one_by_one_are_the_batch():
+    """``design`` simulates each design in its own job: the figures of one batch of every family, bit for bit.
+
+    A batch pads each controller and plant to its largest (the velocity-based controller has the most
+    states, the lag adds a plant state); one design alone is not padded. The unstable design diverges.
+    """
+    from dobopt import Spec, TwoInertiaPlant
+    from dobopt.designs import _fixed, validate
+
+    for plant in (Problem().plant, TwoInertiaPlant(current_lag=1e-4, b_load=1e-5)):
+        problem = dataclasses.replace(Problem(), plant=plant)
+        designs = [_fixed(problem, f, f, p, Spec()) for f, p in [*DESIGNS.items(), ("first-order", {"g_v": 5000.0,
+                   "g_dis": 15000.0})]]  # fmt: skip
+        scenario = PositionScenario(duration=1.0, load_start=0.5, load_end=0.6, error_window=(0.5, 0.8),
+                                    chatter_window=(0.1, 0.5))  # fmt: skip
+        batch = [d.simulation for d in validate(designs, scenario)]
+        alone = [validate([d], scenario)[0].simulation for d in designs]
+        assert alone == batch
+        assert any(r.diverged for r in batch) and not all(r.diverged for r in batch)
+        assert all(r.encoder_chatter_nm is not None for r in batch if not r.diverged)  # the twins ran
