@@ -764,7 +764,7 @@ def _report(args) -> int:
             from .designs import compare
 
             designs = compare(pf.problem, spec, given, pf.robust, progress=bar.stage)
-        tick = bar.counter("trade-off: noise bound (then the simulation and the figures)")
+        tick = bar.counter("trade-off: noise bound (then the figures)")
         data = write_report(
             args.out,
             pf,

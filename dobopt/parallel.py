@@ -21,9 +21,10 @@ stops every child at once and is raised here (``WorkerDied`` for a child that
 ended without a result, e.g. killed for memory).
 
 A **standby** (``standby(prepare)``) is one child forked now that runs
-``prepare()`` (an import, a compiled kernel loaded) while this process does
-other work, then one call this process hands it later: what the call would
-spend getting ready overlaps the work before it.
+``prepare()`` (an import, a compiled kernel loaded, figures drawn) while this
+process does other work, then one call this process hands it later: what the
+call would spend getting ready overlaps the work before it, and with
+``call.start`` the call overlaps the work after it.
 
 Nothing here knows about designs; ``dobopt.designs`` and ``dobopt.tradeoff``
 split their families into jobs (``dobopt.observers.nesting_groups``).
@@ -32,6 +33,7 @@ split their families into jobs (``dobopt.observers.nesting_groups``).
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import importlib
 import multiprocessing
 import os
@@ -46,11 +48,13 @@ from typing import TypeVar
 
 from .checks import check_int
 
-__all__ = ["MAX_WORKERS", "WorkerDied", "cores", "run", "standby"]
+__all__ = ["MAX_WORKERS", "WorkerDied", "cores", "run", "standby", "when_idle"]
 
 T = TypeVar("T")
 MAX_WORKERS = 256
 _POLL_S = 0.05  # how often the parent looks at its children while it waits for a message
+# Inside ``when_idle``: what starts its standby, called by ``run`` when one of its workers has no job left to start
+_IDLE: contextvars.ContextVar[Callable[[], object] | None] = contextvars.ContextVar("dobopt_idle", default=None)
 
 
 class WorkerDied(RuntimeError):
@@ -149,6 +153,8 @@ def run(
                 i = waiting.pop(0)
                 running[i] = context.Process(target=_child, args=(jobs[i], i, messages), daemon=True)
                 running[i].start()
+            if not waiting and len(running) < n and (idle := _IDLE.get()) is not None:
+                idle()  # a worker's core is free for the rest of this run: ``when_idle``'s standby starts there
             try:
                 kind, *rest = messages.get(timeout=_POLL_S)
             except queue.Empty:
@@ -209,21 +215,50 @@ def _standby(prepare: Callable[[], None], conn, other_end, parent: int) -> None:
     conn.send(result)
 
 
+class _Call:
+    """``call(fn, *args)``: ``fn(*args)`` in the standby; ``call.start(fn, *args)`` sends it and returns ``result()``.
+
+    ``result()`` waits for the value (or raises the call's error): what this
+    process does between the two overlaps the call. ``here``: the calls run
+    in this process (no child: ``prepare`` was not run).
+    """
+
+    def __init__(self, start: Callable[..., Callable[[], T]], here: Callable[[], bool]):
+        self.start, self._here = start, here
+
+    @property
+    def here(self) -> bool:
+        return self._here()
+
+    def __call__(self, fn: Callable[..., T], *args) -> T:
+        return self.start(fn, *args)()
+
+
+def _at_once(fn: Callable[..., T], *args) -> Callable[[], T]:
+    value = fn(*args)
+    return lambda: value
+
+
 @contextlib.contextmanager
-def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
+def standby(prepare: Callable[[], None] | None) -> Iterator[_Call]:
     """A child forked now, getting ready with ``prepare()``; yields ``call(fn, *args)``, which runs there.
 
     ``call`` sends ``fn`` and ``args`` (pickled: ``fn`` a module-level
     function) to the child, which has run ``prepare()`` meanwhile (a warm-up:
     its failure is ignored), and returns ``fn(*args)`` from it; its error is
-    raised here. ``call`` may be used once. Without ``prepare``, where a fork
-    is unsafe (see the module's notes), if ``fn`` or ``args`` do not pickle,
-    or if the child is already gone when ``call`` is made, ``fn`` runs here; a child that dies during the call is
+    raised here. ``call.start(fn, *args)`` sends the same and returns
+    ``result()``, which waits for it: work here in between overlaps it.
+    ``call`` (or ``call.start``) may be used once; ``call.here`` says there
+    is no child (the arguments of a call that only a prepared child needs
+    can then be left out). Without ``prepare``, where
+    a fork is unsafe (see the module's notes), if ``fn`` or ``args`` do not
+    pickle, or if the child is already gone when ``call`` is made, ``fn``
+    runs here (at once, for ``start``); a child that dies during the call is
     ``WorkerDied``. On leaving the block the child ends (it is stopped if it
     is still running: an interrupt, an error).
     """
     if prepare is None or not _can_fork():
-        yield lambda fn, *args: fn(*args)
+        yield _Call(_at_once, lambda: True)
         return
     context = multiprocessing.get_context("fork")
     mine, theirs = context.Pipe()  # a pipe, not a queue: no feeder thread here, so later forks stay safe
@@ -232,7 +267,7 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
     theirs.close()
     used = []
 
-    def call(fn: Callable[..., T], *args) -> T:
+    def start(fn: Callable[..., T], *args) -> Callable[[], T]:
         if used:
             raise RuntimeError("standby: call may be used once")
         used.append(fn)
@@ -241,26 +276,30 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
         except Exception:  # noqa: BLE001  (what cannot be pickled, e.g. a python-control plant, runs here)
             data = None
         if data is None or child.exitcode is not None:  # or gone before it was needed: nothing forks after this
-            return fn(*args)
+            return _at_once(fn, *args)
         try:
             mine.send_bytes(data)
         except OSError:  # the child is gone and its end of the pipe with it
             child.join()
             raise _died(child.exitcode) from None
-        while not mine.poll(_POLL_S):
-            if child.exitcode is not None and not mine.poll():
-                raise _died(child.exitcode)
-        try:
-            kind, value = mine.recv()
-        except (EOFError, OSError):  # the child ended without an answer
-            child.join()
-            raise _died(child.exitcode) from None
-        if kind == "error":
-            raise value
-        return value
+
+        def result() -> T:
+            while not mine.poll(_POLL_S):
+                if child.exitcode is not None and not mine.poll():
+                    raise _died(child.exitcode)
+            try:
+                kind, value = mine.recv()
+            except (EOFError, OSError):  # the child ended without an answer
+                child.join()
+                raise _died(child.exitcode) from None
+            if kind == "error":
+                raise value
+            return value
+
+        return result
 
     try:
-        yield call
+        yield _Call(start, lambda: False)
     except BaseException:  # an interrupt or an error: stop the child now
         child.terminate()
         raise
@@ -270,3 +309,29 @@ def standby(prepare: Callable[[], None] | None) -> Iterator[Callable]:
         if child.exitcode is None:
             child.terminate()
             child.join()
+
+
+@contextlib.contextmanager
+def when_idle(prepare: Callable[[], None] | None) -> Iterator[_Call]:
+    """``standby(prepare)``, forked only once a worker of a ``run`` in the block is idle, or at the call.
+
+    Work that may wait (figures to draw) starts where a pool of ``run``
+    leaves a core free (it has fewer jobs left than workers) instead of
+    sharing the cores with the jobs; if no pool does, the standby is forked
+    at the first use of ``call`` (``call.start``: its ``prepare()`` and the
+    call then overlap what this process does next). Yields ``call`` as
+    ``standby`` does; ``call.here`` forks the standby if it is not yet.
+    """
+    with contextlib.ExitStack() as stack:
+        started: list[_Call] = []
+
+        def begin() -> _Call:
+            if not started:
+                started.append(stack.enter_context(standby(prepare)))
+            return started[0]
+
+        token = _IDLE.set(begin)
+        try:
+            yield _Call(lambda fn, *args: begin().start(fn, *args), lambda: begin().here)
+        finally:
+            _IDLE.reset(token)

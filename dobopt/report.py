@@ -28,17 +28,20 @@ in only when complete; a failed run leaves an existing report as it was.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import html
+import io
 import json
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -325,6 +328,7 @@ def build_report(
     designs: DesignReport | None = None,
     settings: SolverSettings | None = None,
     workers: int = 1,
+    beside: Callable[[DesignReport, BodeData, SimulationData], None] | None = None,
 ) -> ReportData:
     """Compute everything a report shows (no files).
 
@@ -358,8 +362,14 @@ def build_report(
     workers : int
         Processes for their independent searches (``dobopt.parallel``), with
         one more that loads numba meanwhile and runs the simulation
-        (``dobopt.parallel.standby``); default 1. ``write_report`` draws the
-        figures in as many.
+        (``dobopt.parallel.standby``) unless the kernel compiled ahead of
+        time runs it here; default 1. ``write_report`` draws the figures in
+        as many.
+    beside : callable, optional
+        ``beside(designs, bode, simulation)``, called once the designs are
+        simulated, before the trade-off sweep: work that needs no sweep can
+        start there (``write_report`` draws their figures in a process of
+        its own while the sweep runs).
     """
     pf = problem_file if isinstance(problem_file, ProblemFile) else load_problem(problem_file)
     spec = check_type("spec", pf.spec() if spec is None else spec, Spec, "a dobopt.Spec or None")
@@ -372,7 +382,7 @@ def build_report(
         kind = pf.scenarios.position
     kind.steps(pf.problem.implementation.ts)
     families = list(families) if families is not None else None
-    # The simulation after the sweep, in a standby child that loads numba meanwhile: a simulation here would start
+    # The simulation after the designs, in a standby child that loads numba meanwhile: a simulation here would start
     # numba's thread pool, after which no worker process may be forked (dobopt.parallel). Unless its kernel is
     # compiled ahead of time (dobopt.ahead): then it runs here, without numba.
     from .simulate import prepare, runs_ahead
@@ -388,12 +398,14 @@ def build_report(
                 pf.problem, spec, families=families, include_baselines=include_baselines, reference=True,
                 progress=design_progress, digits=PARAM_DIGITS, settings=settings, workers=workers,
             )  # fmt: skip
-        curve = tradeoff(
-            pf.problem, spec, bounds_db, families,
-            progress=progress, limit_n=limit_n, settings=settings, workers=workers,
-        )  # fmt: skip
         report, sim = later(_simulate, report, kind, quantise)
-    return ReportData(pf.source, pf, report, curve, _bode(report), sim)
+    bode = _bode(report)
+    if beside is not None:
+        beside(report, bode, sim)
+    curve = tradeoff(
+        pf.problem, spec, bounds_db, families, progress=progress, limit_n=limit_n, settings=settings, workers=workers
+    )
+    return ReportData(pf.source, pf, report, curve, bode, sim)
 
 
 # -- text ---------------------------------------------------------------------------
@@ -631,24 +643,40 @@ def render_markdown(data: ReportData) -> str:
     return "\n".join(out) + "\n"
 
 
-def render_report(data: ReportData, directory: str | os.PathLike, workers: int = 1) -> list[str]:
+def render_report(
+    data: ReportData,
+    directory: str | os.PathLike,
+    workers: int = 1,
+    drawn: Mapping[str, bytes] | Callable[[], Mapping[str, bytes]] | None = None,
+) -> list[str]:
     """Write every file of the report into an existing directory (not atomic); returns their names.
 
     The figures and the JSON file are written side by side in up to
     ``workers`` processes (``dobopt.parallel``; the same bytes as one after
-    another).
+    another). ``drawn``: the figures drawn elsewhere, ``{file name: PNG
+    bytes}`` for every one of ``FIGURES``, or a callable that returns them,
+    called once the JSON file is written (``write_report`` has them drawn
+    beside the sweep and the JSON file).
     """
     d = Path(directory)
-    parts = [  # the longest first; the JSON file (0.5 s: a 2 MB indented dump) as long as a small figure
-        functools.partial(draw_simulation, data.simulation, d / "simulation.png"),
-        functools.partial(draw_bode, data.bode, d / "bode.png"),
-        functools.partial(_write_json, data, d / "report.json"),
-        functools.partial(draw_tradeoff, data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db,
-                          d / "tradeoff.png"),
-        functools.partial(draw_sensitivity, data.bode, d / "sensitivity.png"),
-    ]  # fmt: skip
-    with figure_style():
-        parallel.run([lambda tick, write=write: write() for write in parts], workers, preload=FIGURE_MODULES)
+    if drawn is not None:
+        _write_json(data, d / "report.json")
+        figures = drawn() if callable(drawn) else drawn
+        if sorted(figures) != sorted(FIGURES):
+            raise ValueError(f"render_report: drawn must hold {', '.join(FIGURES)}; got {', '.join(figures)}")
+        for name in FIGURES:
+            (d / name).write_bytes(figures[name])
+    else:
+        parts = [  # the longest first; the JSON file (0.5 s: a 2 MB indented dump) as long as a small figure
+            functools.partial(draw_simulation, data.simulation, d / "simulation.png"),
+            functools.partial(draw_bode, data.bode, d / "bode.png"),
+            functools.partial(_write_json, data, d / "report.json"),
+            functools.partial(draw_tradeoff, data.tradeoff, _design_points(data.designs), data.spec.noise_bound_db,
+                              d / "tradeoff.png"),
+            functools.partial(draw_sensitivity, data.bode, d / "sensitivity.png"),
+        ]  # fmt: skip
+        with figure_style():
+            parallel.run([lambda tick, write=write: write() for write in parts], workers, preload=FIGURE_MODULES)
     (d / "report.md").write_text(render_markdown(data), encoding="utf-8")
     (d / "report.html").write_text(render_html(data), encoding="utf-8")
     return ["report.html", "report.md", "report.json", *FIGURES]
@@ -764,6 +792,64 @@ def write_report(
     ['bode.png', 'report.html', 'report.json', 'report.md', 'sensitivity.png', 'simulation.png', 'tradeoff.png']
     """
     _check_out_dir(out_dir, "--out")  # refuse before the work, not after
-    data = build_report(problem_file, spec, **options)
-    write_directory_atomic(out_dir, lambda d: render_report(data, d, options.get("workers", 1)))
+    workers = options.get("workers", 1)
+    with contextlib.ExitStack() as stack:
+        drawing = []
+
+        def beside(report: DesignReport, bode: BodeData, sim: SimulationData) -> None:
+            draw = functools.partial(_draw_designs, report, bode, sim)
+            drawing.append((stack.enter_context(parallel.when_idle(_drawing(draw) if workers > 1 else None)), draw))
+
+        data = build_report(problem_file, spec, **options, beside=beside)
+        drawn = None  # a build that did not call beside: render_report draws every figure
+        for later, draw in drawing:
+            # A child that drew them needs not the designs' data (1 MB: more than a pipe holds, the send would wait)
+            draw_here = draw if later.here else None
+            points = _design_points(data.designs)
+            drawn = later.start(_drawn, draw_here, data.tradeoff, points, data.spec.noise_bound_db)
+        write_directory_atomic(out_dir, lambda d: render_report(data, d, workers, drawn))
     return data
+
+
+# The figures of the designs (all but the trade-off's) are drawn while the sweep runs, in a standby child forked
+# when a worker of the sweep has no family left to start (dobopt.parallel.when_idle: on 2 cores the last family
+# leaves one core idle for a second or two). The child keeps them here until the call (``_drawn``) asks for them
+# and the trade-off figure, which it draws while this process writes the JSON file.
+_KEPT: dict[str, Any] = {}  # in the standby child only: its figures, or the error drawing them raised
+
+
+def _png(draw: Callable[[io.BytesIO], None]) -> bytes:
+    buffer = io.BytesIO()
+    draw(buffer)
+    return buffer.getvalue()
+
+
+def _draw_designs(report: DesignReport, bode: BodeData, sim: SimulationData) -> dict[str, bytes]:
+    """The PNG bytes of the figures that need no trade-off sweep."""
+    with figure_style():
+        return {
+            "simulation.png": _png(functools.partial(draw_simulation, sim)),
+            "bode.png": _png(functools.partial(draw_bode, bode)),
+            "sensitivity.png": _png(functools.partial(draw_sensitivity, bode)),
+        }
+
+
+def _drawing(draw: Callable[[], dict[str, bytes]]) -> Callable[[], None]:
+    """The standby's preparation: ``draw()``, its figures (or its error) kept."""
+
+    def prepare() -> None:
+        try:
+            _KEPT["figures"] = draw()
+        except Exception as exc:  # noqa: BLE001  (raised again by the call, in the parent)
+            _KEPT["error"] = exc
+
+    return prepare
+
+
+def _drawn(draw: Callable[[], dict[str, bytes]] | None, curve: Tradeoff, points: list, bound_db) -> dict[str, bytes]:
+    """Every figure's PNG bytes: ``draw()``'s (None: the kept ones) and the trade-off figure's."""
+    if draw is None and "error" in _KEPT:
+        raise _KEPT["error"]
+    figures = _KEPT["figures"] if draw is None else draw()
+    with figure_style():
+        return {**figures, "tradeoff.png": _png(functools.partial(draw_tradeoff, curve, points, bound_db))}

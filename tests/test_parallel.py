@@ -397,3 +397,54 @@ def test_a_worker_s_error_carries_its_own_traceback():
     )
     notes = "\n".join(out["notes"])
     assert "raised in job" in notes and ", in bad" in notes  # the child's frame (the script has no source lines)
+
+
+def test_when_idle_forks_its_standby_once_a_worker_of_a_run_has_no_job_left(tmp_path):
+    """The standby starts while the run's last job still runs (that job waits for it), not before the run."""
+    flag = tmp_path / "prepared"
+    out = _fresh(
+        f"""
+        import time
+        def prepare():
+            open({str(flag)!r}, "w").close()
+            os.environ["READY"] = "yes"  # in the child only
+        def quick(tick):
+            return "quick"
+        def last(tick):  # ends only once the standby has prepared, i.e. was forked during this run
+            for _ in range(600):
+                if os.path.exists({str(flag)!r}):
+                    return "last"
+                time.sleep(0.05)
+            raise TimeoutError("the standby did not start while a worker was idle")
+        def ready():
+            return os.environ.get("READY"), os.getpid()
+        with parallel.when_idle(prepare) as call:
+            before = os.path.exists({str(flag)!r})
+            done = parallel.run([last, quick], workers=2)
+            result = call.start(ready)  # sent; the answer is read below
+            there, pid = result()
+            here = call.here
+        out = {{"before": before, "done": done, "pid": pid, "me": os.getpid(), "there": there, "here": here,
+                "mine": os.environ.get("READY")}}
+        """
+    )
+    assert out["before"] is False and out["done"] == ["last", "quick"]
+    assert out["pid"] != out["me"] and out["there"] == "yes" and out["mine"] is None and out["here"] is False
+
+
+def test_when_idle_without_a_run_forks_at_the_call_and_without_preparation_runs_here():
+    out = _fresh(
+        """
+        def prepare():
+            os.environ["READY"] = "yes"
+        def ready():
+            return os.environ.get("READY"), os.getpid()
+        with parallel.when_idle(prepare) as call:
+            there, pid = call(ready)
+        with parallel.when_idle(None) as call:
+            here, here_pid = call.start(ready)(), call.here
+        out = {"pid": pid, "me": os.getpid(), "there": there, "here": [here[0], here[1], here_pid]}
+        """
+    )
+    assert out["pid"] != out["me"] and out["there"] == "yes"
+    assert out["here"] == [None, out["me"], True]
