@@ -457,6 +457,8 @@ def design(
     designs_at_most = len(names) + reference + (len(baselines()) if include_baselines else 0)
     here = validation is None or runs_ahead(validation, problem, designs_at_most)
     ready = functools.partial(prepare, problem) if workers > 1 and not here else None
+    if validation is not None and here:
+        prepare(problem)  # the compiled kernel loaded once, before the jobs fork: not in each (8 ms a process)
     with parallel.standby(ready) as later:
         plants = robust.members(problem) if robust is not None else ()
         problems = (problem, *(dataclasses.replace(problem, plant=p) for p in plants))
