@@ -850,6 +850,8 @@ def _drawn(draw: Callable[[], dict[str, bytes]] | None, curve: Tradeoff, points:
     """Every figure's PNG bytes: ``draw()``'s (None: the kept ones) and the trade-off figure's."""
     if draw is None and "error" in _KEPT:
         raise _KEPT["error"]
+    if draw is None and "figures" not in _KEPT:  # run here: the standby ended before the call (killed)
+        raise parallel.WorkerDied("the process drawing the figures ended before they were drawn: killed?")
     figures = _KEPT["figures"] if draw is None else draw()
     with figure_style():
         return {**figures, "tradeoff.png": _png(functools.partial(draw_tradeoff, curve, points, bound_db))}

@@ -224,3 +224,32 @@ def test_the_benchmark_suite_runs_in_quick_mode(tmp_path):
     assert refs and all((out / r).is_file() for r in refs)
     pngs = {p.name for p in out.glob("*.png")}
     assert pngs and pngs <= set(refs)
+
+
+def test_figures_drawn_beside_the_sweep_raise_their_error_or_the_death_of_their_process(tmp_path):
+    """With workers, the designs' figures are drawn in a process of their own: its error, or its being killed
+    (WorkerDied), is raised by write_report, which then leaves nothing behind."""
+    code = (
+        "import os, signal, sys\n"
+        "import dobopt.report as r\n"
+        "from dobopt import Spec\n"
+        "from dobopt.parallel import WorkerDied\n"
+        "me = os.getpid()\n"
+        "def broken(*args):\n"
+        "    if os.getpid() == me:\n"
+        "        raise AssertionError('drawn in the parent')\n"
+        "    if sys.argv[2] == 'kill':\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "    raise RuntimeError('no fonts')\n"
+        "r.draw_bode = broken\n"
+        "try:\n"
+        f"    r.write_report(sys.argv[1], None, Spec(noise_bound_db=-20.0), families={OPTIONS['families']!r},\n"
+        f"                   bounds_db={OPTIONS['bounds_db']!r}, workers=2)\n"
+        "except (RuntimeError, WorkerDied) as exc:\n"
+        "    print(type(exc).__name__, exc)\n"
+    )
+    for how, said in (("raise", "RuntimeError no fonts"), ("kill", "WorkerDied")):
+        done = subprocess.run([sys.executable, "-c", code, str(tmp_path / how), how], capture_output=True, text=True,
+                              check=True, cwd=tmp_path)  # fmt: skip
+        assert done.stdout.strip().splitlines()[-1].startswith(said), done.stdout + done.stderr
+        assert not (tmp_path / how).exists() and [p.name for p in tmp_path.iterdir()] == []
