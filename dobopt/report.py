@@ -778,6 +778,10 @@ def write_report(
     PNG figures (``FIGURES``). Options are those of ``build_report``
     (``bounds_db``, ``families``, ``include_baselines``, ``quantise``,
     ``progress``, ``limit_n``, ``settings``, ``workers``). Returns the report's data.
+    With ``workers`` > 1 the designs' figures are drawn in a process of their
+    own once a worker of the trade-off sweep is idle
+    (``dobopt.parallel.when_idle``), and the trade-off figure there while
+    this process writes ``report.json``: the same bytes as one after another.
 
     Examples
     --------
