@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -60,6 +61,7 @@ __all__ = [
     "DENSE_POINTS",
     "TOLERANCE_DB",
     "KINDS",
+    "SCREENS",
 ]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin", "chatter", "jitter")
@@ -358,11 +360,28 @@ def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid
     return peaks(loop, [(name, band, grid)])[0]
 
 
-def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
-    """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
+SCREENS = ("stability", "pole_radius", "noise", "ms")  # the kinds judged before the margins are computed
+
+
+def evaluate(
+    loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS, screen: Collection[str] = ()
+) -> Evaluation:
+    """Certify ``loop`` against ``spec`` (bands resolved against Nyquist).
+
+    ``screen`` (kinds of ``SCREENS``): stop as soon as the poles or the peaks
+    break a limit of one of these kinds, before the margins and the encoder
+    figures (then NaN, no crossovers; ``violated`` holds the violations of
+    ``SCREENS`` found so far: an unstable loop's poles', its peaks NaN). What a failed
+    evaluation is read for (where a design's worst values lie, for a
+    refinement) is the full evaluation's, bit for bit; the evaluation of a
+    design that passes the screen is the full one.
+    """
     check_type("loop", loop, (Loop, ControllerLoop), "a dobopt.Loop or ControllerLoop")
     check_type("spec", spec, Spec, "a dobopt.Spec")
     points = check_int("points", points, 100, 10**6)
+    unknown = sorted(set(screen) - set(SCREENS))
+    if unknown:
+        raise ValueError(f"screen: {', '.join(unknown)} cannot be judged before the margins (one of {SCREENS})")
     impl = loop.problem.implementation
     spec = spec.resolve(impl)
     w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)
@@ -372,6 +391,16 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     poles = loop.closed_loop_poles()  # of the state-space interconnection (well conditioned near z = 1)
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
+
+    def screened(*figures: float) -> Evaluation | None:  # the figures so far, if they already fail the screen
+        nan = math.nan
+        ev = Evaluation(*figures, *(nan,) * (6 - len(figures)), nan, nan, nan, stable, radius, ())
+        ev = judge(ev, spec, loop.discrete)
+        ev = dataclasses.replace(ev, violated=tuple(v for v in ev.violated if v[0] in SCREENS))
+        return ev if any(kind in screen for kind, _ in ev.violated) else None
+
+    if screen and not stable and (ev := screened()) is not None:
+        return ev
     ((dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db)), (gain,) = _peaks(
         loop,
         [
@@ -382,6 +411,8 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
         poles,
         [("loop", w_all)],  # L on the margins' grid, from the same evaluation
     )
+    if screen and (ev := screened(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at)) is not None:
+        return ev
     m = loop.margins(w_all, gain)
     gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
 

@@ -257,9 +257,12 @@ def search_box(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str,
     return {k: v for k, v in box.items() if k not in dict(fixed)}
 
 
-def evaluate_worst(problems: Sequence[Problem], family: Family, params: Mapping[str, float], spec: Spec) -> Evaluation:
-    """Certified figures of one design, the worst over several problems (a robust set)."""
-    return worst_case([evaluate(Loop(p, family, params), spec) for p in problems])
+def evaluate_worst(
+    problems: Sequence[Problem], family: Family, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = ()
+) -> Evaluation:
+    """Certified figures of one design, the worst over several problems (a robust set); ``screen`` as in
+    ``dobopt.certify.evaluate`` (each plant's evaluation stops at its own screen)."""
+    return worst_case([evaluate(Loop(p, family, params), spec, screen=screen) for p in problems])
 
 
 def refine_until_certified(
@@ -398,12 +401,9 @@ class Search:
             nlp.set_grid(grid)
         return nlp
 
-    def evaluate(self, params: Mapping[str, float], spec: Spec) -> Evaluation:
-        """Certified figures, the worst over the plants of a robust set."""
-        return evaluate_worst(self.problems, self.family, params, spec)
-
-    def stable(self, params: Mapping[str, float]) -> bool:
-        return all(Loop(p, self.family, params).is_stable() for p in self.problems)
+    def evaluate(self, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = ()) -> Evaluation:
+        """Certified figures, the worst over the plants of a robust set (``screen``: ``dobopt.certify.evaluate``)."""
+        return evaluate_worst(self.problems, self.family, params, spec, screen)
 
     def in_box(self, params: Mapping[str, float]) -> bool:
         ok = all(lo * (1 - 1e-9) <= params[p] <= hi * (1 + 1e-9) for p, (lo, hi) in self.box.items())
@@ -550,6 +550,10 @@ class Search:
         # the log-parameters of the runs whose refinement ended certified, and of the local optima known
         free = [p for p in self.family.params if p not in self.fixed]
         refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
+        # A round's certification stops where its poles or peaks already fail (a round that fails is read only for
+        # where its worst values lie); with margin limits every round's crossovers are read, so only instability.
+        peak_kinds = ("pole_radius", "ms", "noise") if objective == "disturbance" else ("pole_radius", "ms")
+        screen = ("stability",) if margins else ("stability", *peak_kinds)
 
         def seen(params) -> bool:  # within same_point of a run refined until certified, or of a known local optimum
             point = np.log([params[p] for p in free])
@@ -583,9 +587,9 @@ class Search:
                 return r
 
             def certify(r, last=last):
-                if not self.stable(r.params):
+                ev = self.evaluate(r.params, spec, screen)
+                if not ev.stable:
                     return False, None
-                ev = self.evaluate(r.params, spec)
                 last["crossovers"] = {
                     "phase_crossover": np.asarray(ev.phase_crossovers_rad_s),
                     "gain_crossover": np.asarray(ev.gain_crossovers_rad_s),

@@ -9,6 +9,7 @@ the best point refined by a bounded scalar search, and crossings bracketed
 on the same grids and refined by plain bisection.
 """
 
+import dataclasses
 import math
 
 import control
@@ -17,7 +18,7 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from dobopt import Loop, Problem, Spec, TwoInertiaPlant, evaluate
-from dobopt.certify import dense_grid, peak, peaks
+from dobopt.certify import SCREENS, dense_grid, peak, peaks
 from dobopt.model import Implementation, Nominal
 
 TOL_DB = 1e-6  # the certified peak may be below the true one by at most this
@@ -305,3 +306,36 @@ def test_peak_on_any_loop_and_band():
     assert db >= _brute_peak(continuous, "disturbance", 1.0, 1e5, _light_poles(continuous))[0] - TOL_DB
     with pytest.raises(ValueError, match="band"):
         peak(loop, "sensitivity", (10.0, 1.0))
+
+
+def test_screened_evaluation_is_the_full_one_where_it_is_read():
+    """``evaluate(..., screen=...)`` stops only where the full evaluation breaks a screened limit.
+
+    Each loop of the corpus under a tight and a loose spec: the screened
+    evaluation either equals the full one, or the full one breaks a screened
+    limit and the screened one has the same worst cases (figure and
+    frequency, bit for bit: what a refinement reads), the same screened
+    violations and no margins.
+    """
+    stopped = 0
+    for loop, spec in CORPUS + LOW:
+        for tight in (spec, dataclasses.replace(spec, noise_bound_db=-80.0, ms=1.01)):
+            full = evaluate(loop, tight)
+            for screen in (("stability",), SCREENS):
+                ev = evaluate(loop, tight, screen=screen)
+                broken = [v for v in full.violated if v[0] in screen]
+                if not broken:
+                    assert ev == full
+                    continue
+                stopped += 1
+                assert math.isnan(ev.gain_margin_db) and ev.gain_crossovers_rad_s == ()
+                assert (ev.stable, ev.pole_radius) == (full.stable, full.pole_radius)
+                if not full.stable:  # stopped at the poles: only their violations
+                    assert ev.violated == tuple(v for v in full.violated if v[0] in ("stability", "pole_radius"))
+                    continue
+                assert ev.violated == tuple(v for v in full.violated if v[0] in SCREENS)
+                worst = ("disturbance_db", "disturbance_at", "noise_db", "noise_at", "ms_db", "ms_at")
+                assert [getattr(ev, k) for k in worst] == [getattr(full, k) for k in worst]
+    assert stopped >= len(CORPUS)  # the tight spec stops every loop's screened evaluation
+    with pytest.raises(ValueError, match="gain_margin"):
+        evaluate(*CORPUS[0], screen=("gain_margin",))
