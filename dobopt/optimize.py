@@ -403,7 +403,10 @@ class Nlp:
         system (MUMPS). Only its ``Solve_Succeeded`` counts; anything else
         (a start whose line searches all fail, stopped at ``max_iter``) hands
         the start unchanged to the SQP method with a limited-memory Hessian
-        (``SolverSettings.sqp_fallback``), and then to IPOPT. IPOPT's default options use the monotone
+        (``SolverSettings.sqp_fallback``), then to that method from where the
+        exact-Hessian run stopped (the limited-memory QP often cannot start at
+        the start itself, and the stalled run has mostly got close; docs/nlp.md),
+        and then to IPOPT from the start. IPOPT's default options use the monotone
         barrier update, the fallback the adaptive one. Monotone is the more
         robust (from a feasible start the adaptive update can end in
         ``Infeasible_Problem_Detected`` or the iteration limit) and, with the
@@ -412,12 +415,19 @@ class Nlp:
         and the same statuses (``benchmarks/optima.py --write``, both orders
         run side by side).
         """
-        x0 = [math.log(start[p]) for p in self.free]
-        worst = float(self._objective_fn(x0, self._p))
-        kinds = (["sqp", "sqp_fallback"] if self.settings.sqp_fallback else ["sqp"]) if self.settings.sqp else []
-        kinds += ["ipopt", "fallback"] if self.settings.ipopt_fallback else ["ipopt"]
+        start_x = [math.log(start[p]) for p in self.free]
+        origins = {"start": start_x}  # where each try starts: the start, or where the exact-Hessian SQP run ended
+        s = self.settings
+        steps = [("sqp", "start")] if s.sqp else []
+        if s.sqp and s.sqp_fallback:
+            steps += [("sqp_fallback", "start"), ("sqp_fallback", "sqp")]
+        steps += [("ipopt", "start"), ("fallback", "start")] if s.ipopt_fallback else [("ipopt", "start")]
         iterations, result = 0, None
-        for kind in kinds:
+        for kind, origin in steps:
+            x0 = origins[origin]
+            worst = float(self._objective_fn(x0, self._p))
+            if not math.isfinite(worst):
+                continue  # a run that ended where the maps are not finite: nothing to restart from
             solver = self._solver(kind)
             # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
             # errors on fd 1 whatever its printLevel where a limited-memory QP cannot be initialised: only that
@@ -431,6 +441,7 @@ class Nlp:
                 raise KeyboardInterrupt
             iterations += int(stats.get("iter_count", 0))
             z = np.asarray(out["x"]).ravel()
+            origins.setdefault(kind, [float(v) for v in z[:-1]])
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
             status = stats["return_status"]
             sqp_ok = bool(stats.get("success")) and status == ACCEPTED[0]

@@ -158,7 +158,8 @@ class SolverSettings:
     sqp_fallback : mapping
         Options on top of ``sqp`` for a second SQP run where the first fails,
         before IPOPT (empty: none): a limited-memory BFGS Hessian, which
-        finishes most of the starts where the exact Hessian's steps stall.
+        finishes most of the starts where the exact Hessian's steps stall;
+        run from the start and, where that fails, from where the exact run stopped.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
