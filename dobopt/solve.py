@@ -174,7 +174,7 @@ class SolverSettings:
     rounds: int = 12
     agree_db: float = 0.01
     refine_gap_db: float = 1e-3
-    same_point: float = 1e-6
+    same_point: float = 1e-5
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
