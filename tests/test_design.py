@@ -308,6 +308,33 @@ def test_the_limited_memory_sqp_finishes_stalled_starts_where_ipopt_does(problem
             assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
 
 
+def test_the_limited_memory_sqp_from_where_the_exact_run_stalled_ends_where_ipopt_does(problem):
+    """Where the limited-memory SQP run cannot start at the start either, it is tried from where the stalled
+    exact-Hessian run stopped (``Nlp.solve``): from the velocity-based scan's slices and basins at -20 dB one start
+    needs it, and it ends where IPOPT alone ends from that start."""
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, "velocity-based", spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    no_ipopt = {"ipopt": {**SolverSettings().ipopt, "ipopt.max_iter": 0}, "ipopt_fallback": {}}
+    limited = {**SolverSettings().sqp, "hessian_approximation": "limited-memory"}
+
+    def nlp(**settings):
+        return Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(**settings))
+
+    exact, lbfgs = nlp(sqp_fallback={}, **no_ipopt), nlp(sqp=limited, sqp_fallback={}, **no_ipopt)
+    both, ipopt = nlp(**no_ipopt), nlp(sqp={})
+    scan = search.scan
+    starts = [scan.params(i) for i in dict.fromkeys(scan.slices(spec, "disturbance", 8) + scan.basins(spec))]
+    neither = [s for s in starts if not exact.solve(s).success and not lbfgs.solve(s).success]
+    restarted = [(s, r) for s in neither if (r := both.solve(s)).success]  # only the restart can have succeeded
+    assert restarted, (starts, neither)
+    for start, r in restarted:
+        alone = ipopt.solve(start)
+        assert alone.success and r.objective == pytest.approx(alone.objective, abs=1e-5), (start, r, alone)
+        for p in both.free:
+            assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
+
+
 def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     """qpOASES prints its licence on file descriptor 1 whenever a solver is made; dobopt's output stays clean."""
     from dobopt.solve import SQP_OPTIONS
