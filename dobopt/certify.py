@@ -205,8 +205,11 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
     def moving(seeds):
         return seeds[(c[seeds] + h[seeds] != c[seeds]) | (c[seeds] - h[seeds] != c[seeds])]
 
-    value = values(c[:, None], np.arange(c.size))[:, 0]
     active = moving(np.arange(c.size))
+    still = np.setdiff1d(np.arange(c.size), active) if rounds else np.arange(c.size)
+    value = np.empty(c.size)
+    if still.size:  # the seeds no round moves: their centres' values (the others' are in the first round)
+        value[still] = values(c[still, None], still)[:, 0]
     for _ in range(rounds):
         if not active.size:
             break
