@@ -44,6 +44,7 @@ import numpy as np
 
 from .certify import Evaluation, evaluate, judge
 from .loop import Loop
+from .memo import freeze
 from .model import Problem
 from .observers import Family, contained_families, get_family
 from .robust import worst_case
@@ -258,12 +259,9 @@ def search_box(family: Family, problem: Problem, spec: Spec, fixed: Mapping[str,
     return {k: v for k, v in box.items() if k not in dict(fixed)}
 
 
-def evaluate_worst(
-    problems: Sequence[Problem], family: Family, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = ()
-) -> Evaluation:
-    """Certified figures of one design, the worst over several problems (a robust set); ``screen`` as in
-    ``dobopt.certify.evaluate`` (each plant's evaluation stops at its own screen)."""
-    return worst_case([evaluate(Loop(p, family, params), spec, screen=screen) for p in problems])
+def evaluate_worst(problems: Sequence[Problem], family: Family, params: Mapping[str, float], spec: Spec) -> Evaluation:
+    """Certified figures of one design, the worst over several problems (a robust set)."""
+    return worst_case([evaluate(Loop(p, family, params), spec) for p in problems])
 
 
 def refine_until_certified(
@@ -354,6 +352,7 @@ class Search:
         self._scan: Scan | None = None
         self._nlps: dict = {}
         self._least_noisy: Solution | None = None  # the noise objective's result: the same at every bound
+        self._evaluated: dict = {}  # (params, spec but its noise bound) -> each plant's complete evaluation
 
     # -- pieces ---------------------------------------------------------------
 
@@ -403,8 +402,22 @@ class Search:
         return nlp
 
     def evaluate(self, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = ()) -> Evaluation:
-        """Certified figures, the worst over the plants of a robust set (``screen``: ``dobopt.certify.evaluate``)."""
-        return evaluate_worst(self.problems, self.family, params, spec, screen)
+        """Certified figures, the worst over the plants of a robust set (``screen``: ``dobopt.certify.evaluate``).
+
+        Each plant's evaluation stops at its own screen. A design's complete
+        evaluations are kept and judged again under another noise bound, whose
+        value their figures do not depend on (a trade-off sweep meets the same
+        design at several bounds): the same evaluation, bit for bit, as
+        computed again.
+        """
+        key = (tuple(sorted(params.items())), freeze(dataclasses.replace(spec, noise_bound_db=None)))
+        evs = self._evaluated.get(key)
+        if evs is None:
+            evs = [evaluate(Loop(p, self.family, params), spec, screen=screen) for p in self.problems]
+            if not any(kind in screen for ev in evs for kind, _ in ev.violated):  # none stopped at the screen
+                self._evaluated[key] = evs
+            return worst_case(evs)
+        return worst_case([judge(ev, spec) for ev in evs])
 
     def in_box(self, params: Mapping[str, float]) -> bool:
         ok = all(lo * (1 - 1e-9) <= params[p] <= hi * (1 + 1e-9) for p, (lo, hi) in self.box.items())

@@ -5,8 +5,10 @@ response) built from the controller the design hands back, dense-grid
 re-evaluation, perturbation of the optimum, and the paper's claims.
 """
 
+import dataclasses
 import itertools
 import json
+import math
 
 import control
 import numpy as np
@@ -418,3 +420,29 @@ def test_ctrl_c_inside_a_local_solve_is_a_keyboard_interrupt(problem, solver):
                     nlp.solve(s)
     finally:
         timer.cancel()
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_a_design_met_again_under_another_bound_is_judged_not_evaluated_again(problem, robust, monkeypatch):
+    """``Search.evaluate`` keeps a design's complete evaluations: under another noise bound (a trade-off sweep
+    meets one design at several) the result equals a fresh evaluation at that bound (each plant's, the worst
+    over a robust set) with no evaluation run; a screened evaluation that stopped early is not kept."""
+    import dobopt.solve as solve_module
+    from dobopt.robust import RobustSet
+
+    plants = RobustSet(samples=2).members(problem) if robust else ()
+    search = Search(problem, "first-order", Spec(noise_bound_db=-20.0), plants=plants)
+    params = {"g_v": 1000.0, "g_dis": 600.0}  # the paper's conventional setting
+    loose, tight = (dataclasses.replace(search.spec, noise_bound_db=b) for b in (0.0, -40.0))
+    calls = []
+    monkeypatch.setattr(solve_module, "evaluate", lambda *a, **k: calls.append(k) or evaluate(*a, **k))
+    fresh = [evaluate(Loop(p, search.family, params), tight) for p in search.problems]
+    first = search.evaluate(params, loose)
+    assert first.meets_all_but("ms") and len(calls) == len(search.problems)
+    again = search.evaluate(params, tight, ("stability", "noise"))
+    assert len(calls) == len(search.problems)  # judged again, not evaluated
+    assert again == solve_module.worst_case(fresh) and "noise" in {k for k, _ in again.violated}
+    other = {"g_v": 700.0, "g_dis": 900.0}
+    assert math.isnan(search.evaluate(other, tight, ("noise",)).gain_margin_db)  # stopped at its noise peak: not kept
+    search.evaluate(other, loose)
+    assert len(calls) == 3 * len(search.problems)
