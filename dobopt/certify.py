@@ -53,6 +53,7 @@ from .spec import Spec
 __all__ = [
     "Evaluation",
     "evaluate",
+    "with_margins",
     "judge",
     "evaluation_dict",
     "dense_grid",
@@ -367,9 +368,18 @@ SCREENS = ("stability", "pole_radius", "noise", "ms")  # the kinds judged before
 
 
 def evaluate(
-    loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS, screen: Collection[str] = ()
+    loop: Loop | ControllerLoop,
+    spec: Spec,
+    points: int = DENSE_POINTS,
+    screen: Collection[str] = (),
+    margins: bool = True,
 ) -> Evaluation:
     """Certify ``loop`` against ``spec`` (bands resolved against Nyquist).
+
+    ``margins`` False (only where ``spec`` limits no margin, which would be
+    judged): the margins and their crossovers are left out (NaN, none) for
+    ``with_margins`` to add, the same then bit for bit (a search certifies
+    many candidates and reports one).
 
     ``screen`` (kinds of ``SCREENS``): stop as soon as the poles or the peaks
     break a limit of one of these kinds, before the margins and the encoder
@@ -387,6 +397,8 @@ def evaluate(
         raise ValueError(f"screen: {', '.join(unknown)} cannot be judged before the margins (one of {SCREENS})")
     impl = loop.problem.implementation
     spec = spec.resolve(impl)
+    if not margins and (spec.gain_margin_db is not None or spec.phase_margin_deg is not None):
+        raise ValueError("margins=False: the spec limits a margin, which must be judged")
     w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)
 
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
@@ -414,15 +426,34 @@ def evaluate(
         poles,
         [("loop", w_all)],  # L on the margins' grid, from the same evaluation
     )
-    if screen and (ev := screened(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at)) is not None:
+    figures = (dist_db, dist_at, noise_db, noise_at, ms_db, ms_at)
+    if screen and (ev := screened(*figures)) is not None:
         return ev
-    m = loop.margins(w_all, gain)
-    gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
-
-    crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)
-    ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, (), *crossings)
+    ev = Evaluation(*figures, math.nan, math.nan, math.nan, stable, radius, ())
     if loop.discrete:
         ev = dataclasses.replace(ev, **_noise_figures(loop, spec, stable))
+    return with_margins(loop, ev, spec, points, gain) if margins else judge(ev, spec, loop.discrete)
+
+
+def with_margins(
+    loop: Loop | ControllerLoop, ev: Evaluation, spec: Spec, points: int = DENSE_POINTS, gain=None
+) -> Evaluation:
+    """``ev``, an evaluation of ``loop`` under ``spec`` (``evaluate(..., margins=False)``), with its margins.
+
+    ``gain`` is L on the whole band's dense grid if known (``evaluate``
+    has it from the peaks' evaluation; the same values bit for bit).
+    """
+    impl = loop.problem.implementation
+    spec = spec.resolve(impl)
+    m = loop.margins(dense_grid(spec, impl.nyquist, loop.discrete, points)[2], gain)
+    ev = dataclasses.replace(
+        ev,
+        gain_margin_db=m.gain_margin_db,
+        gain_margin_low_db=m.gain_margin_low_db,
+        phase_margin_deg=m.phase_margin_deg,
+        phase_crossovers_rad_s=m.phase_crossovers_rad_s,
+        gain_crossovers_rad_s=m.gain_crossovers_rad_s,
+    )
     return judge(ev, spec, loop.discrete)
 
 

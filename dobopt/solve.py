@@ -42,7 +42,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from .certify import Evaluation, evaluate, judge
+from .certify import Evaluation, evaluate, judge, with_margins
 from .loop import Loop
 from .memo import freeze
 from .model import Problem
@@ -353,6 +353,7 @@ class Search:
         self._nlps: dict = {}
         self._least_noisy: Solution | None = None  # the noise objective's result: the same at every bound
         self._evaluated: dict = {}  # (params, spec but its noise bound) -> each plant's complete evaluation
+        self._unmargined: dict = {}  # the same, evaluated without the margins (candidates not reported)
 
     # -- pieces ---------------------------------------------------------------
 
@@ -401,23 +402,39 @@ class Search:
             nlp.set_grid(grid)
         return nlp
 
-    def evaluate(self, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = ()) -> Evaluation:
-        """Certified figures, the worst over the plants of a robust set (``screen``: ``dobopt.certify.evaluate``).
+    def evaluate(
+        self, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = (), margins: bool = True
+    ) -> Evaluation:
+        """Certified figures, the worst over the plants of a robust set (``screen``, ``margins``:
+        ``dobopt.certify.evaluate``; ``with_margins`` adds them later).
 
         Each plant's evaluation stops at its own screen. A design's complete
-        evaluations are kept and judged again under another noise bound, whose
-        value their figures do not depend on (a trade-off sweep meets the same
-        design at several bounds): the same evaluation, bit for bit, as
-        computed again.
+        evaluations (with or without the margins) are kept and judged again
+        under another noise bound, whose value their figures do not depend on
+        (a trade-off sweep meets the same design at several bounds): the same
+        evaluation, bit for bit, as computed again.
         """
-        key = (tuple(sorted(params.items())), freeze(dataclasses.replace(spec, noise_bound_db=None)))
-        evs = self._evaluated.get(key)
+        key = self._key(params, spec)
+        evs = self._evaluated.get(key) or (None if margins else self._unmargined.get(key))
         if evs is None:
-            evs = [evaluate(Loop(p, self.family, params), spec, screen=screen) for p in self.problems]
+            evs = [evaluate(Loop(p, self.family, params), spec, screen=screen, margins=margins) for p in self.problems]
             if not any(kind in screen for ev in evs for kind, _ in ev.violated):  # none stopped at the screen
-                self._evaluated[key] = evs
+                (self._evaluated if margins else self._unmargined)[key] = evs
             return worst_case(evs)
         return worst_case([judge(ev, spec) for ev in evs])
+
+    def with_margins(self, params: Mapping[str, float], spec: Spec) -> Evaluation:
+        """``evaluate(params, spec)`` of a design evaluated before with ``margins=False``: only its margins computed."""
+        key = self._key(params, spec)
+        if key not in self._evaluated:
+            loops = [Loop(p, self.family, params) for p in self.problems]
+            pairs = zip(loops, self._unmargined[key], strict=True)
+            self._evaluated[key] = [with_margins(lp, ev, spec) for lp, ev in pairs]
+        return worst_case([judge(ev, spec) for ev in self._evaluated[key]])
+
+    @staticmethod
+    def _key(params: Mapping[str, float], spec: Spec) -> tuple:
+        return tuple(sorted(params.items())), freeze(dataclasses.replace(spec, noise_bound_db=None))
 
     def in_box(self, params: Mapping[str, float]) -> bool:
         ok = all(lo * (1 - 1e-9) <= params[p] <= hi * (1 + 1e-9) for p, (lo, hi) in self.box.items())
@@ -566,6 +583,7 @@ class Search:
         refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
         # A round's certification stops where its poles or peaks already fail (a round that fails is read only for
         # where its worst values lie); with margin limits every round's crossovers are read, so only instability.
+        # Without margin limits the margins decide nothing: only the reported design's are computed (at the end).
         peak_kinds = ("pole_radius", "ms", "noise") if objective == "disturbance" else ("pole_radius", "ms")
         screen = ("stability",) if margins else ("stability", *peak_kinds)
 
@@ -601,7 +619,7 @@ class Search:
                 return r
 
             def certify(r, last=last):
-                ev = self.evaluate(r.params, spec, screen)
+                ev = self.evaluate(r.params, spec, screen, margins)
                 if not ev.stable:
                     return False, None
                 last["crossovers"] = {
@@ -663,6 +681,8 @@ class Search:
             reasons = sorted({r.return_status for r in runs})
             return Solution(Status.SOLVER_FAILURE, {}, None, stats(0, ""), ", ".join(reasons) or "no start")
         best = min(found, key=lambda f: (f.value, not f.local))
+        if best.source == "local solve" and not margins:  # certified without its margins, which are reported
+            best = dataclasses.replace(best, evaluation=self.with_margins(best.params, spec))
         agreeing = sum(f.local and f.value - best.value <= s.agree_db for f in found)
         status = Status.OPTIMAL if agreeing else Status.FEASIBLE
         source = best.source

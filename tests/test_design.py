@@ -165,6 +165,7 @@ def test_other_specs_are_met_when_reported_optimal(problem, spec):
     assert d.status == Status.OPTIMAL
     ev = evaluate(Loop(problem, "first-order", d.params), spec)
     assert ev.meets_spec
+    assert d.evaluation == ev  # the reported figures, margins too (computed last where no limit needs them)
     if spec.gain_margin_db is not None:
         assert ev.gain_margin_db >= spec.gain_margin_db and abs(ev.phase_margin_deg) >= spec.phase_margin_deg
     if spec.pole_radius is not None:

@@ -18,7 +18,7 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from dobopt import Loop, Problem, Spec, TwoInertiaPlant, evaluate
-from dobopt.certify import SCREENS, dense_grid, peak, peaks
+from dobopt.certify import SCREENS, dense_grid, peak, peaks, with_margins
 from dobopt.model import Implementation, Nominal
 
 TOL_DB = 1e-6  # the certified peak may be below the true one by at most this
@@ -339,3 +339,16 @@ def test_screened_evaluation_is_the_full_one_where_it_is_read():
     assert stopped >= len(CORPUS)  # the tight spec stops every loop's screened evaluation
     with pytest.raises(ValueError, match="gain_margin"):
         evaluate(*CORPUS[0], screen=("gain_margin",))
+
+
+def test_margins_added_later_are_the_evaluation_s_own():
+    """``evaluate(..., margins=False)`` then ``with_margins`` is ``evaluate`` bit for bit, on every loop of the
+    corpus (whose margins are checked against brute force above); with a margin limit the margins are not left
+    out, which would leave the limit unjudged."""
+    for loop, spec in CORPUS + LOW:
+        spec = dataclasses.replace(spec, gain_margin_db=None, phase_margin_deg=None)
+        part = evaluate(loop, spec, margins=False)
+        assert math.isnan(part.gain_margin_db) and part.gain_crossovers_rad_s == ()
+        assert with_margins(loop, part, spec) == evaluate(loop, spec)
+    with pytest.raises(ValueError, match="limits a margin"):
+        evaluate(CORPUS[0][0], dataclasses.replace(CORPUS[0][1], phase_margin_deg=30.0), margins=False)
