@@ -246,6 +246,8 @@ class Nlp:
         self._derivatives = _derivatives(self._nlp)
         self._sqp_derivatives = _sqp_derivatives(self._nlp, **self._derivatives)
         self._solvers = {}
+        steps = self.settings.stall_steps
+        self._stalled = _Stalled(len(self.free) + 1, g.shape[0], p.shape[0], steps) if steps else None
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
@@ -385,6 +387,8 @@ class Nlp:
         }
         functions = dict(self._sqp_derivatives if kind in SQP_KINDS else self._derivatives)
         nlp = functions.pop("nlp", self._nlp)
+        if kind == "sqp" and self._stalled is not None:
+            functions["iteration_callback"] = self._stalled
         with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
             plugin = "sqpmethod" if kind in SQP_KINDS else "ipopt"
             solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options[kind], **functions})
@@ -434,6 +438,8 @@ class Nlp:
             # run is silenced (the redirect is process-wide: a library user's other threads lose output meanwhile)
             quiet = _quiet_stdout() if kind == "sqp_fallback" else contextlib.nullcontext()
             with self._lock, quiet, interruptible():
+                if kind == "sqp" and self._stalled is not None:
+                    self._stalled.reset()
                 t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
@@ -538,8 +544,56 @@ def _quiet_stdout():
             os.close(saved)
 
 
+class _Stalled(ca.Callback):
+    """``sqpmethod``'s iteration callback: stop a run whose last steps were all of one length.
+
+    Where the line search fails (every backtrack refused, ``max_iter_ls``)
+    the method takes its least step, and from a stalled point the same
+    step, to every digit, iteration after iteration (the velocity-based
+    family's: 2.09e-3 in the log-parameters twelve times over, until
+    ``max_iter``). ``steps`` equal steps in a row (relative 1e-12) stop the
+    run as ``User_Requested_Stop``, a failed start like one that reached
+    ``max_iter``. One callback per NLP structure (casadi builds one in ~5 ms),
+    reset before each run; its state is guarded by the structure's lock.
+    """
+
+    def __init__(self, n_x: int, n_g: int, n_p: int, steps: int):
+        ca.Callback.__init__(self)
+        self._sizes = {"f": 1, "x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p}
+        self.steps = steps
+        self.reset()
+        self.construct("dobopt_stalled", {})
+
+    def reset(self) -> None:
+        self._last, self._step, self._equal = None, None, 0
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0]).ravel()[:-1]  # the log-parameters (the epigraph level last)
+        step = float(np.max(np.abs(x - self._last))) if self._last is not None and x.size else None
+        same = step is not None and self._step is not None and step > 0 and abs(step - self._step) <= 1e-12 * step
+        self._equal = self._equal + 1 if same else 0
+        self._last, self._step = x, step
+        return [1 if self._equal >= self.steps - 1 else 0]
+
+
 _BUILT = (
-    "_blocks", "_objective_fn", "_nlp", "_derivatives", "_sqp_derivatives", "_solvers", "_lbx", "_ubx", "_budget_scale"
+    "_blocks", "_objective_fn", "_nlp", "_derivatives", "_sqp_derivatives", "_solvers", "_lbx", "_ubx", "_budget_scale",
+    "_stalled",
 )
 
 

@@ -156,6 +156,10 @@ class SolverSettings:
     sqp : mapping
         Options of casadi's ``nlpsol('sqpmethod')``, tried before IPOPT from
         every start (empty: IPOPT alone; ``dobopt.optimize.Nlp.solve``).
+    stall_steps : int
+        Stop an exact-Hessian SQP run after this many steps of one length in
+        a row (a run whose line search keeps failing; ``dobopt.optimize._Stalled``),
+        before its ``max_iter`` (0: never).
     sqp_fallback : mapping
         Options on top of ``sqp`` for a second SQP run where the first fails,
         before IPOPT (empty: none): a limited-memory BFGS Hessian, which
@@ -180,14 +184,19 @@ class SolverSettings:
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
     sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
+    stall_steps: int = 3
 
     def __post_init__(self):
-        counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
+        counts = (
+            "scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices", "stall_steps"
+        )
         for name in counts:
             v = getattr(self, name)
             lo = 1 if name in ("scan_frequencies", "basins") else 0
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed integers >= {lo}")
+        if self.stall_steps == 1:
+            raise ValueError("settings.stall_steps = 1 is out of range: allowed 0 (never) or integers >= 2")
         pts = dict(self.scan_points)
         for dim, n in pts.items():
             if isinstance(n, bool) or not isinstance(n, int) or n < 2:

@@ -338,6 +338,37 @@ def test_the_limited_memory_sqp_from_where_the_exact_run_stalled_ends_where_ipop
             assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
 
 
+def test_a_stalled_sqp_run_stops_where_its_steps_repeat(problem, monkeypatch):
+    """An exact-Hessian SQP run whose line search keeps failing takes one step length again and again: it stops
+    after three (``SolverSettings.stall_steps``), not at ``max_iter``. The velocity-based design at -20 dB has
+    such runs: with the stop it takes fewer iterations and ends at the same certified optimum as without."""
+    spec = Spec(noise_bound_db=-20.0)
+    stops = []
+    original = Nlp._solver
+
+    def solver(self, kind):  # the exact-Hessian runs' statuses
+        inner = original(self, kind)
+        if kind != "sqp":
+            return inner
+
+        def run(**kwargs):
+            out = inner(**kwargs)
+            stops.append(inner.stats()["return_status"] == "User_Requested_Stop")
+            return out
+
+        return type("Run", (), {"__call__": staticmethod(run), "stats": staticmethod(inner.stats)})()
+
+    full = optimise(problem, "velocity-based", spec, settings=SolverSettings(stall_steps=0))
+    monkeypatch.setattr(Nlp, "_solver", solver)
+    quick = optimise(problem, "velocity-based", spec)
+    assert any(stops)
+    assert quick.status == full.status == Status.OPTIMAL
+    assert quick.evaluation.disturbance_db == pytest.approx(full.evaluation.disturbance_db, abs=1e-6)
+    assert quick.stats.iterations < full.stats.iterations
+    with pytest.raises(ValueError, match="stall_steps"):
+        SolverSettings(stall_steps=1)
+
+
 def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     """qpOASES prints its licence on file descriptor 1 whenever a solver is made; dobopt's output stays clean."""
     from dobopt.solve import SQP_OPTIONS
