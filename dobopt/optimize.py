@@ -554,7 +554,10 @@ class _Stalled(ca.Callback):
     ``max_iter``). ``steps`` equal steps in a row (relative 1e-12) stop the
     run as ``User_Requested_Stop``, a failed start like one that reached
     ``max_iter``. One callback per NLP structure (casadi builds one in ~5 ms),
-    reset before each run; its state is guarded by the structure's lock.
+    reset before each run; its state is guarded by the structure's lock. It
+    reads raw buffers (``eval_buffer``): converting every argument to a DM,
+    the constraints and multipliers too, cost ~100 us an iteration, a tenth
+    of the 2nd-order family's.
     """
 
     def __init__(self, n_x: int, n_g: int, n_p: int, steps: int):
@@ -582,13 +585,17 @@ class _Stalled(ca.Callback):
     def get_sparsity_in(self, i):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
-    def eval(self, arg):
-        x = np.asarray(arg[0]).ravel()[:-1]  # the log-parameters (the epigraph level last)
+    def has_eval_buffer(self):
+        return True  # raw buffers: no conversion of the constraints and multipliers, which are not read
+
+    def eval_buffer(self, arg, res):
+        x = np.frombuffer(arg[0], dtype=float)[:-1].copy()  # the log-parameters (the epigraph level last)
         step = float(np.max(np.abs(x - self._last))) if self._last is not None and x.size else None
         same = step is not None and self._step is not None and step > 0 and abs(step - self._step) <= 1e-12 * step
         self._equal = self._equal + 1 if same else 0
         self._last, self._step = x, step
-        return [1 if self._equal >= self.steps - 1 else 0]
+        np.frombuffer(res[0], dtype=float)[0] = 1.0 if self._equal >= self.steps - 1 else 0.0
+        return 0
 
 
 _BUILT = (
