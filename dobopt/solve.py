@@ -547,7 +547,13 @@ class Search:
             scan_starts = scan_starts + [i for i in near if i not in scan_starts]
         # The worst frequencies that seed every start's grid: those of a fixed set of scan points, whatever the
         # starts (more basins or slices, known designs, extra starts must not change another start's grid).
-        seeds = self._scan_starts(spec, objective, s.seed_basins, s.seed_slices) if basins else []
+        seeding = (s.seed_basins, s.seed_slices)
+        if not basins:
+            seeds = []
+        elif seeding == (s.basins, s.slices):
+            seeds = list(basin_idx)  # the same points (the default settings): not searched for again
+        else:
+            seeds = self._scan_starts(spec, objective, *seeding)
         if basins and not seeds and objective == "noise":
             seeds = scan.least_violating(spec, objective, 2)
 
