@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .loop import bilinear_char_poly, char_poly, controller_polys, plant_polys
+from .loop import bilinear_char_poly, char_poly, controller_polys, horner, plant_polys
 from .memo import memoise
 from .model import Problem, below_band
 from .noise import budget_ratios
@@ -297,7 +297,6 @@ class Nlp:
             self.capacity = {b: len(getattr(grid, b)) + SPARE for b in self._bands}
             self._use_built()
         self.grid = grid
-        pv = np.polynomial.polynomial.polyval
         padded, used = {}, {}
         for band in self._bands:
             w = np.asarray(getattr(grid, band), float)
@@ -307,11 +306,15 @@ class Nlp:
         values = [padded[band] for band in self._bands]
         delay = self.problem.implementation.delay
         for problem in self.problems:
-            (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
+            polys = [np.asarray(c, float) for pair in plant_polys(problem, True) for c in pair]
+            rows = np.zeros((4, max(len(c) for c in polys)))  # n_p, d_p, n_d, d_d: zeros on top change no value
+            for i, c in enumerate(polys):
+                rows[i, : len(c)] = c
             for band in self._bands:
                 xz = np.exp(-1j * padded[band] * self.problem.implementation.ts)
-                pe = pv(xz, n_p) / pv(xz, d_p) * xz**delay
-                values += [pe.real, pe.imag, 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))]
+                n_p, d_p, n_d, d_d = horner(rows, xz)  # numpy's polyval of each, bit for bit, in one pass
+                pe = n_p / d_p * xz**delay
+                values += [pe.real, pe.imag, 20 * np.log10(np.abs(n_d / d_d))]
         self._p = np.concatenate(values)
         spec = self.spec
         ms = spec.ms if self.exact_margins else spec.effective_ms()
