@@ -433,8 +433,8 @@ class Nlp:
         for kind, origin in steps:
             x0 = origins[origin]
             worst = float(self._objective_fn(x0, self._p))
-            if not math.isfinite(worst):
-                continue  # a run that ended where the maps are not finite: nothing to restart from
+            if origin != "start" and (x0 == start_x or not math.isfinite(worst)):
+                continue  # the run did not move, or ended where the maps are not finite: nothing to restart from
             solver = self._solver(kind)
             # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
             # errors on fd 1 whatever its printLevel where a limited-memory QP cannot be initialised: only that
@@ -559,8 +559,8 @@ class _Stalled(ca.Callback):
     ``max_iter``. One callback per NLP structure (casadi builds one in ~5 ms),
     reset before each run; its state is guarded by the structure's lock. It
     reads raw buffers (``eval_buffer``): converting every argument to a DM,
-    the constraints and multipliers too, cost ~100 us an iteration, a tenth
-    of the 2nd-order family's.
+    the constraints and multipliers too, cost ~100 us an iteration (a 2nd-order
+    iteration is ~0.7 ms).
     """
 
     def __init__(self, n_x: int, n_g: int, n_p: int, steps: int):
