@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -52,6 +53,7 @@ from .spec import Spec
 __all__ = [
     "Evaluation",
     "evaluate",
+    "with_margins",
     "judge",
     "evaluation_dict",
     "dense_grid",
@@ -60,6 +62,7 @@ __all__ = [
     "DENSE_POINTS",
     "TOLERANCE_DB",
     "KINDS",
+    "SCREENS",
 ]
 
 KINDS = ("stability", "pole_radius", "noise", "ms", "gain_margin", "phase_margin", "chatter", "jitter")
@@ -203,8 +206,11 @@ def _zoom(loop, names: list, centre: np.ndarray, half: np.ndarray, lo: np.ndarra
     def moving(seeds):
         return seeds[(c[seeds] + h[seeds] != c[seeds]) | (c[seeds] - h[seeds] != c[seeds])]
 
-    value = values(c[:, None], np.arange(c.size))[:, 0]
     active = moving(np.arange(c.size))
+    still = np.setdiff1d(np.arange(c.size), active) if rounds else np.arange(c.size)
+    value = np.empty(c.size)
+    if still.size:  # the seeds no round moves: their centres' values (the others' are in the first round)
+        value[still] = values(c[still, None], still)[:, 0]
     for _ in range(rounds):
         if not active.size:
             break
@@ -358,13 +364,41 @@ def peak(loop: Loop | ControllerLoop, name: str, band: tuple[float, float], grid
     return peaks(loop, [(name, band, grid)])[0]
 
 
-def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS) -> Evaluation:
-    """Certify ``loop`` against ``spec`` (bands resolved against Nyquist)."""
+SCREENS = ("stability", "pole_radius", "noise", "ms")  # the kinds judged before the margins are computed
+
+
+def evaluate(
+    loop: Loop | ControllerLoop,
+    spec: Spec,
+    points: int = DENSE_POINTS,
+    screen: Collection[str] = (),
+    margins: bool = True,
+) -> Evaluation:
+    """Certify ``loop`` against ``spec`` (bands resolved against Nyquist).
+
+    ``margins`` False (only where ``spec`` limits no margin, which would be
+    judged): the margins and their crossovers are left out (NaN, none) for
+    ``with_margins`` to add, the same then bit for bit (a search certifies
+    many candidates and reports one).
+
+    ``screen`` (kinds of ``SCREENS``): stop as soon as the poles or the peaks
+    break a limit of one of these kinds, before the margins and the encoder
+    figures (then NaN, no crossovers; ``violated`` holds the violations of
+    ``SCREENS`` found so far: an unstable loop's poles', its peaks NaN). What a failed
+    evaluation is read for (where a design's worst values lie, for a
+    refinement) is the full evaluation's, bit for bit; the evaluation of a
+    design that passes the screen is the full one.
+    """
     check_type("loop", loop, (Loop, ControllerLoop), "a dobopt.Loop or ControllerLoop")
     check_type("spec", spec, Spec, "a dobopt.Spec")
     points = check_int("points", points, 100, 10**6)
+    unknown = sorted(set(screen) - set(SCREENS))
+    if unknown:
+        raise ValueError(f"screen: {', '.join(unknown)} cannot be judged before the margins (one of {SCREENS})")
     impl = loop.problem.implementation
     spec = spec.resolve(impl)
+    if not margins and (spec.gain_margin_db is not None or spec.phase_margin_deg is not None):
+        raise ValueError("margins=False: the spec limits a margin, which must be judged")
     w_dist, w_noise, w_all = dense_grid(spec, impl.nyquist, loop.discrete, points)
 
     noise_map = "noise" if spec.noise_channel == "position" else "torque_noise"
@@ -372,6 +406,16 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
     poles = loop.closed_loop_poles()  # of the state-space interconnection (well conditioned near z = 1)
     radius = float(np.max(np.abs(poles))) if loop.discrete else float(np.max(poles.real))
     stable = radius < 1.0 if loop.discrete else radius < 0.0
+
+    def screened(*figures: float) -> Evaluation | None:  # the figures so far, if they already fail the screen
+        nan = math.nan
+        ev = Evaluation(*figures, *(nan,) * (6 - len(figures)), nan, nan, nan, stable, radius, ())
+        ev = judge(ev, spec, loop.discrete)
+        ev = dataclasses.replace(ev, violated=tuple(v for v in ev.violated if v[0] in SCREENS))
+        return ev if any(kind in screen for kind, _ in ev.violated) else None
+
+    if screen and not stable and (ev := screened()) is not None:
+        return ev
     ((dist_at, dist_db), (noise_at, noise_db), (ms_at, ms_db)), (gain,) = _peaks(
         loop,
         [
@@ -382,13 +426,34 @@ def evaluate(loop: Loop | ControllerLoop, spec: Spec, points: int = DENSE_POINTS
         poles,
         [("loop", w_all)],  # L on the margins' grid, from the same evaluation
     )
-    m = loop.margins(w_all, gain)
-    gm, gm_low, pm = m.gain_margin_db, m.gain_margin_low_db, m.phase_margin_deg
-
-    crossings = (m.phase_crossovers_rad_s, m.gain_crossovers_rad_s)
-    ev = Evaluation(dist_db, dist_at, noise_db, noise_at, ms_db, ms_at, gm, gm_low, pm, stable, radius, (), *crossings)
+    figures = (dist_db, dist_at, noise_db, noise_at, ms_db, ms_at)
+    if screen and (ev := screened(*figures)) is not None:
+        return ev
+    ev = Evaluation(*figures, math.nan, math.nan, math.nan, stable, radius, ())
     if loop.discrete:
         ev = dataclasses.replace(ev, **_noise_figures(loop, spec, stable))
+    return with_margins(loop, ev, spec, points, gain) if margins else judge(ev, spec, loop.discrete)
+
+
+def with_margins(
+    loop: Loop | ControllerLoop, ev: Evaluation, spec: Spec, points: int = DENSE_POINTS, gain=None
+) -> Evaluation:
+    """``ev``, an evaluation of ``loop`` under ``spec`` (``evaluate(..., margins=False)``), with its margins.
+
+    ``gain`` is L on the whole band's dense grid if known (``evaluate``
+    has it from the peaks' evaluation; the same values bit for bit).
+    """
+    impl = loop.problem.implementation
+    spec = spec.resolve(impl)
+    m = loop.margins(dense_grid(spec, impl.nyquist, loop.discrete, points)[2], gain)
+    ev = dataclasses.replace(
+        ev,
+        gain_margin_db=m.gain_margin_db,
+        gain_margin_low_db=m.gain_margin_low_db,
+        phase_margin_deg=m.phase_margin_deg,
+        phase_crossovers_rad_s=m.phase_crossovers_rad_s,
+        gain_crossovers_rad_s=m.gain_crossovers_rad_s,
+    )
     return judge(ev, spec, loop.discrete)
 
 

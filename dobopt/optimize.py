@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .loop import bilinear_char_poly, char_poly, controller_polys, plant_polys
+from .loop import bilinear_char_poly, char_poly, controller_polys, horner, plant_polys
 from .memo import memoise
 from .model import Problem, below_band
 from .noise import budget_ratios
@@ -246,6 +246,8 @@ class Nlp:
         self._derivatives = _derivatives(self._nlp)
         self._sqp_derivatives = _sqp_derivatives(self._nlp, **self._derivatives)
         self._solvers = {}
+        steps = self.settings.stall_steps
+        self._stalled = _Stalled(len(self.free) + 1, g.shape[0], p.shape[0], steps) if steps else None
         lb = [math.log(self.bounds[q][0]) for q in self.free]
         ub = [math.log(self.bounds[q][1]) for q in self.free]
         self._lbx, self._ubx = lb + [-math.inf], ub + [math.inf]
@@ -295,7 +297,6 @@ class Nlp:
             self.capacity = {b: len(getattr(grid, b)) + SPARE for b in self._bands}
             self._use_built()
         self.grid = grid
-        pv = np.polynomial.polynomial.polyval
         padded, used = {}, {}
         for band in self._bands:
             w = np.asarray(getattr(grid, band), float)
@@ -305,11 +306,15 @@ class Nlp:
         values = [padded[band] for band in self._bands]
         delay = self.problem.implementation.delay
         for problem in self.problems:
-            (n_p, d_p), (n_d, d_d) = plant_polys(problem, True)
+            polys = [np.asarray(c, float) for pair in plant_polys(problem, True) for c in pair]
+            rows = np.zeros((4, max(len(c) for c in polys)))  # n_p, d_p, n_d, d_d: zeros on top change no value
+            for i, c in enumerate(polys):
+                rows[i, : len(c)] = c
             for band in self._bands:
                 xz = np.exp(-1j * padded[band] * self.problem.implementation.ts)
-                pe = pv(xz, n_p) / pv(xz, d_p) * xz**delay
-                values += [pe.real, pe.imag, 20 * np.log10(np.abs(pv(xz, n_d) / pv(xz, d_d)))]
+                n_p, d_p, n_d, d_d = horner(rows, xz)  # numpy's polyval of each, bit for bit, in one pass
+                pe = n_p / d_p * xz**delay
+                values += [pe.real, pe.imag, 20 * np.log10(np.abs(n_d / d_d))]
         self._p = np.concatenate(values)
         spec = self.spec
         ms = spec.ms if self.exact_margins else spec.effective_ms()
@@ -385,6 +390,8 @@ class Nlp:
         }
         functions = dict(self._sqp_derivatives if kind in SQP_KINDS else self._derivatives)
         nlp = functions.pop("nlp", self._nlp)
+        if kind == "sqp" and self._stalled is not None:
+            functions["iteration_callback"] = self._stalled
         with _quiet_stdout():  # qpOASES prints its licence on fd 1 whenever a solver is made
             plugin = "sqpmethod" if kind in SQP_KINDS else "ipopt"
             solver = ca.nlpsol(f"dobopt_{kind}", plugin, nlp, {**_LEAN, **options[kind], **functions})
@@ -403,7 +410,10 @@ class Nlp:
         system (MUMPS). Only its ``Solve_Succeeded`` counts; anything else
         (a start whose line searches all fail, stopped at ``max_iter``) hands
         the start unchanged to the SQP method with a limited-memory Hessian
-        (``SolverSettings.sqp_fallback``), and then to IPOPT. IPOPT's default options use the monotone
+        (``SolverSettings.sqp_fallback``), then to that method from where the
+        exact-Hessian run stopped (the limited-memory QP often cannot start at
+        the start itself, and the stalled run has mostly got close; docs/nlp.md),
+        and then to IPOPT from the start. IPOPT's default options use the monotone
         barrier update, the fallback the adaptive one. Monotone is the more
         robust (from a feasible start the adaptive update can end in
         ``Infeasible_Problem_Detected`` or the iteration limit) and, with the
@@ -412,18 +422,27 @@ class Nlp:
         and the same statuses (``benchmarks/optima.py --write``, both orders
         run side by side).
         """
-        x0 = [math.log(start[p]) for p in self.free]
-        worst = float(self._objective_fn(x0, self._p))
-        kinds = (["sqp", "sqp_fallback"] if self.settings.sqp_fallback else ["sqp"]) if self.settings.sqp else []
-        kinds += ["ipopt", "fallback"] if self.settings.ipopt_fallback else ["ipopt"]
+        start_x = [math.log(start[p]) for p in self.free]
+        origins = {"start": start_x}  # where each try starts: the start, or where the exact-Hessian SQP run ended
+        s = self.settings
+        steps = [("sqp", "start")] if s.sqp else []
+        if s.sqp and s.sqp_fallback:
+            steps += [("sqp_fallback", "start"), ("sqp_fallback", "sqp")]
+        steps += [("ipopt", "start"), ("fallback", "start")] if s.ipopt_fallback else [("ipopt", "start")]
         iterations, result = 0, None
-        for kind in kinds:
+        for kind, origin in steps:
+            x0 = origins[origin]
+            worst = float(self._objective_fn(x0, self._p))
+            if origin != "start" and (x0 == start_x or not math.isfinite(worst)):
+                continue  # the run did not move, or ended where the maps are not finite: nothing to restart from
             solver = self._solver(kind)
             # the solver may be shared (``_built``): its stats are those of the last call; qpOASES prints its
             # errors on fd 1 whatever its printLevel where a limited-memory QP cannot be initialised: only that
             # run is silenced (the redirect is process-wide: a library user's other threads lose output meanwhile)
             quiet = _quiet_stdout() if kind == "sqp_fallback" else contextlib.nullcontext()
             with self._lock, quiet, interruptible():
+                if kind == "sqp" and self._stalled is not None:
+                    self._stalled.reset()
                 t0 = worst + EPIGRAPH_START_DB[kind]
                 out = solver(x0=x0 + [t0], p=self._p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
                 stats = solver.stats()
@@ -431,6 +450,7 @@ class Nlp:
                 raise KeyboardInterrupt
             iterations += int(stats.get("iter_count", 0))
             z = np.asarray(out["x"]).ravel()
+            origins.setdefault(kind, [float(v) for v in z[:-1]])
             params = self._project({**dict(self.fixed), **{p: float(math.exp(z[i])) for i, p in enumerate(self.free)}})
             status = stats["return_status"]
             sqp_ok = bool(stats.get("success")) and status == ACCEPTED[0]
@@ -527,8 +547,63 @@ def _quiet_stdout():
             os.close(saved)
 
 
+class _Stalled(ca.Callback):
+    """``sqpmethod``'s iteration callback: stop a run whose last steps were all of one length.
+
+    Where the line search fails (every backtrack refused, ``max_iter_ls``)
+    the method takes its least step, and from a stalled point the same
+    step, to every digit, iteration after iteration (the velocity-based
+    family's: 2.09e-3 in the log-parameters twelve times over, until
+    ``max_iter``). ``steps`` equal steps in a row (relative 1e-12) stop the
+    run as ``User_Requested_Stop``, a failed start like one that reached
+    ``max_iter``. One callback per NLP structure (casadi builds one in ~5 ms),
+    reset before each run; its state is guarded by the structure's lock. It
+    reads raw buffers (``eval_buffer``): converting every argument to a DM,
+    the constraints and multipliers too, cost ~100 us an iteration (a 2nd-order
+    iteration is ~0.7 ms).
+    """
+
+    def __init__(self, n_x: int, n_g: int, n_p: int, steps: int):
+        ca.Callback.__init__(self)
+        self._sizes = {"f": 1, "x": n_x, "lam_x": n_x, "g": n_g, "lam_g": n_g, "lam_p": n_p}
+        self.steps = steps
+        self.reset()
+        self.construct("dobopt_stalled", {})
+
+    def reset(self) -> None:
+        self._last, self._step, self._equal = None, None, 0
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def has_eval_buffer(self):
+        return True  # raw buffers: no conversion of the constraints and multipliers, which are not read
+
+    def eval_buffer(self, arg, res):
+        x = np.frombuffer(arg[0], dtype=float)[:-1].copy()  # the log-parameters (the epigraph level last)
+        step = float(np.max(np.abs(x - self._last))) if self._last is not None and x.size else None
+        same = step is not None and self._step is not None and step > 0 and abs(step - self._step) <= 1e-12 * step
+        self._equal = self._equal + 1 if same else 0
+        self._last, self._step = x, step
+        np.frombuffer(res[0], dtype=float)[0] = 1.0 if self._equal >= self.steps - 1 else 0.0
+        return 0
+
+
 _BUILT = (
-    "_blocks", "_objective_fn", "_nlp", "_derivatives", "_sqp_derivatives", "_solvers", "_lbx", "_ubx", "_budget_scale"
+    "_blocks", "_objective_fn", "_nlp", "_derivatives", "_sqp_derivatives", "_solvers", "_lbx", "_ubx", "_budget_scale",
+    "_stalled",
 )
 
 

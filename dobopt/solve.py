@@ -42,8 +42,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from .certify import Evaluation, evaluate, judge
+from .certify import Evaluation, evaluate, judge, with_margins
 from .loop import Loop
+from .memo import freeze
 from .model import Problem
 from .observers import Family, contained_families, get_family
 from .robust import worst_case
@@ -155,10 +156,15 @@ class SolverSettings:
     sqp : mapping
         Options of casadi's ``nlpsol('sqpmethod')``, tried before IPOPT from
         every start (empty: IPOPT alone; ``dobopt.optimize.Nlp.solve``).
+    stall_steps : int
+        Stop an exact-Hessian SQP run after this many steps of one length in
+        a row (a run whose line search keeps failing; ``dobopt.optimize._Stalled``),
+        before its ``max_iter`` (0: never).
     sqp_fallback : mapping
         Options on top of ``sqp`` for a second SQP run where the first fails,
         before IPOPT (empty: none): a limited-memory BFGS Hessian, which
-        finishes most of the starts where the exact Hessian's steps stall.
+        finishes most of the starts where the exact Hessian's steps stall;
+        run from the start and, where that fails, from where the exact run stopped.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -173,19 +179,24 @@ class SolverSettings:
     rounds: int = 12
     agree_db: float = 0.01
     refine_gap_db: float = 1e-3
-    same_point: float = 1e-6
+    same_point: float = 1e-5
     ipopt: Mapping[str, object] = field(default_factory=lambda: dict(IPOPT_OPTIONS))
     ipopt_fallback: Mapping[str, object] = field(default_factory=lambda: {"ipopt.mu_strategy": "adaptive"})
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
     sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
+    stall_steps: int = 3
 
     def __post_init__(self):
-        counts = ("scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices")
+        counts = (
+            "scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices", "stall_steps"
+        )
         for name in counts:
             v = getattr(self, name)
             lo = 1 if name in ("scan_frequencies", "basins") else 0
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"settings.{name} = {v!r} is out of range: allowed integers >= {lo}")
+        if self.stall_steps == 1:
+            raise ValueError("settings.stall_steps = 1 is out of range: allowed 0 (never) or integers >= 2")
         pts = dict(self.scan_points)
         for dim, n in pts.items():
             if isinstance(n, bool) or not isinstance(n, int) or n < 2:
@@ -350,6 +361,8 @@ class Search:
         self._scan: Scan | None = None
         self._nlps: dict = {}
         self._least_noisy: Solution | None = None  # the noise objective's result: the same at every bound
+        self._evaluated: dict = {}  # (params, spec but its noise bound) -> each plant's complete evaluation
+        self._unmargined: dict = {}  # the same, evaluated without the margins (candidates not reported)
 
     # -- pieces ---------------------------------------------------------------
 
@@ -398,12 +411,39 @@ class Search:
             nlp.set_grid(grid)
         return nlp
 
-    def evaluate(self, params: Mapping[str, float], spec: Spec) -> Evaluation:
-        """Certified figures, the worst over the plants of a robust set."""
-        return evaluate_worst(self.problems, self.family, params, spec)
+    def evaluate(
+        self, params: Mapping[str, float], spec: Spec, screen: Sequence[str] = (), margins: bool = True
+    ) -> Evaluation:
+        """Certified figures, the worst over the plants of a robust set (``screen``, ``margins``:
+        ``dobopt.certify.evaluate``; ``with_margins`` adds them later).
 
-    def stable(self, params: Mapping[str, float]) -> bool:
-        return all(Loop(p, self.family, params).is_stable() for p in self.problems)
+        Each plant's evaluation stops at its own screen. A design's complete
+        evaluations (with or without the margins) are kept and judged again
+        under another noise bound, whose value their figures do not depend on
+        (a trade-off sweep meets the same design at several bounds): the same
+        evaluation, bit for bit, as computed again.
+        """
+        key = self._key(params, spec)
+        evs = self._evaluated.get(key) or (None if margins else self._unmargined.get(key))
+        if evs is None:
+            evs = [evaluate(Loop(p, self.family, params), spec, screen=screen, margins=margins) for p in self.problems]
+            if not any(kind in screen for ev in evs for kind, _ in ev.violated):  # none stopped at the screen
+                (self._evaluated if margins else self._unmargined)[key] = evs
+            return worst_case(evs)
+        return worst_case([judge(ev, spec) for ev in evs])
+
+    def with_margins(self, params: Mapping[str, float], spec: Spec) -> Evaluation:
+        """``evaluate(params, spec)`` of a design evaluated before with ``margins=False``: only its margins computed."""
+        key = self._key(params, spec)
+        if key not in self._evaluated:
+            loops = [Loop(p, self.family, params) for p in self.problems]
+            pairs = zip(loops, self._unmargined[key], strict=True)
+            self._evaluated[key] = [with_margins(lp, ev, spec) for lp, ev in pairs]
+        return worst_case([judge(ev, spec) for ev in self._evaluated[key]])
+
+    @staticmethod
+    def _key(params: Mapping[str, float], spec: Spec) -> tuple:
+        return tuple(sorted(params.items())), freeze(dataclasses.replace(spec, noise_bound_db=None))
 
     def in_box(self, params: Mapping[str, float]) -> bool:
         ok = all(lo * (1 - 1e-9) <= params[p] <= hi * (1 + 1e-9) for p, (lo, hi) in self.box.items())
@@ -507,7 +547,13 @@ class Search:
             scan_starts = scan_starts + [i for i in near if i not in scan_starts]
         # The worst frequencies that seed every start's grid: those of a fixed set of scan points, whatever the
         # starts (more basins or slices, known designs, extra starts must not change another start's grid).
-        seeds = self._scan_starts(spec, objective, s.seed_basins, s.seed_slices) if basins else []
+        seeding = (s.seed_basins, s.seed_slices)
+        if not basins:
+            seeds = []
+        elif seeding == (s.basins, s.slices):
+            seeds = list(basin_idx)  # the same points (the default settings): not searched for again
+        else:
+            seeds = self._scan_starts(spec, objective, *seeding)
         if basins and not seeds and objective == "noise":
             seeds = scan.least_violating(spec, objective, 2)
 
@@ -550,6 +596,11 @@ class Search:
         # the log-parameters of the runs whose refinement ended certified, and of the local optima known
         free = [p for p in self.family.params if p not in self.fixed]
         refined = [np.log([f.params[p] for p in free]) for f in found if f.local]
+        # A round's certification stops where its poles or peaks already fail (a round that fails is read only for
+        # where its worst values lie); with margin limits every round's crossovers are read, so only instability.
+        # Without margin limits the margins decide nothing: only the reported design's are computed (at the end).
+        peak_kinds = ("pole_radius", "ms", "noise") if objective == "disturbance" else ("pole_radius", "ms")
+        screen = ("stability",) if margins else ("stability", *peak_kinds)
 
         def seen(params) -> bool:  # within same_point of a run refined until certified, or of a known local optimum
             point = np.log([params[p] for p in free])
@@ -583,9 +634,9 @@ class Search:
                 return r
 
             def certify(r, last=last):
-                if not self.stable(r.params):
+                ev = self.evaluate(r.params, spec, screen, margins)
+                if not ev.stable:
                     return False, None
-                ev = self.evaluate(r.params, spec)
                 last["crossovers"] = {
                     "phase_crossover": np.asarray(ev.phase_crossovers_rad_s),
                     "gain_crossover": np.asarray(ev.gain_crossovers_rad_s),
@@ -645,6 +696,8 @@ class Search:
             reasons = sorted({r.return_status for r in runs})
             return Solution(Status.SOLVER_FAILURE, {}, None, stats(0, ""), ", ".join(reasons) or "no start")
         best = min(found, key=lambda f: (f.value, not f.local))
+        if best.source == "local solve" and not margins:  # certified without its margins, which are reported
+            best = dataclasses.replace(best, evaluation=self.with_margins(best.params, spec))
         agreeing = sum(f.local and f.value - best.value <= s.agree_db for f in found)
         status = Status.OPTIMAL if agreeing else Status.FEASIBLE
         source = best.source

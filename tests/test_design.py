@@ -5,8 +5,10 @@ response) built from the controller the design hands back, dense-grid
 re-evaluation, perturbation of the optimum, and the paper's claims.
 """
 
+import dataclasses
 import itertools
 import json
+import math
 
 import control
 import numpy as np
@@ -166,6 +168,7 @@ def test_other_specs_are_met_when_reported_optimal(problem, spec):
     assert d.status == Status.OPTIMAL
     ev = evaluate(Loop(problem, "first-order", d.params), spec)
     assert ev.meets_spec
+    assert d.evaluation == ev  # the reported figures, margins too (computed last where no limit needs them)
     if spec.gain_margin_db is not None:
         assert ev.gain_margin_db >= spec.gain_margin_db and abs(ev.phase_margin_deg) >= spec.phase_margin_deg
     if spec.pole_radius is not None:
@@ -311,6 +314,64 @@ def test_the_limited_memory_sqp_finishes_stalled_starts_where_ipopt_does(problem
             assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
 
 
+def test_the_limited_memory_sqp_from_where_the_exact_run_stalled_ends_where_ipopt_does(problem):
+    """Where the limited-memory SQP run cannot start at the start either, it is tried from where the stalled
+    exact-Hessian run stopped (``Nlp.solve``): from the velocity-based scan's slices and basins at -20 dB one start
+    needs it, and it ends where IPOPT alone ends from that start."""
+    spec = Spec(noise_bound_db=-20.0).resolve(problem.implementation)
+    search = Search(problem, "velocity-based", spec)
+    grid = default_grid(spec, problem.implementation.nyquist)
+    no_ipopt = {"ipopt": {**SolverSettings().ipopt, "ipopt.max_iter": 0}, "ipopt_fallback": {}}
+    limited = {**SolverSettings().sqp, "hessian_approximation": "limited-memory"}
+
+    def nlp(**settings):
+        return Nlp(problem, search.family, spec, grid, search.box, settings=SolverSettings(**settings))
+
+    exact, lbfgs = nlp(sqp_fallback={}, **no_ipopt), nlp(sqp=limited, sqp_fallback={}, **no_ipopt)
+    both, ipopt = nlp(**no_ipopt), nlp(sqp={})
+    scan = search.scan
+    starts = [scan.params(i) for i in dict.fromkeys(scan.slices(spec, "disturbance", 8) + scan.basins(spec))]
+    neither = [s for s in starts if not exact.solve(s).success and not lbfgs.solve(s).success]
+    restarted = [(s, r) for s in neither if (r := both.solve(s)).success]  # only the restart can have succeeded
+    assert restarted, (starts, neither)
+    for start, r in restarted:
+        alone = ipopt.solve(start)
+        assert alone.success and r.objective == pytest.approx(alone.objective, abs=1e-5), (start, r, alone)
+        for p in both.free:
+            assert r.params[p] == pytest.approx(alone.params[p], rel=1e-4)
+
+
+def test_a_stalled_sqp_run_stops_where_its_steps_repeat(problem, monkeypatch):
+    """An exact-Hessian SQP run whose line search keeps failing takes one step length again and again: it stops
+    after three (``SolverSettings.stall_steps``), not at ``max_iter``. The velocity-based design at -20 dB has
+    such runs: with the stop it takes fewer iterations and ends at the same certified optimum as without."""
+    spec = Spec(noise_bound_db=-20.0)
+    stops = []
+    original = Nlp._solver
+
+    def solver(self, kind):  # the exact-Hessian runs' statuses
+        inner = original(self, kind)
+        if kind != "sqp":
+            return inner
+
+        def run(**kwargs):
+            out = inner(**kwargs)
+            stops.append(inner.stats()["return_status"] == "User_Requested_Stop")
+            return out
+
+        return type("Run", (), {"__call__": staticmethod(run), "stats": staticmethod(inner.stats)})()
+
+    full = optimise(problem, "velocity-based", spec, settings=SolverSettings(stall_steps=0))
+    monkeypatch.setattr(Nlp, "_solver", solver)
+    quick = optimise(problem, "velocity-based", spec)
+    assert any(stops)
+    assert quick.status == full.status == Status.OPTIMAL
+    assert quick.evaluation.disturbance_db == pytest.approx(full.evaluation.disturbance_db, abs=1e-6)
+    assert quick.stats.iterations < full.stats.iterations
+    with pytest.raises(ValueError, match="stall_steps"):
+        SolverSettings(stall_steps=1)
+
+
 def test_building_the_sqp_solver_prints_nothing(problem, capfd):
     """qpOASES prints its licence on file descriptor 1 whenever a solver is made; dobopt's output stays clean."""
     from dobopt.solve import SQP_OPTIONS
@@ -437,3 +498,29 @@ def test_an_unreachable_limit_says_what_it_reaches(problem, limits, name):
         gms = control.stability_margins(loop.loop_gain(), returnall=True)[0]
         upper = 20 * np.log10(max(g for g in np.atleast_1d(gms) if g > 1))
         assert upper == pytest.approx(figure, abs=0.02) and figure < 100.0
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_a_design_met_again_under_another_bound_is_judged_not_evaluated_again(problem, robust, monkeypatch):
+    """``Search.evaluate`` keeps a design's complete evaluations: under another noise bound (a trade-off sweep
+    meets one design at several) the result equals a fresh evaluation at that bound (each plant's, the worst
+    over a robust set) with no evaluation run; a screened evaluation that stopped early is not kept."""
+    import dobopt.solve as solve_module
+    from dobopt.robust import RobustSet
+
+    plants = RobustSet(samples=2).members(problem) if robust else ()
+    search = Search(problem, "first-order", Spec(noise_bound_db=-20.0), plants=plants)
+    params = {"g_v": 1000.0, "g_dis": 600.0}  # the paper's conventional setting
+    loose, tight = (dataclasses.replace(search.spec, noise_bound_db=b) for b in (0.0, -40.0))
+    calls = []
+    monkeypatch.setattr(solve_module, "evaluate", lambda *a, **k: calls.append(k) or evaluate(*a, **k))
+    fresh = [evaluate(Loop(p, search.family, params), tight) for p in search.problems]
+    first = search.evaluate(params, loose)
+    assert first.meets_all_but("ms") and len(calls) == len(search.problems)
+    again = search.evaluate(params, tight, ("stability", "noise"))
+    assert len(calls) == len(search.problems)  # judged again, not evaluated
+    assert again == solve_module.worst_case(fresh) and "noise" in {k for k, _ in again.violated}
+    other = {"g_v": 700.0, "g_dis": 900.0}
+    assert math.isnan(search.evaluate(other, tight, ("noise",)).gain_margin_db)  # stopped at its noise peak: not kept
+    search.evaluate(other, loose)
+    assert len(calls) == 3 * len(search.problems)
