@@ -212,7 +212,8 @@ def header(pf, spec: Spec, families: Iterable[str] = (), load: float | None = No
         *_budget_lines(p, spec),
     ]
     if spec.effective_ms() < spec.ms * (1 - 1e-12):
-        lines.append(f"  (margin limits enforced through |S| <= {spec.effective_ms():.4g}, then checked)")
+        circle = f"|S| <= {spec.effective_ms():.4g}"
+        lines.append(f"  (margin limits: the NLP through {circle}, then polished on the margins themselves)")
     families = list(families)
     if families:
         lines += _wrap("  search box: ", _box(p, spec, families))

@@ -165,6 +165,10 @@ class SolverSettings:
         before IPOPT (empty: none): a limited-memory BFGS Hessian, which
         finishes most of the starts where the exact Hessian's steps stall;
         run from the start and, where that fails, from where the exact run stopped.
+    margin_polish : int
+        With margin limits, the best this many certified designs are polished
+        on the spec as it is (``Search._polish``); only a polished design is
+        a local optimum there (0: none, and no design is ``optimal``).
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -185,11 +189,13 @@ class SolverSettings:
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
     sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
     stall_steps: int = 3
+    margin_polish: int = 2
 
     def __post_init__(self):
         counts = (
-            "scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices", "stall_steps"
-        )
+            "scan_frequencies", "basins", "rounds", "slices", "near_basins", "seed_basins", "seed_slices",
+            "stall_steps", "margin_polish",
+        )  # fmt: skip
         for name in counts:
             v = getattr(self, name)
             lo = 1 if name in ("scan_frequencies", "basins") else 0
@@ -645,7 +651,10 @@ class Search:
                 exact = not margins or nlp.exact_margins  # the NLP solved this problem, not the circle's
                 if self._meets(ev, objective):  # every certified round is kept: a later one may fail
                     value = self._value(ev, objective)
-                    found.append(_Found(dict(r.params), ev, value, "local solve", exact and gap <= s.agree_db))
+                    # with margin limits the NLP holds them at the last round's crossovers, not at its own: its
+                    # point is no local optimum of the spec (the crossovers move with it); the polish decides
+                    local = exact and gap <= s.agree_db and not margins
+                    found.append(_Found(dict(r.params), ev, value, "local solve", local))
                 if not margins and r.objective > min((f.value for f in found), default=math.inf) + s.agree_db:
                     return False, None  # this refinement cannot beat a certified design any more: stop it
                 done = self._meets(ev, objective) and gap <= s.refine_gap_db and exact
@@ -672,6 +681,11 @@ class Search:
                 if self._meets(ev, objective):
                     found.append(_Found(params, ev, self._value(ev, objective), "scan point", False))
                     break
+
+        if margins and objective == "disturbance":  # the margins as they are, at the crossovers that move
+            for f in sorted(found, key=lambda f: f.value)[: s.margin_polish]:
+                if (polished := self._polish(f.params, spec)) is not None:
+                    found.append(polished)
 
         status_text = runs[accepted[0]] if accepted else (runs[0] if runs else None)
         return_status = status_text.return_status if status_text is not None else "no start"
@@ -734,6 +748,53 @@ class Search:
             )
             return Solution(Status.SOLVER_FAILURE, {}, None, sol.stats, msg, achievable)
         return self._infeasible(spec, low, sol.stats, sol.message)
+
+    def _polish(self, params: Mapping[str, float], spec: Spec) -> _Found | None:
+        """A certified design under margin limits, moved to a local optimum of the spec as it is.
+
+        The NLP holds a phase or gain margin at fixed crossover frequencies,
+        which move with the design: its point can lie far from any optimum
+        (on the default problem at -20 dB, 6 dB and 45 deg: 2.3 dB short, the
+        phase margin 10 deg above its limit). COBYLA (scipy, derivative-free,
+        in the log-parameters) minimises the certified disturbance figure
+        under every limit's certified slack (``_slacks``), each kept
+        ``BACKOFF_DB`` inside; the end point is certified again. None where it
+        does not meet the spec; ``local`` where COBYLA converged.
+        """
+        from scipy.optimize import minimize
+
+        from .optimize import BACKOFF_DB
+
+        free = [p for p in self.family.params if p not in self.fixed]
+        lo, hi = (np.log([self.box[p][k] for p in free]) for k in (0, 1))
+        memo: dict[bytes, Evaluation] = {}
+
+        def design(u) -> dict[str, float]:
+            return {**self.fixed, **dict(zip(free, np.exp(np.clip(u, lo, hi)).tolist(), strict=True))}
+
+        def at(u) -> Evaluation:
+            key = np.asarray(u, float).tobytes()
+            if key not in memo:
+                memo[key] = self.evaluate(design(u), spec)
+            return memo[key]
+
+        def objective(u) -> float:
+            d = at(u).disturbance_db
+            return d if math.isfinite(d) else 1e3
+
+        def slacks(u) -> np.ndarray:
+            box = np.concatenate([u - lo, hi - u]) * 20  # dB-like: 20 per neper
+            order = [20 * (u[free.index(b)] - u[free.index(a)]) for a, b in self.family.ordering]
+            return np.concatenate([_slacks(at(u), spec), box, order]) - BACKOFF_DB
+
+        u0 = np.log([params[p] for p in free])
+        r = minimize(objective, u0, method="COBYLA", constraints=[{"type": "ineq", "fun": slacks}],
+                     options={"rhobeg": 0.05, "tol": 1e-6, "maxiter": 100 * len(free)})  # fmt: skip
+        out = design(r.x)
+        ev = self.evaluate(out, spec)
+        if not self.family.admits(out) or not ev.meets_spec:
+            return None
+        return _Found(out, ev, ev.disturbance_db, "margin polish", bool(r.success))
 
     def _reachable(self, spec: Spec) -> str:
         """What each limit could reach with the others: for every limit of ``spec``, the best value among the scan's
@@ -860,6 +921,33 @@ def _worst_at(figures, i: int | None = None) -> dict[str, np.ndarray]:
 
 def _params_text(params: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
+
+
+def _slacks(ev: Evaluation, spec: Spec) -> np.ndarray:
+    """Every limit's slack at a certified evaluation, >= 0 within it, dB-like (``Search._polish``'s constraints).
+
+    As ``judge`` reads them: |S|, the noise bound, the margins (a phase
+    margin in tens of degrees), the pole radius (hundredths), the budgets.
+    An unstable loop is 100 outside every limit.
+    """
+    parts = [lambda: spec.ms_db - ev.ms_db]
+    if spec.noise_bound_db is not None:
+        parts.append(lambda: spec.noise_bound_db - ev.noise_db)
+    if spec.gain_margin_db is not None:
+        parts.append(lambda: min(ev.gain_margin_db, 100.0) - spec.gain_margin_db)
+    if spec.phase_margin_deg is not None:
+        parts.append(lambda: (min(abs(ev.phase_margin_deg), 180.0) - spec.phase_margin_deg) / 10)
+    if spec.pole_radius is not None:
+        parts.append(lambda: 100 * (spec.pole_radius - ev.pole_radius))
+    if spec.chatter_bound is not None:
+        parts.append(lambda: 20 * math.log10(spec.chatter_bound / ev.chatter_nm))
+    if spec.jitter_bound is not None:
+        parts.append(lambda: 20 * math.log10(spec.jitter_bound / ev.jitter_rad))
+    if not ev.stable:
+        return np.full(len(parts), -100.0)
+    with np.errstate(all="ignore"):
+        values = np.array([f() for f in parts], float)
+    return np.where(np.isfinite(values), values, -100.0)
 
 
 def _limit_figure(name: str, ev: Evaluation) -> str:

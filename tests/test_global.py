@@ -214,3 +214,35 @@ def test_a_point_refined_once_is_the_point_refined_for_every_start(family):
 def test_same_point_must_be_positive():
     with pytest.raises(ValueError, match=r"settings\.same_point = 0 is out of range"):
         SolverSettings(same_point=0)
+
+
+def _exact_grid_best(problem, family, spec, axes) -> float:
+    """The best certified disturbance figure over a grid of designs, each evaluated exactly (margins included)."""
+    best = math.inf
+    for point in np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1):
+        ev = evaluate(Loop(problem, family, dict(zip(("g_v", "g_dis"), point, strict=True))), spec)
+        if ev.meets_spec:
+            best = min(best, ev.disturbance_db)
+    return best
+
+
+@pytest.mark.parametrize("case", ["default", 1, 3])  # corpus problems whose first-order family meets the margins
+def test_margin_limits_are_optimised_as_they_are(case):
+    """With a phase and a gain margin the NLP holds them at fixed crossovers, which move with the design: the
+    default problem's first-order search stopped 2.3 dB short (g_v 1330, g_dis 599, its phase margin 55 deg) and
+    called it optimal. The optimum is where the noise bound meets the 45 deg margin: no certified point of an exact
+    grid beats it, over the whole box and around it."""
+    if case == "default":
+        problem, spec = Problem(), Spec(noise_bound_db=-20.0)
+    else:
+        problem, spec = CORPUS[case].problem, CORPUS[case].spec
+    spec = dataclasses.replace(spec, gain_margin_db=6.0, phase_margin_deg=45.0)
+    search = Search(problem, "first-order", spec)
+    sol, box = search.solve(), search.box
+    assert sol.status == Status.OPTIMAL and sol.stats.source == "margin polish", (sol.status, sol.message)
+    whole = [np.geomspace(*box[p], 24) for p in ("g_v", "g_dis")]
+    near = [np.geomspace(sol.params[p] / 1.5, sol.params[p] * 1.5, 24) for p in ("g_v", "g_dis")]
+    assert sol.evaluation.disturbance_db <= _exact_grid_best(problem, "first-order", spec, whole) + 0.01
+    assert sol.evaluation.disturbance_db <= _exact_grid_best(problem, "first-order", spec, near) + 0.01
+    if case == "default":
+        assert sol.evaluation.disturbance_db < -4.6  # what the brute force reaches; the search gave -2.44
