@@ -23,6 +23,7 @@ TYPE_CHECKING = False  # typing.TYPE_CHECKING without importing typing (17 ms); 
 if TYPE_CHECKING:
     from . import bound as bound
     from . import export as export
+    from . import robust as robust
     from . import simulate as simulate
     from . import tracking as tracking
     from . import tradeoff as tradeoff
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
     from .problems import load_problem as load_problem
     from .report import write_report as write_report
     from .result import Design as Design
+    from .robust import RobustSet as RobustSet
     from .solve import Search as Search
     from .solve import SolverSettings as SolverSettings
     from .solve import Status as Status
@@ -87,6 +89,8 @@ _LAZY = {
     "write_report": ("report", "write_report"),
     "bound": ("bound", None),
     "export": ("export", None),
+    "robust": ("robust", None),
+    "RobustSet": ("robust", "RobustSet"),
     "simulate": ("simulate", None),
     "tracking": ("tracking", None),
     "tradeoff": ("tradeoff", None),
@@ -125,6 +129,8 @@ __all__ = [
     "write_report",
     "export",
     "tracking",
+    "robust",
+    "RobustSet",
 ]
 __version__ = "0.1.0"
 

@@ -308,11 +308,10 @@ def _summary(report, baselines_asked: bool | None = None, sim_note: str | None =
             f"{ref.evaluation.disturbance_db:.2f} dB{peak}"
         )
         useless = [d.name for d in report.designs if d.meets_spec and report.no_better_than_reference(d)]
-        lines.append(
-            f"no better than the PD loop alone (!): {', '.join(useless)}"
-            if useless
-            else "every design that meets the spec rejects the load better than the PD loop alone"
-        )
+        if useless:
+            lines.append(f"no better than the PD loop alone (!): {', '.join(useless)}")
+        elif any(d.meets_spec and d.kind != "reference" for d in report.designs):
+            lines.append("every design that meets the spec rejects the load better than the PD loop alone")
     fixed = [d.name for d in report.designs if d.kind == "baseline" and d.params]
     if fixed:
         lines.append(f"fixed: the paper's settings, in order {', '.join(fixed)} (--wide names every row)")
@@ -554,7 +553,7 @@ def _encoder_table(encoder) -> str:
             prose(
                 "encoder: measured = quantised run minus the same run with ideal sensing (chatter RMS of u; jitter"
                 " the RMS fluctuation of theta about its mean, the offset); pred = dobopt.noise.predict (model: where"
-                " it holds; the jitter's is coarser, 0.8-1.45 x the measured on random axes: the loop's own jitter"
+                " it holds; the jitter's is coarser, 0.82-1.41 x the measured on random axes: the loop's own jitter"
                 " moves the error)"
             ),
             align(rows, 2),

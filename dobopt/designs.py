@@ -251,6 +251,8 @@ class DesignReport:
         if ratio <= 1:
             return text + " (g_dis <= g_v): it is a conventional design, so the two optima coincide"
         conv, adv = self.best_conventional, self.advantage_db()
+        if adv is None and not any(d.family == "conventional" for d in self.designs):
+            return text + " (g_dis > g_v); no conventional design was run to compare (--family conventional)"
         if adv is None:
             return text + " (g_dis > g_v); no conventional design meets the spec"
         return text + f" (g_dis > g_v); {adv:.2f} dB better than the best conventional design ({conv.name})"

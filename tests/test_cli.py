@@ -385,3 +385,15 @@ def test_help_is_output_too(monkeypatch, capsys):
     monkeypatch.setattr(sys, "stdout", Full())
     assert main(["design", "--help"]) == 0
     assert capsys.readouterr().err.startswith("dobopt: warning: the printed output was lost (")
+
+
+def test_the_summary_claims_only_what_was_run(capsys):
+    """Without a conventional run there is nothing to compare the first-order optimum with (it said "no
+    conventional design meets the spec"); with no design meeting the spec, none "rejects the load better"."""
+    argv = ["design", "--family", "first-order", "--no-simulation", "--quiet", "--no-baselines", "--noise-bound"]
+    assert main([*argv, "-20dB"]) == 0
+    out = capsys.readouterr().out
+    assert "no conventional design was run to compare" in out and "no conventional design meets" not in out
+    assert main([*argv, "-80dB"]) == 1
+    out = capsys.readouterr().out
+    assert "no design meets the spec" in out and "rejects the load better" not in out
