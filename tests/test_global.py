@@ -226,7 +226,7 @@ def _exact_grid_best(problem, family, spec, axes) -> float:
     return best
 
 
-@pytest.mark.parametrize("case", ["default", 1, 3])  # corpus problems whose first-order family meets the margins
+@pytest.mark.parametrize("case", ["default", 1, 3, 6, 12, 14])  # corpus problems whose first-order meets the margins
 def test_margin_limits_are_optimised_as_they_are(case):
     """With a phase and a gain margin the NLP holds them at fixed crossovers, which move with the design: the
     default problem's first-order search stopped 2.3 dB short (g_v 1330, g_dis 599, its phase margin 55 deg) and
