@@ -166,9 +166,12 @@ class SolverSettings:
         finishes most of the starts where the exact Hessian's steps stall;
         run from the start and, where that fails, from where the exact run stopped.
     margin_polish : int
-        With margin limits, the best this many certified designs are polished
-        on the spec as it is (``Search._polish``); only a polished design is
-        a local optimum there (0: none, and no design is ``optimal``).
+        With margin limits, at most this many distinct certified designs, best
+        first, are polished on the spec as it is (``Search._polish``); only a
+        polished design is a local optimum there (0: none, and no design is
+        ``optimal``). The default polishes every one the default problem's
+        searches certify (2 to 5), so what one start finds is polished
+        whatever the others find.
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -189,7 +192,7 @@ class SolverSettings:
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
     sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
     stall_steps: int = 3
-    margin_polish: int = 2
+    margin_polish: int = 8
 
     def __post_init__(self):
         counts = (
@@ -683,7 +686,14 @@ class Search:
                     break
 
         if margins and objective == "disturbance":  # the margins as they are, at the crossovers that move
-            for f in sorted(found, key=lambda f: f.value)[: s.margin_polish]:
+            starts_polished: list[np.ndarray] = []
+            for f in sorted(found, key=lambda f: f.value):
+                point = np.log([f.params[p] for p in free])
+                if len(starts_polished) == s.margin_polish or any(
+                    np.max(np.abs(point - other)) <= 1e-3 for other in starts_polished
+                ):
+                    continue  # the same start within a 4-digit rounding: the same polish
+                starts_polished.append(point)
                 if (polished := self._polish(f.params, spec)) is not None:
                     found.append(polished)
 
