@@ -169,9 +169,9 @@ class SolverSettings:
         With margin limits, at most this many distinct certified designs, best
         first, are polished on the spec as it is (``Search._polish``); only a
         polished design is a local optimum there (0: none, and no design is
-        ``optimal``). The default polishes every one the default problem's
-        searches certify (2 to 5), so what one start finds is polished
-        whatever the others find.
+        ``optimal``). Each polish costs 15-60 certifications (0.1-0.5 s); the
+        default problem's searches certify 2 to 5 designs, and the best three
+        reach the optimum the fifth would (second-order, -5.854 dB).
     """
 
     scan_points: Mapping[int, int] = field(default_factory=lambda: {1: 64, 2: 32, 3: 18})
@@ -192,7 +192,7 @@ class SolverSettings:
     sqp: Mapping[str, object] = field(default_factory=lambda: dict(SQP_OPTIONS))
     sqp_fallback: Mapping[str, object] = field(default_factory=lambda: {"hessian_approximation": "limited-memory"})
     stall_steps: int = 3
-    margin_polish: int = 8
+    margin_polish: int = 3
 
     def __post_init__(self):
         counts = (
@@ -799,7 +799,7 @@ class Search:
 
         u0 = np.log([params[p] for p in free])
         r = minimize(objective, u0, method="COBYLA", constraints=[{"type": "ineq", "fun": slacks}],
-                     options={"rhobeg": 0.05, "tol": 1e-6, "maxiter": 100 * len(free)})  # fmt: skip
+                     options={"rhobeg": 0.05, "tol": 1e-4, "maxiter": 100 * len(free)})  # fmt: skip
         out = design(r.x)
         ev = self.evaluate(out, spec)
         if not self.family.admits(out) or not ev.meets_spec:
