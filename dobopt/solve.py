@@ -688,10 +688,10 @@ class Search:
         if margins and objective == "disturbance":  # the margins as they are, at the crossovers that move
             starts_polished: list[np.ndarray] = []
             for f in sorted(found, key=lambda f: f.value):
+                if len(starts_polished) == s.margin_polish:
+                    break
                 point = np.log([f.params[p] for p in free])
-                if len(starts_polished) == s.margin_polish or any(
-                    np.max(np.abs(point - other)) <= 1e-3 for other in starts_polished
-                ):
+                if any(np.max(np.abs(point - other)) <= 1e-3 for other in starts_polished):
                     continue  # the same start within a 4-digit rounding: the same polish
                 starts_polished.append(point)
                 if (polished := self._polish(f.params, spec)) is not None:

@@ -19,7 +19,9 @@ starts and known designs must never give a worse result.
 
 import dataclasses
 import math
+import warnings
 
+import control
 import numpy as np
 import pytest
 
@@ -246,3 +248,10 @@ def test_margin_limits_are_optimised_as_they_are(case):
     assert sol.evaluation.disturbance_db <= _exact_grid_best(problem, "first-order", spec, near) + 0.01
     if case == "default":
         assert sol.evaluation.disturbance_db < -4.6  # what the brute force reaches; the search gave -2.44
+        # the margins by python-control, on the design's loop gain: the phase margin is the active limit there
+        loop = Loop(problem, "first-order", sol.params)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # its note that it falls back to a frequency-response method
+            gms, pms, *_ = control.stability_margins(loop.loop_gain(), returnall=True)
+        assert min(abs(np.atleast_1d(pms))) == pytest.approx(45.0, abs=0.05)
+        assert 20 * np.log10(max(g for g in np.atleast_1d(gms) if g > 1)) >= 6.0
